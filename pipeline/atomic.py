@@ -1,12 +1,36 @@
 """Outputs appear only when complete: write to a temporary file beside the target, fsync,
-then rename into place. Inputs are never opened for writing."""
+then rename into place. Inputs are never opened for writing.
+
+Temporary names
+---------------
+A temporary file of the final name ``NAME`` is ``.NAME.<host>.p<pid>.s<start>.<random>.tmp``
+(:func:`atomic_path` adds the final suffix before ``.tmp``, e.g. ``.a.rrd.<...>.rrd.tmp``,
+for writers that choose a format by extension). ``host`` is the host name (dots replaced),
+(at most 32 characters), ``pid`` the writer's process id and ``start`` its start time (clock ticks since boot, field
+22 of ``/proc/<pid>/stat``, see proc(5); 0 where ``/proc`` is missing), so that a reused
+process id is not mistaken for the writer.
+
+A writer killed with SIGKILL (or a power loss) cannot remove its temporary file; it is never
+under the final name, but it takes space. When :func:`atomic_output` or :func:`atomic_path`
+starts writing ``NAME``, it first removes the temporary files of the same ``NAME`` whose
+writer is on this host and no longer alive (no such process, a zombie, or a process of that
+id started at another time): see :func:`stale_temporaries`. Files of a live writer (a
+concurrent run), of another host (a shared filesystem) or of any other name are kept.
+"""
 
 from __future__ import annotations
 
 import contextlib
 import errno
 import os
+import re
+import socket
 import tempfile
+from pathlib import Path
+from typing import BinaryIO, Iterator
+
+from .errors import OutputError
+
 
 def _umask() -> int:
     mask = os.umask(0)
@@ -15,25 +39,133 @@ def _umask() -> int:
 
 
 _MODE = 0o666 & ~_umask()  # what open() would give a new file (mkstemp makes 0600)
-from pathlib import Path
-from typing import Iterator, BinaryIO
+_TMP_END = ".tmp"
 
-from .errors import OutputError
+
+def _host() -> str:
+    """This host's name as one temp-name field: no dots, only ``[A-Za-z0-9_-]``."""
+    name = socket.gethostname() or "localhost"
+    return re.sub(r"[^A-Za-z0-9_-]", "_", name)[:32]
+
+
+def _proc_start_ticks(pid: int) -> int | None:
+    """Start time of process ``pid`` in clock ticks after boot (proc(5), ``/proc/pid/stat``
+    field 22); None if there is no such process; 0 if ``/proc`` is not available."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            stat = f.read()
+    except FileNotFoundError:
+        return None if os.path.isdir("/proc/self") else _alive_by_signal(pid)
+    except OSError:
+        return 0
+    # the command name (field 2) is in parentheses and may contain spaces or ')'
+    rest = stat[stat.rfind(b")") + 2:].split()
+    if not rest or rest[0] == b"Z":  # field 3, state: a zombie has finished writing
+        return None
+    try:
+        return int(rest[19])  # field 22
+    except (IndexError, ValueError):
+        return 0
+
+
+def _alive_by_signal(pid: int) -> int | None:
+    """0 if a process ``pid`` exists (signal 0 test, kill(2)), None if not."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return None
+    except OSError:  # EPERM: exists, owned by someone else
+        return 0
+    return 0
+
+
+def _writer_tag() -> str:
+    pid = os.getpid()
+    return f"{_host()}.p{pid}.s{_proc_start_ticks(pid) or 0}"
+
+
+def _temp_pattern(final_name: str, suffix: str) -> re.Pattern:
+    sfx = f"(?:{re.escape(suffix)})?" if suffix else ""
+    return re.compile(rf"\.{re.escape(final_name)}\.(?P<host>[A-Za-z0-9_-]+)\.p(?P<pid>\d+)"
+                      rf"\.s(?P<start>\d+)\.[A-Za-z0-9_]+{sfx}{re.escape(_TMP_END)}")
+
+
+def writer_alive(host: str, pid: int, start: int) -> bool:
+    """Could the writer ``(host, pid, start)`` of a temporary file still be writing it?
+
+    True for another host (it cannot be checked from here), for a live process ``pid`` whose
+    start time is ``start`` (or unknown: 0), and when nothing can be decided; False when
+    there is no such process on this host, it is a zombie, or it started at another time.
+    """
+    if host != _host():
+        return True
+    now = _proc_start_ticks(pid)
+    if now is None:
+        return False
+    return now == 0 or start == 0 or now == start
+
+
+def stale_temporaries(path: str | Path) -> list[Path]:
+    """Temporary files of the final name ``path`` (module docstring) left by writers that are
+    no longer alive on this host (:func:`writer_alive` False), sorted."""
+    path = Path(path)
+    pat = _temp_pattern(path.name, path.suffix)
+    head = f".{path.name}."
+    out = []
+    try:
+        entries = list(os.scandir(path.parent))
+    except OSError:
+        return []
+    for e in entries:
+        if not (e.name.startswith(head) and e.name.endswith(_TMP_END)):
+            continue
+        m = pat.fullmatch(e.name)
+        if m is None:
+            continue
+        if not writer_alive(m["host"], int(m["pid"]), int(m["start"])):
+            out.append(Path(e.path))
+    return sorted(out)
+
+
+def remove_stale_temporaries(path: str | Path) -> list[Path]:
+    """Remove :func:`stale_temporaries` of ``path``; return those removed (a file another
+    run removed first is not an error)."""
+    removed = []
+    for p in stale_temporaries(path):
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(p)
+            removed.append(p)
+    return removed
+
+
+def _mkstemp(path: Path, suffix: str) -> tuple[int, str]:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with contextlib.suppress(OSError):  # cleaning is best effort; writing must still work
+        remove_stale_temporaries(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{_writer_tag()}.", suffix=suffix + _TMP_END,
+                               dir=path.parent)
+    os.chmod(tmp, _MODE)
+    return fd, tmp
+
+
+def _output_error(e: OSError, path: Path) -> OutputError:
+    reason = "disk full" if e.errno == errno.ENOSPC else (e.strerror or str(e))
+    return OutputError(f"cannot write output: {reason}", path=path)
 
 
 @contextlib.contextmanager
 def atomic_output(path: str | Path, mode: str = "wb") -> Iterator[BinaryIO]:
     """Open a temporary file next to ``path``; on success rename it to ``path``.
 
-    On any exception the temporary file is removed and nothing appears under ``path``.
-    ``OSError`` (e.g. ENOSPC) is re-raised as :class:`OutputError` naming the file.
+    Stale temporary files of ``path`` are removed first (module docstring). On any exception
+    the temporary file is removed and nothing appears under ``path``. ``OSError`` (e.g.
+    ENOSPC) is re-raised as :class:`OutputError` naming the file.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.chmod(tmp, _MODE)
     ok = False
+    tmp = None
     try:
+        fd, tmp = _mkstemp(path, "")
         with os.fdopen(fd, mode) as f:
             yield f
             f.flush()
@@ -41,31 +173,29 @@ def atomic_output(path: str | Path, mode: str = "wb") -> Iterator[BinaryIO]:
         os.replace(tmp, path)
         ok = True
     except OSError as e:
-        reason = "disk full" if e.errno == errno.ENOSPC else (e.strerror or str(e))
-        raise OutputError(f"cannot write output: {reason}", path=path) from e
+        raise _output_error(e, path) from e
     finally:
-        if not ok:
+        if not ok and tmp is not None:
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(tmp)
 
 
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
-    """Like :func:`atomic_output` for writers that want a path (e.g. Rerun's ``save``)."""
+    """Like :func:`atomic_output` for writers that want a path (e.g. Rerun's ``save``); the
+    temporary name ends in ``path``'s suffix + ``.tmp``."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix + ".tmp", dir=path.parent)
-    os.close(fd)
-    os.chmod(tmp, _MODE)
     ok = False
+    tmp = None
     try:
+        fd, tmp = _mkstemp(path, path.suffix)
+        os.close(fd)
         yield Path(tmp)
         os.replace(tmp, path)
         ok = True
     except OSError as e:
-        reason = "disk full" if e.errno == errno.ENOSPC else (e.strerror or str(e))
-        raise OutputError(f"cannot write output: {reason}", path=path) from e
+        raise _output_error(e, path) from e
     finally:
-        if not ok:
+        if not ok and tmp is not None:
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(tmp)
