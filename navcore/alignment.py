@@ -56,6 +56,9 @@ COG_AGREEMENT_RAD = np.deg2rad(3.0)
 
 __all__ = [
     "rest_windows",
+    "rest_window_samples",
+    "window_rest_stats",
+    "window_gps_slow",
     "initial_rest_period",
     "level",
     "align",
@@ -77,8 +80,58 @@ def _window_stats(dtheta, dv, dt, n_w):
     return w_mean, f_mean, w_sd, f_sd, T
 
 
+def rest_window_samples(config, dt0: float) -> int:
+    """Samples per rest-detection window: ``static_detect_window_s`` at the period ``dt0``
+    (at least 4)."""
+    return max(int(round(config.static_detect_window_s / dt0)), 4)
+
+
+def window_rest_stats(imu: ImuData, config, n_w: int, dt0: float, k_sigma: float = 6.0) -> dict:
+    """Statistics of the consecutive windows of ``n_w`` samples of ``imu`` (a trailing
+    incomplete window is left out).
+
+    Returns
+    -------
+    dict
+        ``w_mean`` (W, 3) rad/s, ``f_mean`` (W, 3) m/s^2, ``tol_w`` (W, 3) rad/s, ``tol_f``
+        (W, 3) m/s^2 (agreement tolerance of a window mean: ``k_sigma`` standard errors of
+        the mean, the scatter taken as the larger of the measured one and the noise model,
+        plus floors of 1e-5 rad/s and 1e-3 m/s^2), ``T`` (W,) window durations (s).
+    """
+    dt = np.asarray(imu.dt_s, dtype=np.float64)
+    w_mean, f_mean, w_sd, f_sd, T = _window_stats(np.asarray(imu.dtheta_b), np.asarray(imu.dv_b), dt, n_w)
+    sd_w = np.maximum(w_sd, np.sqrt(config.gyro_increment_variance(dt0))) / dt0
+    sd_f = np.maximum(f_sd, np.sqrt(config.accel_increment_variance(dt0))) / dt0
+    tol_w = k_sigma * sd_w / np.sqrt(n_w) + 1e-5
+    tol_f = k_sigma * sd_f / np.sqrt(n_w) + 1e-3
+    return dict(w_mean=w_mean, f_mean=f_mean, tol_w=tol_w, tol_f=tol_f, T=T)
+
+
+def window_gps_slow(edges: np.ndarray, gps: GpsData | None) -> np.ndarray:
+    """Per window ``[edges[w], edges[w + 1])`` (s): 1 when it holds fixes and all are slower
+    than :data:`REST_GPS_SPEED_M_PER_S`, 0 when one moves, -1 when none (fixes without a
+    horizontal velocity are ignored). Returns (W,) int8, ``W = len(edges) - 1``."""
+    W = len(edges) - 1
+    out = np.full(max(W, 0), -1, dtype=np.int8)
+    if gps is None or len(gps.t_s) == 0 or W <= 0:
+        return out
+    gt = np.asarray(gps.t_s)
+    a, b = np.searchsorted(gt, [edges[0], edges[-1]], side="right")
+    a = max(a - 1, 0)
+    widx = np.searchsorted(edges, gt[a:b + 1], side="right") - 1
+    v = np.asarray(gps.vel_n)[a:b + 1]
+    sp = np.hypot(v[:, 0], v[:, 1])
+    ok = (widx >= 0) & (widx < W) & np.isfinite(sp)
+    has = np.bincount(widx[ok], minlength=W) > 0
+    moving = np.bincount(widx[ok & (sp >= REST_GPS_SPEED_M_PER_S)], minlength=W) > 0
+    out[has] = 1
+    out[moving] = 0
+    return out
+
+
 def rest_windows(imu: ImuData, config, gps: GpsData | None = None, k_sigma: float = 6.0):
-    """Per-window rest statistics and a *quiet* flag relative to the previous window.
+    """Per-window rest statistics (:func:`window_rest_stats`, windows of
+    :func:`rest_window_samples` at the median period) and the GPS check of each window.
 
     Parameters
     ----------
@@ -99,33 +152,14 @@ def rest_windows(imu: ImuData, config, gps: GpsData | None = None, k_sigma: floa
         ``tol_f`` (W, 3) m/s^2 (agreement tolerance of a window mean), ``gps_slow`` (W,)
         int8: 1 slow fix, 0 moving fix, -1 no fix in the window.
     """
-    dt = np.asarray(imu.dt_s, dtype=np.float64)
-    dt0 = float(np.median(dt))
-    n_w = max(int(round(config.static_detect_window_s / dt0)), 4)
-    w_mean, f_mean, w_sd, f_sd, T = _window_stats(np.asarray(imu.dtheta_b), np.asarray(imu.dv_b), dt, n_w)
-    sd_w = np.maximum(w_sd, np.sqrt(config.gyro_increment_variance(dt0))) / dt0
-    sd_f = np.maximum(f_sd, np.sqrt(config.accel_increment_variance(dt0))) / dt0
-    # standard error of the mean of n increments, in rate units; floors: 1e-5 rad/s, 1e-3 m/s^2
-    tol_w = k_sigma * sd_w / np.sqrt(n_w) + 1e-5
-    tol_f = k_sigma * sd_f / np.sqrt(n_w) + 1e-3
-    W = w_mean.shape[0]
-    start_idx = np.arange(W) * n_w
-    gps_slow = np.full(W, -1, dtype=np.int8)
-    if gps is not None and len(gps.t_s) > 0:
-        t_start = imu.t_s[0] - imu.dt_s[0]
-        edges = t_start + np.concatenate([[0.0], np.cumsum(T)])
-        widx = np.searchsorted(edges, np.asarray(gps.t_s), side="right") - 1
-        v = np.asarray(gps.vel_n)
-        sp = np.hypot(v[:, 0], v[:, 1])
-        ok = (widx >= 0) & (widx < W) & np.isfinite(sp)
-        for i, s in zip(widx[ok], sp[ok]):
-            moving = s >= REST_GPS_SPEED_M_PER_S
-            if gps_slow[i] == -1:
-                gps_slow[i] = 0 if moving else 1
-            elif moving:
-                gps_slow[i] = 0
-    return dict(start_idx=start_idx, n=n_w, w_mean=w_mean, f_mean=f_mean, tol_w=tol_w,
-                tol_f=tol_f, gps_slow=gps_slow)
+    dt0 = float(np.median(np.asarray(imu.dt_s, dtype=np.float64)))
+    n_w = rest_window_samples(config, dt0)
+    st = window_rest_stats(imu, config, n_w, dt0, k_sigma)
+    W = st["w_mean"].shape[0]
+    t_start = imu.t_s[0] - imu.dt_s[0]
+    edges = t_start + np.concatenate([[0.0], np.cumsum(st["T"])])
+    return dict(start_idx=np.arange(W) * n_w, n=n_w, w_mean=st["w_mean"], f_mean=st["f_mean"],
+                tol_w=st["tol_w"], tol_f=st["tol_f"], gps_slow=window_gps_slow(edges, gps))
 
 
 def initial_rest_period(imu: ImuData, config, gps: GpsData | None = None, max_start_s: float = 10.0,

@@ -1,29 +1,35 @@
 """The processing engine: one recording's IMU and GPS through a variant.
 
 :func:`run_variant` runs one of :data:`navcore.nav_types.VARIANTS`; :func:`run_variants`
-runs several sharing the preparation (calibration, mounting, alignment, rest detection).
-Preparation (:func:`prepare`):
+runs several sharing the preparation (calibration, mounting, alignment, rest detection);
+:class:`StreamRun` does the same window by window, so that a recording of any duration is
+processed in bounded memory (the pipeline feeds it the IMU chunk by chunk).
+Preparation:
 
 1. Calibration from the config compensated before mechanization,
    ``omega = (I + diag(scale 1e-6) + M)^-1 (omega_meas - bias)`` (same for the
    accelerometers), the inverse of the error model of :mod:`navcore.imu_profiles`.
 2. Mounting: the config's ``[mounting]`` values override the recording's ``Mounting``
    when they are non-zero.
-3. Static-start alignment (:func:`navcore.alignment.align`): biases, roll, pitch, heading
-   (given, or from the first reliable GPS course once moving), start position (first fix).
-4. Rest detection per IMU sample for ZUPTs (quiet windows of
-   :func:`navcore.alignment.rest_windows`: window means equal to those of the previous
-   window; the kernel also requires a slow fix, or a slow INS when no fix).
+3. Static-start alignment (:func:`navcore.alignment.align`) on the head of the recording
+   (:data:`ALIGN_HEAD_S`): biases, roll, pitch, heading (given, or from the first reliable
+   GPS course once moving), start position (first fix).
+4. Rest detection per IMU sample for ZUPTs (:class:`RestDetector`: quiet windows of
+   ``static_detect_window_s`` whose means equal those of the previous window; the kernel
+   also requires a slow fix, or a slow INS when no fix).
 
-The paper's variants run in :func:`navcore.parallel_kf.run_kernel`; ``ekf15`` and
-``smoother`` are dispatched to :mod:`navcore.ekf15` / :mod:`navcore.smoother`.
+The paper's variants run in :func:`navcore.parallel_kf.run_window`, whose whole state is
+carried from window to window (:func:`navcore.parallel_kf.initial_state`): processing in
+windows gives exactly the result of one pass. ``ekf15`` and ``smoother`` are dispatched to
+:mod:`navcore.ekf15` / :mod:`navcore.smoother` once the whole recording has been fed (the
+smoother needs the whole forward pass).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from navcore.alignment import align, rest_windows
+from navcore.alignment import align, rest_window_samples, window_gps_slow, window_rest_stats
 from navcore.kalman import chi2_thresholds
 from navcore.nav_types import (
     VARIANTS,
@@ -40,7 +46,8 @@ from navcore.nav_types import (
 from navcore import parallel_kf as pk
 from navcore.rotations import euler_from_quat_batch, quat_from_euler
 
-__all__ = ["prepare", "run_variant", "run_variants", "Prepared", "calibrate_increments", "gyro_bias_sigma",
+__all__ = ["prepare", "run_variant", "run_variants", "Prepared", "StreamRun", "RestDetector",
+           "calibrate_increments", "gyro_bias_sigma", "concat_results", "ALIGN_HEAD_S",
            "INITIAL_TILT_SIGMA_RAD", "INITIAL_VEL_SIGMA_M_PER_S", "UNKNOWN_GYRO_BIAS_SIGMA_RAD_PER_S"]
 
 #: 1-sigma of the leveled tilt: a horizontal accelerometer bias of ~2 mg is indistinguishable
@@ -55,13 +62,20 @@ GYRO_BIAS_SIGMA_FLOOR_RAD_PER_S = 2.0e-6
 #: Smallest initial gyro-bias sigma of the full-state EKF (20 deg/h): its bias states also
 #: absorb the horizontal Earth rate when the heading was unknown at rest.
 EKF_GYRO_BIAS_SIGMA_MIN_RAD_PER_S = 20.0 * np.pi / 180.0 / 3600.0
+#: Heads of the recording the alignment looks at (s from the first sample): the first in
+#: which a heading is found (or given) is used, else the longest. The initial rest period
+#: and the first reliable GPS course lie in the first minutes of a drive; bounding the head
+#: keeps the alignment independent of the recording's length (and lets it run before the
+#: rest of the recording has been read).
+ALIGN_HEAD_S = (600.0, 1800.0)
 
 
 def calibrate_increments(imu: ImuData, config) -> ImuData:
     """Compensate the deterministic errors of ``config`` (bias, scale, misalignment).
 
     ``x = (I + diag(scale_ppm 1e-6) + M)^-1 (x_meas - bias dt)`` per sample, for the gyro
-    increments and the velocity increments.
+    increments and the velocity increments (element-wise products, so that a sample's
+    result does not depend on the window it is processed in).
 
     Returns
     -------
@@ -77,14 +91,43 @@ def calibrate_increments(imu: ImuData, config) -> ImuData:
         x = np.asarray(inc, dtype=np.float64) - bias[None, :] * dt[:, None]
         Mx = np.eye(3) + np.diag(scale * 1e-6) + mis
         if not np.array_equal(Mx, np.eye(3)):
-            x = x @ np.linalg.inv(Mx).T
+            A = np.linalg.inv(Mx)
+            x = x[:, 0:1] * A[:, 0] + x[:, 1:2] * A[:, 1] + x[:, 2:3] * A[:, 2]
         out.append(np.ascontiguousarray(x))
     return ImuData(t_s=np.asarray(imu.t_s, dtype=np.float64), dtheta_b=out[0], dv_b=out[1], dt_s=dt)
 
 
-def _check_inputs(imu: ImuData, gps: GpsData | None) -> None:
+def slice_imu(imu: ImuData, a: int, b: int) -> ImuData:
+    """Samples ``[a, b)`` of ``imu`` (views)."""
+    return ImuData(t_s=imu.t_s[a:b], dtheta_b=imu.dtheta_b[a:b], dv_b=imu.dv_b[a:b], dt_s=imu.dt_s[a:b])
+
+
+def concat_imu(parts) -> ImuData:
+    """The samples of several ImuData one after the other."""
+    parts = [p for p in parts if p is not None and len(p.t_s)]
+    if len(parts) == 1:
+        return parts[0]
+    if not parts:
+        z = np.zeros(0)
+        return ImuData(t_s=z, dtheta_b=np.zeros((0, 3)), dv_b=np.zeros((0, 3)), dt_s=z.copy())
+    return ImuData(t_s=np.concatenate([p.t_s for p in parts]),
+                   dtheta_b=np.concatenate([p.dtheta_b for p in parts]),
+                   dv_b=np.concatenate([p.dv_b for p in parts]),
+                   dt_s=np.concatenate([p.dt_s for p in parts]))
+
+
+def head_length(imu: ImuData, seconds: float) -> int:
+    """Number of samples of ``imu`` within ``seconds`` of its start (at least 2)."""
+    t = np.asarray(imu.t_s)
+    if t.shape[0] == 0:
+        return 0
+    t_start = t[0] - float(imu.dt_s[0])
+    return int(min(max(np.searchsorted(t, t_start + seconds, side="right"), 2), t.shape[0]))
+
+
+def _check_inputs(imu: ImuData, gps: GpsData | None, min_samples: int = 2) -> None:
     n = len(imu.t_s)
-    if n < 2:
+    if n < min_samples:
         raise ValueError("need at least 2 IMU samples")
     for name, a, shape in (("dtheta_b", imu.dtheta_b, (n, 3)), ("dv_b", imu.dv_b, (n, 3)), ("dt_s", imu.dt_s, (n,))):
         a = np.asarray(a)
@@ -102,12 +145,14 @@ def _check_inputs(imu: ImuData, gps: GpsData | None) -> None:
 
 class Prepared:
     """Everything the variants share (see the module docstring). Attributes: ``imu``
-    (calibrated ImuData), ``gps``, ``config``, ``C_vb``, ``lever_arm_b``, ``alignment``
-    (dict), ``events`` (alignment and heading events), ``rest_flag`` (N,) bool,
-    ``initial`` (dict for the filters: lat, lon, h, v_n, q_nb, roll, pitch, yaw, biases,
-    heading_known, heading_sigma_rad)."""
+    (calibrated ImuData: the whole recording for :func:`prepare`, the alignment head for a
+    :class:`StreamRun`), ``gps``, ``config``, ``C_vb``, ``lever_arm_b``, ``alignment``
+    (dict), ``events`` (alignment and heading events), ``rest_flag`` (N,) bool (None in a
+    StreamRun), ``initial`` (dict for the filters: lat, lon, h, v_n, q_nb, roll, pitch, yaw,
+    biases, heading_known, heading_sigma_rad), ``dt0`` (nominal sample period, s)."""
 
-    def __init__(self, imu, gps, config, C_vb, lever_arm_b, alignment, events, rest_flag, initial):
+    def __init__(self, imu, gps, config, C_vb, lever_arm_b, alignment, events, rest_flag, initial,
+                 dt0=None):
         self.imu = imu
         self.gps = gps
         self.config = config
@@ -117,58 +162,44 @@ class Prepared:
         self.events = events
         self.rest_flag = rest_flag
         self.initial = initial
+        self.dt0 = float(np.median(imu.dt_s)) if dt0 is None else float(dt0)
 
     @property
     def mounting(self) -> Mounting:
         return Mounting(C_vb=self.C_vb, lever_arm_b=self.lever_arm_b)
 
 
-def prepare(imu: ImuData, gps: GpsData | None, config, mounting: Mounting = Mounting(),
-            initial: dict | None = None) -> Prepared:
-    """Calibration, mounting, alignment and rest detection (shared by all variants).
+def _gps_until(gps: GpsData | None, t_end: float) -> GpsData | None:
+    if gps is None or len(gps.t_s) == 0:
+        return gps
+    m = int(np.searchsorted(np.asarray(gps.t_s), t_end, side="right"))
+    if m == len(gps.t_s):
+        return gps
+    return GpsData(t_s=gps.t_s[:m], lat_rad=gps.lat_rad[:m], lon_rad=gps.lon_rad[:m], height_m=gps.height_m[:m],
+                   vel_n=gps.vel_n[:m], sigma_pos_ned_m=gps.sigma_pos_ned_m[:m],
+                   sigma_vel_ned_m_per_s=gps.sigma_vel_ned_m_per_s[:m])
 
-    Parameters
-    ----------
-    imu : ImuData
-        Raw increments.
-    gps : GpsData or None
-    config : FilterConfig
-    mounting : Mounting
-    initial : dict, optional
-        Known initial values (see :func:`navcore.alignment.align`); also ``v_n`` (3,),
-        and the 1-sigma of the initial estimates ``gyro_bias_sigma_rad_per_s`` (3,) and
-        ``tilt_sigma_rad`` (default: from the rest period, :data:`INITIAL_TILT_SIGMA_RAD`).
 
-    Returns
-    -------
-    Prepared
-    """
-    _check_inputs(imu, gps)
+def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, initial: dict | None) -> Prepared:
+    """Mounting, alignment on the head (:data:`ALIGN_HEAD_S`) and the filters' initial
+    values from the calibrated head ``head_c``; ``rest_flag`` left None."""
     initial = {} if initial is None else dict(initial)
-    imu_c = calibrate_increments(imu, config)
     C_vb = config.C_vb() if np.any(config.imu_rotation_deg != 0.0) else np.asarray(mounting.C_vb, dtype=np.float64)
     lever = (np.array(config.lever_arm_m, dtype=np.float64) if np.any(config.lever_arm_m != 0.0)
              else np.asarray(mounting.lever_arm_b, dtype=np.float64))
     mnt = Mounting(C_vb=C_vb, lever_arm_b=lever)
-    al, ev = align(imu_c, gps, config, mnt, initial)
+    n0 = head_length(head_c, ALIGN_HEAD_S[0])
+    dt0 = float(np.median(head_c.dt_s[:n0]))
+    for i, seconds in enumerate(ALIGN_HEAD_S):
+        n = head_length(head_c, seconds)
+        head = slice_imu(head_c, 0, n)
+        al, ev = align(head, _gps_until(gps, float(head.t_s[-1]) + 0.5 * dt0), config, mnt, initial)
+        if (np.isfinite(al["yaw_rad"]) or n == len(head_c.t_s) or i == len(ALIGN_HEAD_S) - 1):
+            break
     events = [ev]
     if al["heading_source"] == "gps_course":
         events.append(Event(t_s=float(al["heading_time_s"]), kind="heading_init",
                             message=f"heading from GPS course over ground: {np.degrees(al['yaw_rad']):.2f} deg at the start"))
-    # rest flags per sample: window means equal to the previous window's
-    st = rest_windows(imu_c, config, gps)
-    W = len(st["start_idx"])
-    quiet = np.zeros(W, dtype=bool)
-    if W > 1:
-        dw = np.abs(np.diff(st["w_mean"], axis=0)) < st["tol_w"][1:] * np.sqrt(2.0)
-        df = np.abs(np.diff(st["f_mean"], axis=0)) < st["tol_f"][1:] * np.sqrt(2.0)
-        quiet[1:] = dw.all(axis=1) & df.all(axis=1)
-    quiet &= st["gps_slow"] != 0
-    rest_flag = np.zeros(len(imu.t_s), dtype=bool)
-    n = st["n"]
-    for w in np.nonzero(quiet)[0]:
-        rest_flag[w * n:(w + 1) * n] = True
-
     lat = al["lat_rad"]
     lon = al["lon_rad"]
     h = al["h_m"]
@@ -200,7 +231,95 @@ def prepare(imu: ImuData, gps: GpsData | None, config, mounting: Mounting = Moun
     for key in ("gyro_bias_sigma_rad_per_s", "tilt_sigma_rad"):
         if key in initial:
             init[key] = initial[key]
-    return Prepared(imu_c, gps, config, C_vb, lever, al, events, rest_flag, init)
+    return Prepared(head_c, gps, config, C_vb, lever, al, events, None, init, dt0=dt0)
+
+
+class RestDetector:
+    """Rest flags per IMU sample, window by window (step 4 of the module docstring).
+
+    The samples are cut into windows of ``n`` samples (``static_detect_window_s`` at the
+    nominal period ``dt0``) counted from the first sample; a window is quiet when its mean
+    rate and specific force agree with the previous window's within the tolerances of
+    :func:`navcore.alignment.window_rest_stats` and no fix in it moves
+    (:func:`navcore.alignment.window_gps_slow`). The samples of a quiet window are at rest.
+    :meth:`flags` takes whole windows; the statistics of the last window are carried, so
+    any split of the samples gives the same flags.
+    """
+
+    def __init__(self, config, dt0: float, gps: GpsData | None, t_start: float, k_sigma: float = 6.0) -> None:
+        self.config = config
+        self.dt0 = float(dt0)
+        self.n = rest_window_samples(config, self.dt0)
+        self.gps = gps
+        self.t_start = float(t_start)
+        self.k_sigma = k_sigma
+        self._cum = 0.0
+        self._prev = None  # (w_mean, f_mean) of the last window
+
+    def flags(self, imu_c: ImuData) -> np.ndarray:
+        """(N,) bool for calibrated samples continuing the previous call (N a multiple of
+        :attr:`n`)."""
+        N = len(imu_c.t_s)
+        n = self.n
+        W = N // n
+        if W * n != N:
+            raise ValueError(f"RestDetector.flags needs whole windows of {n} samples, got {N}")
+        out = np.zeros(N, dtype=bool)
+        if W == 0:
+            return out
+        st = window_rest_stats(imu_c, self.config, n, self.dt0, self.k_sigma)
+        edges = self.t_start + np.cumsum(np.concatenate([[self._cum], st["T"]]))
+        self._cum = float(np.cumsum(np.concatenate([[self._cum], st["T"]]))[-1])
+        slow = window_gps_slow(edges, self.gps)
+        w_all = st["w_mean"]
+        f_all = st["f_mean"]
+        if self._prev is not None:
+            w_prev = np.concatenate([self._prev[0][None, :], w_all[:-1]])
+            f_prev = np.concatenate([self._prev[1][None, :], f_all[:-1]])
+            first = 0
+        else:
+            w_prev = np.concatenate([w_all[:1], w_all[:-1]])
+            f_prev = np.concatenate([f_all[:1], f_all[:-1]])
+            first = 1  # the first window has no predecessor: never quiet
+        dw = np.abs(w_all - w_prev) < st["tol_w"] * np.sqrt(2.0)
+        df = np.abs(f_all - f_prev) < st["tol_f"] * np.sqrt(2.0)
+        quiet = dw.all(axis=1) & df.all(axis=1) & (slow != 0)
+        quiet[:first] = False
+        self._prev = (w_all[-1].copy(), f_all[-1].copy())
+        out[:] = np.repeat(quiet, n)
+        return out
+
+
+def prepare(imu: ImuData, gps: GpsData | None, config, mounting: Mounting = Mounting(),
+            initial: dict | None = None) -> Prepared:
+    """Calibration, mounting, alignment and rest detection of a whole recording (shared by
+    all variants; :class:`StreamRun` does the same window by window).
+
+    Parameters
+    ----------
+    imu : ImuData
+        Raw increments.
+    gps : GpsData or None
+    config : FilterConfig
+    mounting : Mounting
+    initial : dict, optional
+        Known initial values (see :func:`navcore.alignment.align`); also ``v_n`` (3,),
+        and the 1-sigma of the initial estimates ``gyro_bias_sigma_rad_per_s`` (3,) and
+        ``tilt_sigma_rad`` (default: from the rest period, :data:`INITIAL_TILT_SIGMA_RAD`).
+
+    Returns
+    -------
+    Prepared
+    """
+    _check_inputs(imu, gps)
+    imu_c = calibrate_increments(imu, config)
+    prep = _setup(imu_c, gps, config, mounting, initial)
+    det = RestDetector(config, prep.dt0, gps, float(imu_c.t_s[0] - imu_c.dt_s[0]))
+    m = (len(imu_c.t_s) // det.n) * det.n
+    rest = np.zeros(len(imu_c.t_s), dtype=bool)
+    rest[:m] = det.flags(slice_imu(imu_c, 0, m))
+    prep.rest_flag = rest
+    return prep
 
 
 def _gps_arrays(gps: GpsData | None, config):
@@ -262,45 +381,72 @@ def gyro_bias_sigma(prep: Prepared) -> np.ndarray:
     return np.full(3, max(c.gyro_bias_sigma_rad_per_s, UNKNOWN_GYRO_BIAS_SIGMA_RAD_PER_S))
 
 
+class _PaperRun:
+    """One of the paper's variants, window by window (:func:`navcore.parallel_kf.run_window`
+    with its carried state)."""
+
+    def __init__(self, name: str, prep: Prepared, t0: float, dt0: float) -> None:
+        c = prep.config
+        init = prep.initial
+        self.name = name
+        self.prep = prep
+        self.code = pk.KERNEL_VARIANTS[name]
+        self.method = 0 if c.mechanization == "full" else 1
+        params, P1, P2, Ph, gate = _kernel_inputs(prep)
+        self.gps_arrays = _gps_arrays(prep.gps, c)
+        self.const = (np.ascontiguousarray(prep.C_vb), np.ascontiguousarray(prep.lever_arm_b), params,
+                      c.kf1_accel_psd(), c.kf1_position_psd(), c.gyro_arw_psd(), c.kf2_velocity_psd(),
+                      c.gyro_drift_psd(), np.asarray(c.nhc_sigma_m_per_s, dtype=np.float64), gate)
+        self.state = pk.initial_state(
+            self.code, t0, dt0, init["lat"], init["lon"], init["h"], np.asarray(init["v_n"], dtype=np.float64),
+            np.asarray(init["q_nb"], dtype=np.float64), init["gyro_bias_rad_per_s"], init["accel_bias_m_per_s2"],
+            self.gps_arrays[0], P1, P2, Ph, c.kf_period_s)
+        self.first = True
+
+    def step(self, imu_c: ImuData, rest_flag: np.ndarray) -> VariantResult:
+        """Results for the samples of ``imu_c`` (the first window also has the initial
+        state as its first navigation row, and the preparation's events)."""
+        s = self.state
+        C_vb, lever, params, p1, p2, p3, p4, p5, nhc, gate = self.const
+        out = pk.run_window(
+            self.code, self.method, imu_c.t_s, imu_c.dtheta_b, imu_c.dv_b, imu_c.dt_s,
+            np.ascontiguousarray(rest_flag, dtype=np.bool_), *self.gps_arrays,
+            C_vb, lever, params, p1, p2, p3, p4, p5, nhc, gate,
+            s["S"], s["IS"], s["x1"], s["P1"], s["x2"], s["P2"], s["xh"], s["Ph"])
+        (o_lat, o_lon, o_h, o_vel, o_q, o_sp, o_sv, o_se, o_mode,
+         f_t, f_mode, f_gps, f_err, f_errs, f_x1, f_s1, f_x2, f_s2,
+         i_t, i_kind, i_z, i_sig, i_nis, i_thr, i_acc, e_t, e_code, e_val) = out
+        r0 = 0 if self.first else 1
+        if r0:
+            o_lat, o_lon, o_h, o_vel, o_q, o_sp, o_sv, o_se, o_mode = (
+                a[1:] for a in (o_lat, o_lon, o_h, o_vel, o_q, o_sp, o_sv, o_se, o_mode))
+            t_out = np.asarray(imu_c.t_s)
+        else:
+            t_out = np.concatenate([[imu_c.t_s[0] - imu_c.dt_s[0]], imu_c.t_s])
+        nav = NavSolution(t_s=t_out, lat_rad=o_lat, lon_rad=o_lon, height_m=o_h, vel_n=o_vel, q_nb=o_q,
+                          euler_rad=euler_from_quat_batch(o_q), sigma_pos_ned_m=o_sp, sigma_vel_ned_m_per_s=o_sv,
+                          sigma_euler_rad=o_se, mode=o_mode)
+        if self.name == "ins_only":
+            nanx = np.full((len(f_t), 6), np.nan)
+            f_x1 = f_s1 = nanx
+            f_x2 = f_s2 = np.full((len(f_t), 8), np.nan)
+        filt = FilterLog(t_s=f_t, mode=f_mode, gps_available=f_gps, ins_error=f_err, ins_error_sigma=f_errs,
+                         kf1_x=f_x1, kf1_sigma=f_s1, kf2_x=f_x2, kf2_sigma=f_s2)
+        inn = Innovations(t_s=i_t, kind=i_kind, z=i_z, sigma=i_sig, nis=i_nis, threshold=i_thr, accepted=i_acc)
+        events = list(self.prep.events) if self.first else []
+        for tt, code, val in zip(e_t.tolist(), e_code.tolist(), e_val.tolist()):
+            events.append(_event(tt, code, val))
+        events.sort(key=lambda e: e.t_s)
+        al = dict(self.prep.alignment)
+        al["n_fixes_rejected"] = int(s["IS"][pk.IS_N_REJECTED])
+        self.first = False
+        return VariantResult(name=self.name, nav=nav, filt=filt, innovations=inn, events=events, alignment=al)
+
+
 def _run_paper(name: str, prep: Prepared) -> VariantResult:
-    c = prep.config
-    imu = prep.imu
-    init = prep.initial
-    params, P1, P2, Ph, gate = _kernel_inputs(prep)
-    g_t, g_lat, g_lon, g_h, g_v, g_sp, g_sv = _gps_arrays(prep.gps, c)
-    out = pk.run_kernel(
-        pk.KERNEL_VARIANTS[name], 0 if c.mechanization == "full" else 1,
-        imu.t_s, imu.dtheta_b, imu.dv_b, imu.dt_s,
-        init["lat"], init["lon"], init["h"], np.asarray(init["v_n"], dtype=np.float64),
-        np.asarray(init["q_nb"], dtype=np.float64),
-        init["gyro_bias_rad_per_s"], init["accel_bias_m_per_s2"], prep.rest_flag,
-        g_t, g_lat, g_lon, g_h, g_v, g_sp, g_sv,
-        np.ascontiguousarray(prep.C_vb), np.ascontiguousarray(prep.lever_arm_b), params,
-        c.kf1_accel_psd(), c.kf1_position_psd(), c.gyro_arw_psd(), c.kf2_velocity_psd(), c.gyro_drift_psd(),
-        np.asarray(c.nhc_sigma_m_per_s, dtype=np.float64), P1, P2, float(Ph), gate,
-    )
-    (o_lat, o_lon, o_h, o_vel, o_q, o_sp, o_sv, o_se, o_mode,
-     f_t, f_mode, f_gps, f_err, f_errs, f_x1, f_s1, f_x2, f_s2,
-     i_t, i_kind, i_z, i_sig, i_nis, i_thr, i_acc, e_t, e_code, e_val, n_rej, P1f, P2f) = out
-    o_eul = euler_from_quat_batch(o_q)
-    t_out = np.concatenate([[imu.t_s[0] - imu.dt_s[0]], imu.t_s])
-    nav = NavSolution(t_s=t_out, lat_rad=o_lat, lon_rad=o_lon, height_m=o_h, vel_n=o_vel, q_nb=o_q,
-                      euler_rad=o_eul, sigma_pos_ned_m=o_sp, sigma_vel_ned_m_per_s=o_sv,
-                      sigma_euler_rad=o_se, mode=o_mode)
-    if name == "ins_only":
-        nanx = np.full((len(f_t), 6), np.nan)
-        f_x1 = f_s1 = nanx
-        f_x2 = f_s2 = np.full((len(f_t), 8), np.nan)
-    filt = FilterLog(t_s=f_t, mode=f_mode, gps_available=f_gps, ins_error=f_err, ins_error_sigma=f_errs,
-                     kf1_x=f_x1, kf1_sigma=f_s1, kf2_x=f_x2, kf2_sigma=f_s2)
-    inn = Innovations(t_s=i_t, kind=i_kind, z=i_z, sigma=i_sig, nis=i_nis, threshold=i_thr, accepted=i_acc)
-    events = list(prep.events)
-    for tt, code, val in zip(e_t, e_code, e_val):
-        events.append(_event(float(tt), int(code), float(val)))
-    events.sort(key=lambda e: e.t_s)
-    al = dict(prep.alignment)
-    al["n_fixes_rejected"] = int(n_rej)
-    return VariantResult(name=name, nav=nav, filt=filt, innovations=inn, events=events, alignment=al)
+    """A paper variant over the whole prepared recording (one window)."""
+    run = _PaperRun(name, prep, float(prep.imu.t_s[0]), float(prep.imu.dt_s[0]))
+    return run.step(prep.imu, prep.rest_flag)
 
 
 def _event(t: float, code: int, val: float) -> Event:
@@ -322,12 +468,8 @@ def _event(t: float, code: int, val: float) -> Event:
     return Event(t_s=t, kind=kind, message=msg)
 
 
-def run_prepared(name: str, prep: Prepared) -> VariantResult:
-    """Run one variant on prepared inputs (see :func:`prepare`)."""
-    if name not in VARIANTS:
-        raise ValueError(f"unknown variant {name!r}; valid: {', '.join(VARIANTS)}")
-    if name in pk.KERNEL_VARIANTS:
-        return _run_paper(name, prep)
+def _run_buffered(name: str, prep: Prepared) -> VariantResult:
+    """``ekf15`` or ``smoother`` over the whole prepared recording."""
     init = dict(prep.initial)
     # initial sigmas of the full-state EKF consistent with the alignment and the profile:
     # the gyro bias as for KF1/KF2, never below the EKF's 20 deg/h default
@@ -351,6 +493,123 @@ def run_prepared(name: str, prep: Prepared) -> VariantResult:
     events = sorted(list(prep.events) + list(res.events), key=lambda e: e.t_s)
     return VariantResult(name=name, nav=res.nav, filt=res.filt, innovations=res.innovations,
                          events=events, alignment=al)
+
+
+def run_prepared(name: str, prep: Prepared) -> VariantResult:
+    """Run one variant on prepared inputs (see :func:`prepare`)."""
+    if name not in VARIANTS:
+        raise ValueError(f"unknown variant {name!r}; valid: {', '.join(VARIANTS)}")
+    if name in pk.KERNEL_VARIANTS:
+        return _run_paper(name, prep)
+    return _run_buffered(name, prep)
+
+
+def concat_results(parts) -> VariantResult:
+    """One VariantResult from the window results of a variant (in order); events sorted by
+    time, the alignment of the last window."""
+    parts = list(parts)
+    if len(parts) == 1:
+        return parts[0]
+
+    def cat(objs, cls):
+        return cls(**{f: np.concatenate([np.asarray(getattr(o, f)) for o in objs])
+                      for f in cls.__dataclass_fields__})
+
+    events = sorted((e for p in parts for e in p.events), key=lambda e: e.t_s)
+    return VariantResult(name=parts[0].name, nav=cat([p.nav for p in parts], NavSolution),
+                         filt=cat([p.filt for p in parts], FilterLog),
+                         innovations=cat([p.innovations for p in parts], Innovations),
+                         events=events, alignment=parts[-1].alignment)
+
+
+class StreamRun:
+    """Several variants over a recording fed window by window, in bounded memory.
+
+    ``StreamRun(names, head, gps, config, mounting, initial)`` aligns on ``head`` (raw
+    increments of at least the first :data:`ALIGN_HEAD_S` ``[-1]`` seconds, or the whole
+    recording if shorter; the head is not processed by itself); then :meth:`feed` takes the
+    raw samples from the first one on, in windows of any length, and returns the results of
+    the samples it could process (whole rest-detection windows; the rest waits for the next
+    call), and :meth:`finish` processes what is left and returns the last results. The
+    paper's variants return results at every call; ``ekf15`` and ``smoother`` keep the
+    calibrated samples and run in :meth:`finish`. :func:`concat_results` of a variant's
+    results equals :func:`run_variants` on the whole recording, whatever the windows.
+
+    Raises
+    ------
+    ValueError
+        Unknown variant, bad samples (non-finite, non-increasing time, period <= 0) or no
+        start position.
+    """
+
+    def __init__(self, names, head: ImuData, gps: GpsData | None, config, mounting: Mounting = Mounting(),
+                 initial: dict | None = None) -> None:
+        names = list(names)
+        for n in names:
+            if n not in VARIANTS:
+                raise ValueError(f"unknown variant {n!r}; valid: {', '.join(VARIANTS)}")
+        _check_inputs(head, gps)
+        self.names = names
+        self.config = config
+        self.prep = _setup(calibrate_increments(head, config), gps, config, mounting, initial)
+        t0 = float(head.t_s[0])
+        dt0 = float(head.dt_s[0])
+        self.rest = RestDetector(config, self.prep.dt0, gps, t0 - dt0)
+        self.paper = {n: _PaperRun(n, self.prep, t0, dt0) for n in names if n in pk.KERNEL_VARIANTS}
+        self.buffered = [n for n in names if n not in pk.KERNEL_VARIANTS]
+        self._buf_imu: list[ImuData] = []
+        self._buf_rest: list[np.ndarray] = []
+        self._pending: ImuData | None = None
+        self._t_last = -np.inf
+        self.samples = 0
+
+    def _run(self, imu_c: ImuData, rest: np.ndarray) -> dict[str, VariantResult]:
+        if len(imu_c.t_s) == 0:
+            return {}
+        self.samples += len(imu_c.t_s)
+        if self.buffered:
+            self._buf_imu.append(imu_c)
+            self._buf_rest.append(rest)
+        return {n: r.step(imu_c, rest) for n, r in self.paper.items()}
+
+    def feed(self, imu: ImuData) -> dict[str, VariantResult]:
+        """Process raw samples continuing the previous ones; ``{name: window result}`` for
+        the paper's variants (empty when no whole rest window is complete yet)."""
+        if len(imu.t_s) == 0:
+            return {}
+        _check_inputs(imu, None, min_samples=1)
+        if float(imu.t_s[0]) <= self._t_last:
+            raise ValueError("ImuData.t_s must be strictly increasing (across windows)")
+        self._t_last = float(imu.t_s[-1])
+        imu_c = concat_imu([self._pending, calibrate_increments(imu, self.config)])
+        m = (len(imu_c.t_s) // self.rest.n) * self.rest.n
+        self._pending = slice_imu(imu_c, m, len(imu_c.t_s)) if m < len(imu_c.t_s) else None
+        if m == 0:
+            return {}
+        whole = slice_imu(imu_c, 0, m)
+        return self._run(whole, self.rest.flags(whole))
+
+    def finish(self) -> dict[str, VariantResult]:
+        """Process the samples left (no rest flags: an incomplete window) and run the
+        buffered variants; ``{name: result}`` (the whole result for ekf15 / smoother)."""
+        out = {}
+        if self._pending is not None:
+            p = self._pending
+            self._pending = None
+            out = self._run(p, np.zeros(len(p.t_s), dtype=bool))
+        if self.buffered:
+            if self.samples < 2:
+                raise ValueError("need at least 2 IMU samples")
+            full = concat_imu(self._buf_imu)
+            self._buf_imu = []
+            rest = np.concatenate(self._buf_rest)
+            self._buf_rest = []
+            p = self.prep
+            prep = Prepared(full, p.gps, p.config, p.C_vb, p.lever_arm_b, p.alignment, p.events, rest,
+                            p.initial, dt0=p.dt0)
+            for n in self.buffered:
+                out[n] = _run_buffered(n, prep)
+        return out
 
 
 def run_variant(name: str, imu: ImuData, gps: GpsData | None, config, mounting: Mounting = Mounting(),
@@ -381,6 +640,8 @@ def run_variant(name: str, imu: ImuData, gps: GpsData | None, config, mounting: 
     ValueError
         Bad inputs or an unknown variant.
     """
+    if name not in VARIANTS:
+        raise ValueError(f"unknown variant {name!r}; valid: {', '.join(VARIANTS)}")
     return run_prepared(name, prepare(imu, gps, config, mounting, initial))
 
 

@@ -1,5 +1,5 @@
 """The paper's parallel Kalman filters (KF1 ∥ KF2) and the processing loop, in one numba
-kernel (:func:`run_kernel`) that owns the strapdown loop, the IMU/GPS time alignment, the
+kernel (:func:`run_window`, resumable window by window) that owns the strapdown loop, the IMU/GPS time alignment, the
 filter calls, the integration mode (feedback / feed-forward) and the output.
 
 Filters (Tran Duc-Tan, Fortier, Huynh 2011, section 3.3 and Figure 4)
@@ -292,13 +292,111 @@ def _diag_sqrt(P):
     return out
 
 
+# ---- the kernel's carried state: every value one IMU sample hands to the next, so that a
+# recording can be processed window by window with exactly the result of one pass.
+# Float state S (S_SIZE,):
+S_LAT, S_LON, S_H = 0, 1, 2
+S_V = 3            # (3) NED velocity of the INS
+S_Q = 6            # (4) q_nb of the INS
+S_BG = 10          # (3) gyro bias compensation
+S_BA = 13          # (3) accelerometer bias compensation
+S_DTH = 16         # (3) last compensated angle increment (two-sample corrections)
+S_DV = 19          # (3) last compensated velocity increment
+S_T_LAST_EPOCH = 22
+S_NEXT_EPOCH = 23
+S_LAST_FIX_T = 24
+S_H_REF = 25       # height held during an outage
+S_DIST = 26        # distance travelled in the outage
+S_LAST_FIX_H = 27
+S_ACC_Q = 28       # (4) time-weighted quaternion sum of the interval
+S_ACC_DVN = 32     # (3) NED velocity increment of the interval
+S_ACC_T = 35
+S_CORR_DP = 36     # (3) held feed-forward corrections
+S_CORR_DV = 39     # (3)
+S_CORR_DLAT = 42
+S_CORR_DLON = 43
+S_CORR_Q = 44      # (4)
+S_SIG_P = 48       # (3) output sigmas held between epochs
+S_SIG_V = 51       # (3)
+S_SIG_E = 54       # (3)
+S_T_PREV = 57      # time of the previous sample (NaN before the first)
+S_SIZE = 58
+# Integer state IS (IS_SIZE,):
+IS_MODE, IS_IN_OUTAGE, IS_ZUPT_ON, IS_JG, IS_N_REJECTED, IS_N_CONSEC_REJ = 0, 1, 2, 3, 4, 5
+IS_SIZE = 6
+
+
+def initial_state(variant, t0, dt0, lat0, lon0, h0, v0, q0, gyro_bias0, accel_bias0, gps_t,
+                  P1_0, P2_0, Ph_0, kf_period):
+    """The kernel state before the first sample (see :func:`run_window`).
+
+    Parameters
+    ----------
+    variant : int
+        ``V_*`` code.
+    t0, dt0 : float
+        Time (s) and period of the first IMU sample; the initial state is at ``t0 - dt0``.
+    lat0, lon0, h0 : float; v0 : (3,); q0 : (4,)
+    gyro_bias0 : (3,) rad/s; accel_bias0 : (3,) m/s^2
+    gps_t : (M,) s
+        Fix times (the fixes before the start are skipped).
+    P1_0 : (6, 6); P2_0 : (8, 8); Ph_0 : float
+    kf_period : float (s)
+
+    Returns
+    -------
+    dict
+        ``S`` (S_SIZE,), ``IS`` (IS_SIZE,), ``x1``, ``P1``, ``x2``, ``P2``, ``xh``, ``Ph``:
+        the arrays :func:`run_window` reads and updates in place.
+    """
+    S = np.zeros(S_SIZE)
+    IS = np.zeros(IS_SIZE, dtype=np.int64)
+    t_start = float(t0) - float(dt0)
+    S[S_LAT], S[S_LON], S[S_H] = lat0, lon0, h0
+    S[S_V:S_V + 3] = v0
+    S[S_Q:S_Q + 4] = q0
+    S[S_BG:S_BG + 3] = gyro_bias0
+    S[S_BA:S_BA + 3] = accel_bias0
+    S[S_T_LAST_EPOCH] = t_start
+    S[S_NEXT_EPOCH] = t_start + kf_period
+    S[S_LAST_FIX_T] = t_start
+    S[S_H_REF] = np.nan
+    S[S_LAST_FIX_H] = np.nan
+    S[S_CORR_Q] = 1.0
+    S[S_SIG_P:S_SIG_E + 3] = np.nan
+    S[S_T_PREV] = np.nan
+    if variant == V_FEEDFORWARD:
+        IS[IS_MODE] = MODE_FEEDFORWARD
+    elif variant == V_INS_ONLY:
+        IS[IS_MODE] = MODE_INS_ONLY
+    else:
+        IS[IS_MODE] = MODE_FEEDBACK
+    gps_t = np.asarray(gps_t, dtype=np.float64)
+    # skip the fixes before the start
+    IS[IS_JG] = int(np.count_nonzero(np.cumprod(gps_t <= t_start - 0.5 * float(dt0)))) if gps_t.size else 0
+    P1 = np.array(P1_0, dtype=np.float64)
+    P2 = np.array(P2_0, dtype=np.float64)
+    Ph = np.full((1, 1), float(Ph_0))
+    if variant != V_INS_ONLY:
+        S[S_SIG_P:S_SIG_P + 3] = np.sqrt(np.maximum(np.diag(P1)[0:3], 0.0))
+        S[S_SIG_V:S_SIG_V + 3] = np.sqrt(np.maximum(np.diag(P1)[3:6], 0.0))
+        S[S_SIG_E] = np.sqrt(max(P2[0, 0], 0.0))
+        S[S_SIG_E + 1] = np.sqrt(max(P2[1, 1], 0.0))
+        S[S_SIG_E + 2] = np.sqrt(Ph[0, 0])
+    return dict(S=S, IS=IS, x1=np.zeros(KF1_N), P1=P1, x2=np.zeros(KF2_N), P2=P2,
+                xh=np.zeros(HDG_N), Ph=Ph)
+
+
 @njit(cache=True)
-def run_kernel(variant, method, t, dtheta, dv, dt, lat0, lon0, h0, v0, q0,
-               gyro_bias0, accel_bias0, rest_flag,
+def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
                gps_t, gps_lat, gps_lon, gps_h, gps_vel, gps_sig_pos, gps_sig_vel,
                C_vb, lever_arm_b, params, kf1_psd, kf1_pos_psd, kf2_arw_psd, kf2_vel_psd, kf2_drift_psd,
-               nhc_sigma, P1_0, P2_0, Ph_0, gate):
-    """The processing loop (see the module docstring).
+               nhc_sigma, gate, ST, IST, x1_io, P1_io, x2_io, P2_io, xh_io, Ph_io):
+    """The processing loop over one window of IMU samples (see the module docstring).
+
+    The state (:func:`initial_state`) is read from and written back to ``S``, ``IS``,
+    ``x1_io`` .. ``Ph_io``: consecutive windows give exactly the result of one call on their
+    concatenation.
 
     Parameters
     ----------
@@ -307,22 +405,22 @@ def run_kernel(variant, method, t, dtheta, dv, dt, lat0, lon0, h0, v0, q0,
     method : int
         0 full mechanization, 1 the paper's.
     t : (N,) s; dtheta, dv : (N, 3) calibrated increments (rad, m/s); dt : (N,) s.
-    lat0, lon0, h0 : float; v0 : (3,); q0 : (4,)
-        Initial state at ``t[0] - dt[0]``.
-    gyro_bias0 : (3,) rad/s; accel_bias0 : (3,) m/s^2
-        Initial bias compensation (alignment).
     rest_flag : (N,) bool
         IMU rest detector per sample (quiet window).
     gps_t : (M,) s; gps_lat, gps_lon, gps_h : (M,); gps_vel : (M, 3) (NaN = none);
-    gps_sig_pos, gps_sig_vel : (M, 3) 1-sigma (defaults filled in).
+    gps_sig_pos, gps_sig_vel : (M, 3) 1-sigma (defaults filled in). All fixes of the
+        recording (the state keeps the index of the next one).
     C_vb : (3, 3); lever_arm_b : (3,)
     params : (P_SIZE,) float; kf1_psd, kf1_pos_psd, kf2_arw_psd, kf2_vel_psd, kf2_drift_psd : (3,)
-    nhc_sigma : (2,); P1_0 : (6, 6); P2_0 : (8, 8); Ph_0 : float
-    gate : (16,) chi-square gates by dimension.
+    nhc_sigma : (2,); gate : (16,) chi-square gates by dimension.
+    ST, IST, x1_io, P1_io, x2_io, P2_io, xh_io, Ph_io
+        The carried state, updated in place.
 
     Returns
     -------
-    tuple of arrays (unpacked by :func:`navcore.engine.run_variant`).
+    tuple of arrays (unpacked by :mod:`navcore.engine`): the navigation output with N + 1
+    rows (row 0 = the state before the window's first sample), then the epochs, the
+    innovations and the events of the window.
     """
     N = t.shape[0]
     kf_period = params[P_KF_PERIOD]
@@ -331,7 +429,7 @@ def run_kernel(variant, method, t, dtheta, dv, dt, lat0, lon0, h0, v0, q0,
     M = gps_t.shape[0]
     run_filters = variant != V_INS_ONLY
 
-    # outputs at the IMU rate (row 0 = initial state)
+    # outputs at the IMU rate (row 0 = state before the window)
     o_lat = np.empty(N + 1)
     o_lon = np.empty(N + 1)
     o_h = np.empty(N + 1)
@@ -342,8 +440,9 @@ def run_kernel(variant, method, t, dtheta, dv, dt, lat0, lon0, h0, v0, q0,
     o_se = np.full((N + 1, 3), np.nan)
     o_mode = np.empty(N + 1, dtype=np.int8)
 
-    # filter epochs
-    K_cap = int((t[N - 1] - t[0] + dt[0]) / kf_period) + 2 + M
+    # filter epochs: at most one per sample, spaced by at least half a period
+    span = t[N - 1] - (t[0] - dt[0]) if N > 0 else 0.0
+    K_cap = min(N, int(span / (0.5 * kf_period)) + 2)
     f_t = np.empty(K_cap)
     f_mode = np.empty(K_cap, dtype=np.int8)
     f_gps = np.zeros(K_cap, dtype=np.bool_)
@@ -362,104 +461,103 @@ def run_kernel(variant, method, t, dtheta, dv, dt, lat0, lon0, h0, v0, q0,
     i_nis = np.empty(J_cap)
     i_thr = np.empty(J_cap)
     i_acc = np.empty(J_cap, dtype=np.bool_)
-    # events
-    E_cap = K_cap * 4 + 64
+    # events (an IMU gap can follow every sample)
+    E_cap = K_cap * 4 + N + 64
     e_t = np.empty(E_cap)
     e_code = np.empty(E_cap, dtype=np.int64)
     e_val = np.empty(E_cap)
     n_ev = 0
     n_in = 0
     K = 0
-    n_rejected = 0
-    n_consec_rej = 0
 
-    lat, lon, h = lat0, lon0, h0
-    v = v0.copy()
-    q = q0.copy()
-    bg = gyro_bias0.copy()
-    ba = accel_bias0.copy()
+    # ---- unpack the carried state
+    lat = ST[S_LAT]
+    lon = ST[S_LON]
+    h = ST[S_H]
+    v = ST[S_V:S_V + 3].copy()
+    q = ST[S_Q:S_Q + 4].copy()
+    bg = ST[S_BG:S_BG + 3].copy()
+    ba = ST[S_BA:S_BA + 3].copy()
     dth_prev = np.zeros(3)
     dv_prev = np.zeros(3)
+    dth_c = ST[S_DTH:S_DTH + 3].copy()
+    dv_c = ST[S_DV:S_DV + 3].copy()
+    t_last_epoch = ST[S_T_LAST_EPOCH]
+    next_epoch = ST[S_NEXT_EPOCH]
+    last_fix_t = ST[S_LAST_FIX_T]
+    h_ref = ST[S_H_REF]
+    dist_outage = ST[S_DIST]
+    last_fix_h = ST[S_LAST_FIX_H]
+    acc_q = ST[S_ACC_Q:S_ACC_Q + 4].copy()
+    acc_dvn = ST[S_ACC_DVN:S_ACC_DVN + 3].copy()
+    acc_T = ST[S_ACC_T]
+    corr_dp = ST[S_CORR_DP:S_CORR_DP + 3].copy()
+    corr_dv = ST[S_CORR_DV:S_CORR_DV + 3].copy()
+    corr_dlat = ST[S_CORR_DLAT]
+    corr_dlon = ST[S_CORR_DLON]
+    corr_q = ST[S_CORR_Q:S_CORR_Q + 4].copy()
+    sig_p = ST[S_SIG_P:S_SIG_P + 3].copy()
+    sig_v = ST[S_SIG_V:S_SIG_V + 3].copy()
+    sig_e = ST[S_SIG_E:S_SIG_E + 3].copy()
+    t_prev = ST[S_T_PREV]
+    mode = IST[IS_MODE]
+    in_outage = IST[IS_IN_OUTAGE] != 0
+    zupt_on = IST[IS_ZUPT_ON] != 0
+    jg = IST[IS_JG]
+    n_rejected = IST[IS_N_REJECTED]
+    n_consec_rej = IST[IS_N_CONSEC_REJ]
+    x1 = x1_io.copy()
+    P1 = P1_io.copy()
+    x2 = x2_io.copy()
+    P2 = P2_io.copy()
+    xh = xh_io.copy()
+    Ph = Ph_io.copy()
 
-    x1 = np.zeros(KF1_N)
-    P1 = P1_0.copy()
-    x2 = np.zeros(KF2_N)
-    P2 = P2_0.copy()
-    xh = np.zeros(HDG_N)
-    Ph = np.full((1, 1), Ph_0)
     F1, G1, Qc1 = kf1_model(kf1_psd, kf1_pos_psd)
     Phi1n, Qd1n = discretize_series(F1, G1, Qc1, kf_period, KF1_SERIES_ORDER)
-
-    if variant == V_FEEDFORWARD:
-        mode = MODE_FEEDFORWARD
-    elif variant == V_INS_ONLY:
-        mode = MODE_INS_ONLY
-    else:
-        mode = MODE_FEEDBACK
-    in_outage = False
-    zupt_on = False
-    t_start = t[0] - dt[0]
-    last_fix_t = t_start
-    t_last_epoch = t_start
-    next_epoch = t_start + kf_period
-    jg = 0  # next GPS fix to consider
-    # skip fixes before the start
-    while jg < M and gps_t[jg] <= t_start - 0.5 * dt[0]:
-        jg += 1
-    h_ref = np.nan  # height held during an outage
-    dist_outage = 0.0  # distance travelled in the outage (m)
-    last_fix_h = np.nan
-
-    # interval accumulators: time-weighted quaternion (mean attitude) and NED velocity
-    # increment (mean specific force) of KF2's model
-    acc_q = np.zeros(4)
-    acc_dvn = np.zeros(3)
     dvn_k = np.zeros(3)
-    acc_T = 0.0
-
-    # row 0
-    o_lat[0] = lat
-    o_lon[0] = lon
-    o_h[0] = h
-    o_vel[0] = v
-    o_q[0] = q
-    o_mode[0] = mode
-    if run_filters:
-        s1 = _diag_sqrt(P1)
-        s2 = _diag_sqrt(P2)
-        o_sp[0] = s1[0:3]
-        o_sv[0] = s1[3:6]
-        o_se[0, 0] = s2[0]
-        o_se[0, 1] = s2[1]
-        o_se[0, 2] = np.sqrt(Ph[0, 0])
-
-    # held output corrections (feed-forward)
-    corr_dp = np.zeros(3)
-    corr_dv = np.zeros(3)
     corr_psi = np.zeros(3)
-    corr_dlat = 0.0
-    corr_dlon = 0.0
-    corr_q = np.array([1.0, 0.0, 0.0, 0.0])
     mpsi = np.zeros(3)
     q_out = np.empty(4)
-    sig_p = o_sp[0].copy()
-    sig_v = o_sv[0].copy()
-    sig_e = o_se[0].copy()
     omega_b = np.zeros(3)
-
-    dth_c = np.zeros(3)
-    dv_c = np.zeros(3)
     v_buf = np.empty(3)
     q_buf = np.empty(4)
     wk = np.empty((6, 4))
     C_nb = dcm_from_quat(q)
+
+    # row 0: the state before the window (the held output correction applied)
+    if run_filters and mode == MODE_FEEDFORWARD:
+        o_lat[0] = lat - corr_dlat
+        o_lon[0] = lon - corr_dlon
+        o_h[0] = h + corr_dp[2]
+        for i in range(3):
+            o_vel[0, i] = v[i] - corr_dv[i]
+        quat_mult_into(corr_q, q, q_out)
+        quat_normalize_into(q_out, q_out)
+        for i in range(4):
+            o_q[0, i] = q_out[i]
+    else:
+        o_lat[0] = lat
+        o_lon[0] = lon
+        o_h[0] = h
+        for i in range(3):
+            o_vel[0, i] = v[i]
+        for i in range(4):
+            o_q[0, i] = q[i]
+    o_mode[0] = mode
+    if run_filters:
+        for i in range(3):
+            o_sp[0, i] = sig_p[i]
+            o_sv[0, i] = sig_v[i]
+            o_se[0, i] = sig_e[i]
     for k in range(N):
         dtk = dt[k]
-        if k > 0 and t[k] - t[k - 1] > 1.5 * dtk and n_ev < E_cap:
-            e_t[n_ev] = t[k - 1]
+        if t_prev == t_prev and t[k] - t_prev > 1.5 * dtk and n_ev < E_cap:
+            e_t[n_ev] = t_prev
             e_code[n_ev] = EV_IMU_GAP
-            e_val[n_ev] = t[k] - t[k - 1]
+            e_val[n_ev] = t[k] - t_prev
             n_ev += 1
+        t_prev = t[k]
         for i in range(3):
             dth_prev[i] = dth_c[i]
             dv_prev[i] = dv_c[i]
@@ -829,8 +927,49 @@ def run_kernel(variant, method, t, dtheta, dv, dt, lat0, lon0, h0, v0, q0,
                 o_sv[k + 1, i] = sig_v[i]
                 o_se[k + 1, i] = sig_e[i]
 
+    # ---- pack the carried state
+    ST[S_LAT] = lat
+    ST[S_LON] = lon
+    ST[S_H] = h
+    ST[S_V:S_V + 3] = v
+    ST[S_Q:S_Q + 4] = q
+    ST[S_BG:S_BG + 3] = bg
+    ST[S_BA:S_BA + 3] = ba
+    ST[S_DTH:S_DTH + 3] = dth_c
+    ST[S_DV:S_DV + 3] = dv_c
+    ST[S_T_LAST_EPOCH] = t_last_epoch
+    ST[S_NEXT_EPOCH] = next_epoch
+    ST[S_LAST_FIX_T] = last_fix_t
+    ST[S_H_REF] = h_ref
+    ST[S_DIST] = dist_outage
+    ST[S_LAST_FIX_H] = last_fix_h
+    ST[S_ACC_Q:S_ACC_Q + 4] = acc_q
+    ST[S_ACC_DVN:S_ACC_DVN + 3] = acc_dvn
+    ST[S_ACC_T] = acc_T
+    ST[S_CORR_DP:S_CORR_DP + 3] = corr_dp
+    ST[S_CORR_DV:S_CORR_DV + 3] = corr_dv
+    ST[S_CORR_DLAT] = corr_dlat
+    ST[S_CORR_DLON] = corr_dlon
+    ST[S_CORR_Q:S_CORR_Q + 4] = corr_q
+    ST[S_SIG_P:S_SIG_P + 3] = sig_p
+    ST[S_SIG_V:S_SIG_V + 3] = sig_v
+    ST[S_SIG_E:S_SIG_E + 3] = sig_e
+    ST[S_T_PREV] = t_prev
+    IST[IS_MODE] = mode
+    IST[IS_IN_OUTAGE] = 1 if in_outage else 0
+    IST[IS_ZUPT_ON] = 1 if zupt_on else 0
+    IST[IS_JG] = jg
+    IST[IS_N_REJECTED] = n_rejected
+    IST[IS_N_CONSEC_REJ] = n_consec_rej
+    x1_io[:] = x1
+    P1_io[:, :] = P1
+    x2_io[:] = x2
+    P2_io[:, :] = P2
+    xh_io[:] = xh
+    Ph_io[:, :] = Ph
+
     return (o_lat, o_lon, o_h, o_vel, o_q, o_sp, o_sv, o_se, o_mode,
             f_t[:K], f_mode[:K], f_gps[:K], f_err[:K], f_errs[:K], f_x1[:K], f_s1[:K],
             f_x2[:K], f_s2[:K],
             i_t[:n_in], i_kind[:n_in], i_z[:n_in], i_sig[:n_in], i_nis[:n_in], i_thr[:n_in],
-            i_acc[:n_in], e_t[:n_ev], e_code[:n_ev], e_val[:n_ev], n_rejected, P1, P2)
+            i_acc[:n_in], e_t[:n_ev], e_code[:n_ev], e_val[:n_ev])

@@ -78,19 +78,12 @@ def test_final_covariances_symmetric_positive_definite(drive):
     prep = engine.prepare(s.imu_data(), s.gps_data(), CONFIG)
     from navcore import parallel_kf as pk
 
-    params, P1, P2, Ph, gate = engine._kernel_inputs(prep)
     out = engine._run_paper("combined_constrained", prep)
     assert out.alignment["n_fixes_rejected"] == 0
-    # rerun the kernel for its final covariances
-    g = engine._gps_arrays(prep.gps, CONFIG)
-    res = pk.run_kernel(pk.V_COMBINED_CONSTRAINED, 0, prep.imu.t_s, prep.imu.dtheta_b, prep.imu.dv_b,
-                        prep.imu.dt_s, prep.initial["lat"], prep.initial["lon"], prep.initial["h"],
-                        prep.initial["v_n"], prep.initial["q_nb"], prep.initial["gyro_bias_rad_per_s"],
-                        prep.initial["accel_bias_m_per_s2"], prep.rest_flag, *g, prep.C_vb,
-                        prep.lever_arm_b, params, CONFIG.kf1_accel_psd(), CONFIG.kf1_position_psd(),
-                        CONFIG.gyro_arw_psd(), CONFIG.kf2_velocity_psd(), CONFIG.gyro_drift_psd(),
-                        CONFIG.nhc_sigma_m_per_s, P1, P2, Ph, gate)
-    for P in res[-2:]:
+    # rerun the kernel for its final covariances (the carried state after the last sample)
+    run = engine._PaperRun("combined_constrained", prep, float(prep.imu.t_s[0]), float(prep.imu.dt_s[0]))
+    run.step(prep.imu, prep.rest_flag)
+    for P in (run.state["P1"], run.state["P2"]):
         assert np.array_equal(P, P.T)
         assert np.all(np.linalg.eigvalsh(P) > 0)
 
