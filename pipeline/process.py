@@ -569,6 +569,158 @@ def read_engine_inputs(path: str | Path, doc: dict | None = None):
     return engine_inputs(header, doc, imu=cols.finish(path)), header
 
 
+@dataclass
+class ImuScan:
+    """What the first pass saw of ``/imu/raw``: ``messages`` read, ``ordered`` (log times
+    non-decreasing through the file: the IMU can then be processed as it is read)."""
+
+    messages: int = 0
+    ordered: bool = True
+
+
+class _ImuDecoder:
+    """Decodes ``/imu/raw`` batches (bulk codec, schema from the file) into columns."""
+
+    def __init__(self, stream, path) -> None:
+        self.stream = stream
+        self.path = path
+        self.codec = None
+
+    def __call__(self, cid: int, msgs) -> dict:
+        from schemas.registry import message_class_from_fds
+
+        from .protocodec import CodecError, codec_for
+
+        path = self.path
+        if self.codec is None:
+            ch = self.stream.channels[cid]
+            sch = self.stream.schemas.get(ch.schema_id)
+            if sch is None or sch.encoding != "protobuf" or ch.message_encoding != "protobuf":
+                raise RecordingError("channel is not protobuf-encoded", path=path, topic=IMU_TOPIC)
+            try:
+                self.codec = codec_for(sch.name, message_class_from_fds(sch.data, sch.name))
+            except (KeyError, TypeError, ValueError) as e:
+                raise RecordingError(f"cannot decode {sch.name}: {e}", path=path, topic=IMU_TOPIC) from e
+        codec = self.codec
+        try:
+            c = codec.decode(msgs.data, msgs.offsets)
+        except (CodecError, KeyError, TypeError, ValueError) as e:
+            raise RecordingError(f"cannot decode {codec.name}: {e}", path=path, topic=IMU_TOPIC) from e
+        if not isinstance(c, dict):
+            raise RecordingError(f"schema {codec.name} has no bulk codec", path=path, topic=IMU_TOPIC)
+        missing = [n for n in _IMU_FIELDS if n not in c]
+        if missing:
+            raise RecordingError(f"missing fields {', '.join(missing)}", path=path, topic=IMU_TOPIC)
+        return c
+
+
+def read_stream_inputs(path: str | Path, doc: dict | None = None, head_s: float | None = None):
+    """First pass of a streaming run: the GPS channels and the header, the IMU only for its
+    head (the first ``head_s`` seconds, default the longest alignment head
+    :data:`navcore.engine.ALIGN_HEAD_S`), and whether the IMU log times are in order.
+
+    Returns
+    -------
+    (EngineInputs, Recording, ImuScan)
+        ``EngineInputs.imu`` holds the head only (sanitized as :func:`sanitize_imu`; its first
+        sample gives ``t0_ns``). The Recording is as from :func:`read_engine_inputs`.
+
+    Raises
+    ------
+    MissingChannelError, RecordingError
+    """
+    from navcore.engine import ALIGN_HEAD_S
+
+    from .mcapio import ChannelMessages, Recording, open_batches
+
+    path = Path(path)
+    head_ns = int(round((ALIGN_HEAD_S[-1] if head_s is None else head_s) * 1e9))
+    stream = open_batches(path, topics=(IMU_TOPIC, *_GPS_TOPICS))
+    imu_cid = None
+    decode = _ImuDecoder(stream, path)
+    cols: _ImuColumns | None = None
+    parts: dict[int, list] = {}
+    scan = ImuScan()
+    t_first = None
+    t_max = None
+    for batch in stream:
+        if imu_cid is None:
+            imu_cid = next((c.id for c in stream.channels.values() if c.topic == IMU_TOPIC), None)
+        for cid, msgs in batch.messages.items():
+            if cid != imu_cid:
+                parts.setdefault(cid, []).append(msgs)
+                continue
+            lt = msgs.log_time
+            if not len(lt):
+                continue
+            scan.messages += len(lt)
+            if (t_max is not None and int(lt[0]) < t_max) or (len(lt) > 1 and bool((np.diff(lt) < 0).any())):
+                scan.ordered = False
+            t_max = int(lt.max()) if t_max is None else max(t_max, int(lt.max()))
+            if t_first is None:
+                t_first = int(lt[0])
+            if cols is None or int(lt[0]) - t_first <= head_ns:
+                c = decode(cid, msgs)
+                if cols is None:
+                    cols = _ImuColumns(max(len(lt), 1 << 14))
+                cols.add(lt, c)
+    header = Recording(str(path), stream.profile, stream.library, dict(stream.schemas), dict(stream.channels),
+                       {name: md for name, md in stream.metadata_records}, list(stream.metadata_records),
+                       {cid: ChannelMessages.concat(parts.get(cid, [])) for cid in stream.channels
+                        if cid != imu_cid},
+                       stream.report)
+    if IMU_TOPIC not in header.topics or FIX_TOPIC not in header.topics:
+        return engine_inputs(header, doc), header, scan  # raises MissingChannelError
+    if cols is None:
+        raise MissingChannelError("fewer than 2 IMU samples", path=path, topic=IMU_TOPIC)
+    return engine_inputs(header, doc, imu=cols.finish(path)), header, scan
+
+
+class _ImuFeed:
+    """Second pass: the IMU messages of each copied batch, decoded, sanitized (as
+    :func:`sanitize_imu`, plus samples not after the last one fed) and fed to a
+    :class:`navcore.engine.StreamRun`."""
+
+    def __init__(self, run, t0_ns: int, decode, imu_cid: int | None) -> None:
+        self.run = run
+        self.t0_ns = t0_ns
+        self.decode = decode
+        self.imu_cid = imu_cid
+        self.last_ns = t0_ns - 1
+        self.dropped = 0
+        self.engine_s = 0.0  # time spent in the engine (mechanization + filters)
+
+    def finish(self) -> dict:
+        t = time.perf_counter()
+        out = self.run.finish()
+        self.engine_s += time.perf_counter() - t
+        return out
+
+    def __call__(self, messages: dict) -> dict:
+        msgs = messages.get(self.imu_cid)
+        if msgs is None or not len(msgs):
+            return {}
+        c = self.decode(self.imu_cid, msgs)
+        t = np.asarray(msgs.log_time, dtype=np.int64)
+        d = np.column_stack([np.asarray(c[n], dtype=np.float64) for n in _IMU_FIELDS[:3]])
+        v = np.column_stack([np.asarray(c[n], dtype=np.float64) for n in _IMU_FIELDS[3:6]])
+        dt = np.asarray(c["dt_s"], dtype=np.float64)
+        keep = t > self.last_ns
+        if not keep.all():
+            t, d, v, dt = t[keep], d[keep], v[keep], dt[keep]
+        t, d, v, dt, n_bad = sanitize_imu(t, d, v, dt)
+        self.dropped += n_bad + int(keep.size - np.count_nonzero(keep))
+        if not t.shape[0]:
+            return {}
+        self.last_ns = int(t[-1])
+        t_s = (t - self.t0_ns).astype(np.float64)
+        t_s *= 1e-9
+        t_e = time.perf_counter()
+        out = self.run.feed(ImuData(t_s=t_s, dtheta_b=d, dv_b=v, dt_s=dt))
+        self.engine_s += time.perf_counter() - t_e
+        return out
+
+
 # ============================================================================================
 # Writing
 
@@ -754,26 +906,114 @@ def variant_streams(writer, res: VariantResult, t0_ns: int, gps_t_s: np.ndarray,
         put("kf2", "insgps.Kf2State", t_f,
             lambda rows: _block_columns(_KF2, np.asarray(filt.kf2_x)[rows], np.asarray(filt.kf2_sigma)[rows]))
     inn = res.innovations
-    z = np.asarray(inn.z, dtype=np.float64).reshape(-1, 3)
-    sg = np.asarray(inn.sigma, dtype=np.float64).reshape(-1, 3)
-
-    def inn_columns(rows):
-        zz, ss = z[rows], sg[rows]
-        return {
-            "kind": np.asarray(inn.kind)[rows].astype(np.uint32),
-            "z0": zz[:, 0], "z1": zz[:, 1], "z2": zz[:, 2],
-            "sigma0": ss[:, 0], "sigma1": ss[:, 1], "sigma2": ss[:, 2],
-            "nis": np.asarray(inn.nis, dtype=np.float64)[rows],
-            "threshold": np.asarray(inn.threshold, dtype=np.float64)[rows],
-            "accepted": np.asarray(inn.accepted)[rows].astype(np.uint32),
-        }
-
-    put("innovations", "insgps.Innovation", _t_ns(t0_ns, inn.t_s), inn_columns)
+    put("innovations", "insgps.Innovation", _t_ns(t0_ns, inn.t_s), lambda rows: _innovation_columns(inn, rows))
     mt, mm, ma = _mode_rows(res, gps_t_s, outage_s)
     put("mode", "insgps.Mode", _t_ns(t0_ns, mt), lambda rows: {"mode": mm[rows], "gps_available": ma[rows]})
     t_ev, msgs = _log_messages(res, t0_ns)
     put("events", "foxglove.Log", t_ev, messages=msgs)
     return streams
+
+
+class _VariantOut:
+    """The ``/nav/<name>/*`` channels of one of the paper's variants, written window by
+    window as :class:`navcore.engine.StreamRun` returns results (same messages as
+    :func:`variant_streams` on the concatenated result); counts for the summary."""
+
+    def __init__(self, writer, name: str, t0_ns: int) -> None:
+        self.w = writer
+        self.name = name
+        self.t0_ns = t0_ns
+        base = f"{NAV_PREFIX}{name}"
+        md = {"variant": name}
+        filters = name != REFERENCE_VARIANT
+        self.cid = {}
+        for suffix, schema, on in (("state", "insgps.NavState", True), ("fix", "foxglove.LocationFix", True),
+                                   ("ins_error", "insgps.InsError", filters), ("kf1", "insgps.Kf1State", filters),
+                                   ("kf2", "insgps.Kf2State", filters), ("innovations", "insgps.Innovation", True),
+                                   ("mode", "insgps.Mode", True), ("events", "foxglove.Log", True)):
+            if on:
+                self.cid[suffix] = writer.add_channel(f"{base}/{suffix}", schema, metadata=md)
+        self.counts = {f"{base}/{s}": 0 for s in self.cid}
+        self.fix_ref = None  # first state time: the 1/FIX_RATE_HZ bins count from it
+        self.fix_bin = None
+        self.events: list = []
+        self.summary = VariantSummary(name, 0, 0, 0, 0, 0, 0)
+
+    def _put(self, suffix: str, t_ns, columns=None, messages=None) -> None:
+        n = int(np.asarray(t_ns).shape[0])
+        if not n:
+            return
+        if messages is not None:
+            self.w.write_messages(self.cid[suffix], t_ns, messages)
+        else:
+            self.w.write(self.cid[suffix], t_ns, columns)
+        self.counts[f"{NAV_PREFIX}{self.name}/{suffix}"] += n
+
+    def window(self, res: VariantResult) -> None:
+        t_state = _t_ns(self.t0_ns, res.nav.t_s)
+        if not t_state.shape[0] and not res.events:
+            return
+        self._put("state", t_state, _state_columns(res))
+        if t_state.shape[0]:
+            if self.fix_ref is None:
+                self.fix_ref = int(t_state[0])
+            bins = (t_state - self.fix_ref) // int(round(1e9 / FIX_RATE_HZ))
+            keep = np.ones(bins.shape[0], dtype=bool)
+            keep[1:] = bins[1:] != bins[:-1]
+            if self.fix_bin is not None:
+                keep[0] = bins[0] != self.fix_bin
+            self.fix_bin = int(bins[-1])
+            idx = np.flatnonzero(keep)
+            self._put("fix", t_state[idx], _fix_columns(res, idx))
+        filt = res.filt
+        t_f = _t_ns(self.t0_ns, filt.t_s)
+        if "ins_error" in self.cid:
+            self._put("ins_error", t_f, _block_columns(_INS_ERR, filt.ins_error, filt.ins_error_sigma))
+            self._put("kf1", t_f, _block_columns(_KF1, filt.kf1_x, filt.kf1_sigma))
+            self._put("kf2", t_f, _block_columns(_KF2, filt.kf2_x, filt.kf2_sigma))
+        self._put("innovations", _t_ns(self.t0_ns, res.innovations.t_s), _innovation_columns(res.innovations))
+        self._put("mode", t_f, {"mode": np.asarray(filt.mode).astype(np.uint32),
+                                "gps_available": np.asarray(filt.gps_available).astype(np.uint32)})
+        # events in time order: those after the window's last state wait for a later window
+        self.events = sorted(self.events + list(res.events), key=lambda e: e.t_s)
+        t_last = float(res.nav.t_s[-1]) if t_state.shape[0] else -np.inf
+        j = 0
+        while j < len(self.events) and self.events[j].t_s <= t_last:
+            j += 1
+        self._events(self.events[:j])
+        self.events = self.events[j:]
+        s = summarize_variant(res)
+        acc = self.summary
+        acc.states += s.states
+        acc.epochs += s.epochs
+        acc.fixes_rejected += s.fixes_rejected
+
+    def _events(self, events) -> None:
+        if not events:
+            return
+        t, msgs = _log_messages(VariantResult(self.name, None, None, None, list(events), {}), self.t0_ns)
+        self._put("events", t, messages=msgs)
+        kinds = [e.kind for e in events]
+        self.summary.outages += kinds.count("outage_start")
+        self.summary.mode_switches += kinds.count("mode_switch")
+        self.summary.events += len(kinds)
+
+    def close(self) -> None:
+        self._events(self.events)
+        self.events = []
+
+
+def _innovation_columns(inn, rows=slice(None)) -> dict:
+    z = np.asarray(inn.z, dtype=np.float64).reshape(-1, 3)[rows]
+    s = np.asarray(inn.sigma, dtype=np.float64).reshape(-1, 3)[rows]
+    return {
+        "kind": np.asarray(inn.kind)[rows].astype(np.uint32),
+        "z0": z[:, 0], "z1": z[:, 1], "z2": z[:, 2],
+        "sigma0": s[:, 0], "sigma1": s[:, 1], "sigma2": s[:, 2],
+        "nis": np.asarray(inn.nis, dtype=np.float64)[rows],
+        "threshold": np.asarray(inn.threshold, dtype=np.float64)[rows],
+        "accepted": np.asarray(inn.accepted)[rows].astype(np.uint32),
+    }
 
 
 def _stream_counts(writer, streams: Sequence[_Stream]) -> dict[str, int]:
@@ -842,6 +1082,8 @@ def write_output(
     compression: str = OUTPUT_COMPRESSION,
     stream_input: bool = False,
     digests: dict | None = None,
+    feed: "_ImuFeed | None" = None,
+    summaries: dict | None = None,
 ) -> dict[str, int]:
     """Write the output recording atomically; return the message count of every topic.
 
@@ -856,6 +1098,13 @@ def write_output(
     Memory then stays at a few chunks besides the engine's result arrays, and the output is
     in log-time order when the input is. ``digests`` (a dict) receives a SHA-256 per copied
     topic of its messages (see :func:`channel_digests`).
+
+    With ``feed`` (an :class:`_ImuFeed`, needs ``stream_input``) the navigation is computed
+    while writing: the IMU messages of each input chunk go to the feed's
+    :class:`navcore.engine.StreamRun`, whose window results are written at once (the paper's
+    variants); what :meth:`~navcore.engine.StreamRun.finish` returns last (the rest, and
+    ``ekf15`` / ``smoother``) is written at the end. ``summaries`` (a dict) receives a
+    :class:`VariantSummary` per variant.
     """
     from .mcapio import McapBulkWriter, open_batches
 
@@ -871,6 +1120,9 @@ def write_output(
         streams: list[_Stream] = []
         for res in results:
             streams.extend(variant_streams(w, res, t0_ns, gps_t_s, outage_s))
+            if summaries is not None:
+                summaries[res.name] = summarize_variant(res)
+        outs = {n: _VariantOut(w, n, t0_ns) for n in feed.run.paper} if feed is not None else {}
         hashers = _Digests(recording.channels) if digests is not None else None
 
         def copy(messages: dict, t_end: int | None) -> None:
@@ -882,6 +1134,9 @@ def write_output(
                 counts[recording.channels[cid].topic] += len(msgs)
                 if hashers is not None:
                     hashers.update(cid, msgs)
+            if feed is not None:
+                for name, r in feed(messages).items():
+                    outs[name].window(r)
             for st in streams:
                 st.emit(w, t_end)
             if w.pending_bytes >= FLUSH_BYTES:
@@ -898,6 +1153,19 @@ def write_output(
                 copy(batch.messages, t_end)
         else:
             copy(recording.messages_by_channel, None)
+        if feed is not None:
+            for name, r in feed.finish().items():
+                if name in outs:
+                    outs[name].window(r)
+                else:
+                    streams.extend(variant_streams(w, r, t0_ns, gps_t_s, outage_s))
+                    if summaries is not None:
+                        summaries[name] = summarize_variant(r)
+            for o in outs.values():
+                o.close()
+                counts.update(o.counts)
+                if summaries is not None:
+                    summaries[o.name] = o.summary
         for st in streams:
             st.emit(w, None)
         counts.update(_stream_counts(w, streams))
@@ -1118,25 +1386,35 @@ def process_recording(
         raise RecordingError("no such recording", path=input_path)
     input_bytes = int(input_path.stat().st_size)
     sha = file_sha256(input_path)
-    inputs, recording = read_engine_inputs(input_path, doc)
+    inputs, recording, scan = read_stream_inputs(input_path, doc)
     # the mounting of the recording's metadata, overridden by [mounting], is in inputs.mounting
     config = _filter_config(doc, config_path)
     t_read = time.perf_counter()
 
     say("run")
-    from navcore.engine import prepare, run_prepared
+    from navcore.engine import StreamRun, concat_results
 
-    n_imu = int(inputs.imu.t_s.shape[0])
+    whole: list[VariantResult] = []
+    feed = None
     try:
-        # as navcore.engine.run_variants, but the raw increments are dropped once prepare()
-        # has made its compensated copy: 64 bytes per sample less at the peak
-        prep = prepare(inputs.imu, inputs.gps, config, inputs.mounting)
-        inputs.imu = None
-        results = {n: run_prepared(n, prep) for n in names}
+        if scan.ordered:
+            # the IMU is processed as the second pass reads it (bounded memory)
+            run = StreamRun(names, inputs.imu, inputs.gps, config, inputs.mounting)
+            imu_cid = next((c.id for c in recording.channels.values() if c.topic == IMU_TOPIC), None)
+            feed = _ImuFeed(run, inputs.t0_ns, _ImuDecoder(recording, input_path), imu_cid)
+        else:
+            # IMU log times out of order: decode and sort the whole channel, then process
+            inputs, recording = read_engine_inputs(input_path, doc)
+            run = StreamRun(names, inputs.imu, inputs.gps, config, inputs.mounting)
+            parts = {n: [] for n in names}
+            for n, r in run.feed(inputs.imu).items():
+                parts[n].append(r)
+            for n, r in run.finish().items():
+                parts[n].append(r)
+            whole = [concat_results(parts[n]) for n in names]
+            inputs.imu = None
     except ValueError as e:
         raise RecordingError(f"cannot process: {e}", path=input_path) from e
-    del prep
-    ordered = [results[n] for n in names]
     t_run = time.perf_counter()
 
     say("write")
@@ -1151,13 +1429,22 @@ def process_recording(
     }
     prov.update(provenance_extra or {})
     digests: dict[str, str] = {}
-    counts = write_output(output_path, recording, ordered, inputs.t0_ns, inputs.gps.t_s, prov,
-                          outage_s=config.outage_threshold_s, replace_prefixes=replace_prefixes,
-                          extra=extra, compression=compression, stream_input=True, digests=digests)
-    summaries = [summarize_variant(r) for r in ordered]
-    del ordered, results  # the result arrays are no longer needed (verification re-reads)
+    sums: dict[str, VariantSummary] = {}
+    try:
+        counts = write_output(output_path, recording, whole, inputs.t0_ns, inputs.gps.t_s, prov,
+                              outage_s=config.outage_threshold_s, replace_prefixes=replace_prefixes,
+                              extra=extra, compression=compression, stream_input=True, digests=digests,
+                              feed=feed, summaries=sums)
+    except ValueError as e:
+        raise RecordingError(f"cannot process: {e}", path=input_path) from e
+    summaries = [sums[n] for n in names]
+    n_imu = feed.run.samples if feed is not None else run.samples
+    engine_s = feed.engine_s if feed is not None else 0.0
+    del whole, feed, run
     t_write = time.perf_counter()
-    timing = {"read_s": t_read - t_start, "run_s": t_run - t_read, "write_s": t_write - t_run}
+    # with streaming the engine runs inside the write pass: its time is counted as run_s
+    timing = {"read_s": t_read - t_start, "run_s": t_run - t_read + engine_s,
+              "write_s": t_write - t_run - engine_s}
     final = output_path
     if in_place:
         say("verify")

@@ -20,10 +20,12 @@ FOREIGN_TOPIC = "/misc/notes"  # a channel this project does not know (JSON, no 
 
 def write_sim_recording(path: Path, *, duration_s: float = SIM_DURATION_S, seed: int = SEED,
                         scenario: str = "long-drive", with_foreign: bool = True,
-                        with_imu: bool = True) -> Path:
+                        with_imu: bool = True, chunk_size: int | None = None,
+                        imu_order: np.ndarray | None = None) -> Path:
     """A recording with the project's input channels, written straight from
     :func:`navcore.sim.simulate` (independent of the ingest parsers), plus a foreign JSON
-    channel whose publish times and sequence numbers differ from the defaults."""
+    channel whose publish times and sequence numbers differ from the defaults.
+    ``imu_order`` writes the IMU messages in that order (log times out of order)."""
     from navcore.sim import simulate
     from pipeline.mcapio import McapBulkWriter
 
@@ -31,15 +33,24 @@ def write_sim_recording(path: Path, *, duration_s: float = SIM_DURATION_S, seed:
     t_imu = sim.t0_ns + np.round(sim.t_s * 1e9).astype(np.int64)
     t_gps = sim.t0_ns + np.round(sim.gps_t_s * 1e9).astype(np.int64)
     ok = (sim.gps_fix_quality > 0) & np.isfinite(sim.gps_lat)
-    with McapBulkWriter(path) as w:
+    kw = {} if chunk_size is None else {"chunk_size": chunk_size}
+    with McapBulkWriter(path, **kw) as w:
         if with_imu:
             imu = w.add_channel("/imu/raw", "insgps.ImuIncrements")
-            d, v = sim.dtheta_meas, sim.dv_meas
-            w.write(imu, t_imu, {
-                "dtheta_x_rad": d[:, 0], "dtheta_y_rad": d[:, 1], "dtheta_z_rad": d[:, 2],
-                "dv_x_m_per_s": v[:, 0], "dv_y_m_per_s": v[:, 1], "dv_z_m_per_s": v[:, 2],
-                "dt_s": np.full(t_imu.shape, sim.dt), "counter": (np.arange(t_imu.shape[0]) % 256).astype(np.uint32),
-                "status": np.zeros(t_imu.shape, np.uint32)})
+            o = np.arange(t_imu.shape[0]) if imu_order is None else np.asarray(imu_order)
+            # the writer sorts what is queued by log time: a flush at every backward step
+            # keeps the given order in the file
+            cuts = [0, *(np.flatnonzero(np.diff(t_imu[o]) < 0) + 1).tolist(), len(o)]
+            for a, b in zip(cuts[:-1], cuts[1:]):
+                oo = o[a:b]
+                d, v = sim.dtheta_meas[oo], sim.dv_meas[oo]
+                w.write(imu, t_imu[oo], {
+                    "dtheta_x_rad": d[:, 0], "dtheta_y_rad": d[:, 1], "dtheta_z_rad": d[:, 2],
+                    "dv_x_m_per_s": v[:, 0], "dv_y_m_per_s": v[:, 1], "dv_z_m_per_s": v[:, 2],
+                    "dt_s": np.full(oo.shape, sim.dt), "counter": (oo % 256).astype(np.uint32),
+                    "status": np.zeros(oo.shape, np.uint32)})
+                if len(cuts) > 2:
+                    w.flush()
         fix = w.add_channel("/gps/fix", "foxglove.LocationFix", metadata={"altitude": "ellipsoidal"})
         s = sim.gps_sigma_pos_ned_m[ok]
         cov = np.zeros((int(ok.sum()), 9))
@@ -170,6 +181,66 @@ def test_state_channel_matches_engine_output(recording, processed):
     np.testing.assert_allclose(df["lat_deg"].to_numpy(), np.degrees(ref.nav.lat_rad), rtol=0, atol=1e-12)
     np.testing.assert_allclose(df["yaw_deg"].to_numpy(), np.degrees(ref.nav.euler_rad[:, 2]), rtol=0, atol=1e-9)
     np.testing.assert_allclose(df["sigma_pos_n_m"].to_numpy(), ref.nav.sigma_pos_ned_m[:, 0], rtol=0, atol=0)
+
+
+def _nav_frames(path, variant):
+    from pipeline.frames import read_frames
+
+    topics = [f"/nav/{variant}/{s}" for s in ("state", "fix", "kf1", "kf2", "ins_error", "innovations", "mode", "events")]
+    return read_frames(path, topics=topics)
+
+
+def test_streamed_paper_variant_equals_one_pass(tmp_path):
+    """A recording of many small chunks is processed window by window while it is copied;
+    every /nav channel equals what the engine computes on the whole recording in memory
+    (written through the whole-result path of the fallback)."""
+    from navcore.engine import run_variants
+    from navcore.filter_config import FilterConfig
+    from pipeline.mcapio import read_recording
+    from pipeline.process import engine_inputs, process_recording
+
+    rec = write_sim_recording(tmp_path / "small_chunks.mcap", chunk_size=64 << 10, with_foreign=False)
+    assert read_recording(rec).report.chunks >= 10  # many windows
+    res = process_recording(rec, tmp_path / "out.nav.mcap", variants="feedback")
+    inp = engine_inputs(read_recording(rec))
+    ref = run_variants(["feedback"], inp.imu, inp.gps, FilterConfig.from_profile("table2"), inp.mounting)["feedback"]
+    st = _nav_frames(res.output, "feedback")
+    df = st["/nav/feedback/state"]
+    np.testing.assert_array_equal(df["t_ns"].to_numpy(), inp.t0_ns + np.round(ref.nav.t_s * 1e9).astype(np.int64))
+    np.testing.assert_array_equal(df["lat_deg"].to_numpy(), ref.nav.lat_rad * RAD_TO_DEG)
+    np.testing.assert_array_equal(df["vel_e_m_per_s"].to_numpy(), ref.nav.vel_n[:, 1])
+    np.testing.assert_array_equal(df["sigma_pos_n_m"].to_numpy(), ref.nav.sigma_pos_ned_m[:, 0])
+    np.testing.assert_array_equal(st["/nav/feedback/kf2"]["t_ns"].to_numpy(),
+                                  inp.t0_ns + np.round(ref.filt.t_s * 1e9).astype(np.int64))
+    np.testing.assert_array_equal(st["/nav/feedback/kf2"]["gyro_drift_z_rad_per_s"].to_numpy(), ref.filt.kf2_x[:, 7])
+    assert st["/nav/feedback/innovations"].height == len(ref.innovations.t_s)
+    ev = st["/nav/feedback/events"]
+    assert ev.height == len(ref.events)
+    assert (np.diff(ev["t_ns"].to_numpy()) >= 0).all()  # events in time order across windows
+    fix = st["/nav/feedback/fix"]["t_ns"].to_numpy()
+    assert np.all(np.diff(fix) >= 125_000_000 - 20_000_000)  # 8 Hz across window boundaries
+    assert abs(len(fix) - 8 * SIM_DURATION_S) <= 2
+    s = next(v for v in res.variants if v.name == "feedback")
+    assert s.states == len(ref.nav.t_s) and s.epochs == len(ref.filt.t_s) and s.events == len(ref.events)
+
+
+def test_imu_out_of_order_is_sorted_first(tmp_path):
+    """IMU messages written out of log-time order (blocks swapped) give the same navigation
+    as the ordered recording (the whole channel is sorted before processing)."""
+    from pipeline.process import process_recording
+
+    order = np.arange(int(round(SIM_DURATION_S * 64)))
+    order[1000:3000] = np.concatenate([np.arange(2000, 3000), np.arange(1000, 2000)])
+    a = process_recording(write_sim_recording(tmp_path / "ordered.mcap", with_foreign=False),
+                          tmp_path / "a.nav.mcap", variants="feedback")
+    b = process_recording(write_sim_recording(tmp_path / "shuffled.mcap", with_foreign=False, imu_order=order),
+                          tmp_path / "b.nav.mcap", variants="feedback")
+    from pipeline.process import read_stream_inputs
+
+    assert not read_stream_inputs(tmp_path / "shuffled.mcap")[2].ordered
+    fa, fb = _nav_frames(a.output, "feedback"), _nav_frames(b.output, "feedback")
+    for topic in fa:
+        assert fa[topic].equals(fb[topic]), topic
 
 
 def test_engine_inputs_from_recording(recording):
