@@ -42,7 +42,11 @@ Library code does not print: progress is reported through the ``on_item`` callba
 
 from __future__ import annotations
 
+import contextlib
 import glob
+import os
+import signal
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -206,6 +210,7 @@ def run_batch(
     rrd: bool = False,
     on_item: Callable[[BatchItem], None] | None = None,
     on_start: Callable[[int], None] | None = None,
+    start_method: str | None = None,
 ) -> BatchResult:
     """Process every recording of ``spec`` in parallel.
 
@@ -219,15 +224,16 @@ def run_batch(
     engine : 'local' or 'dask'.  scheduler : dask scheduler address (dask engine only).
     force : reprocess even when the output is up to date.
     on_item : called in the parent with each finished :class:`BatchItem` (progress).
-    on_start : called once with the number of files.
+    on_start : called once with the number of files, after the worker processes have been
+        started (a progress display started from it starts its thread after them).
+    start_method : multiprocessing start method of the local pool (default ``forkserver``
+        where available, else ``spawn``).
 
     Returns
     -------
     BatchResult with items in input order. Never raises for a failing file; raises
     :class:`ConfigError` for a bad spec, engine, config or variant list.
     """
-    from . import process
-
     if engine not in ENGINES:
         raise ConfigError(f"unknown engine {engine!r} (choose from {', '.join(ENGINES)})")
     if scheduler is not None and engine != "dask":
@@ -238,6 +244,28 @@ def run_batch(
         inputs = discover_inputs(spec)
     else:
         inputs = [Path(s) for s in spec]
+    t0 = time.perf_counter()
+    with _terminate_on_signals():
+        ctx = None
+        if engine == "local" and jobs > 1 and len(inputs) > 1:
+            ctx = _mp_context(start_method)
+            if ctx.get_start_method() == "forkserver":
+                # the server boots (interpreter start, imports) while this process
+                # validates the arguments; the workers are forked from it afterwards
+                from multiprocessing import forkserver
+
+                forkserver.ensure_running()
+        results = _run(inputs, ctx, jobs=jobs, outdir=outdir, variants=variants,
+                       config_path=config_path, engine=engine, scheduler=scheduler,
+                       force=force, rrd=rrd, on_item=on_item, on_start=on_start)
+    items = [BatchItem(**results[k]) for k in range(len(inputs))]
+    return BatchResult(items=items, engine=engine, jobs=jobs, wall_s=time.perf_counter() - t0)
+
+
+def _run(inputs: list[Path], ctx, *, jobs, outdir, variants, config_path, engine,
+         scheduler, force, rrd, on_item, on_start) -> dict[int, dict]:
+    from . import process
+
     # validate once, in the parent: fail fast with one clear message
     variant_list = process.resolve_variants(variants)
     if config_path is not None:
@@ -248,10 +276,6 @@ def run_batch(
         Path(outdir).mkdir(parents=True, exist_ok=True)
     args = [(str(i), str(o), None if config_path is None else str(config_path),
              list(variant_list), force, rrd) for i, o in pairs]
-    if on_start is not None:
-        on_start(len(args))
-
-    t0 = time.perf_counter()
     results: dict[int, dict] = {}
 
     def _done(k: int, d: dict) -> None:
@@ -259,15 +283,23 @@ def run_batch(
         if on_item is not None:
             on_item(BatchItem(**d))
 
-    if engine == "local" and (jobs == 1 or len(args) == 1):
-        for k, a in enumerate(args):  # one worker: no pool to spawn
+    if ctx is not None:
+        pool = _Pool(ctx, min(jobs, len(args)))
+        try:
+            if on_start is not None:  # after the workers exist (e.g. a progress thread)
+                on_start(len(args))
+            pool.run(args, _done)
+        finally:
+            pool.close(args)
+        return results
+    if on_start is not None:
+        on_start(len(args))
+    if engine == "local":
+        for k, a in enumerate(args):  # one worker: this process, no pool to start
             _done(k, process_one(*a))
-    elif engine == "local":
-        _run_local(args, jobs, _done)
     else:
         _run_dask(args, jobs, scheduler, _done)
-    items = [BatchItem(**results[k]) for k in range(len(args))]
-    return BatchResult(items=items, engine=engine, jobs=jobs, wall_s=time.perf_counter() - t0)
+    return results
 
 
 def _failed(a: tuple, reason: str) -> dict:
@@ -275,20 +307,234 @@ def _failed(a: tuple, reason: str) -> dict:
             "seconds": 0.0, "summary": None}
 
 
-def _run_local(args: list[tuple], jobs: int, done: Callable[[int, dict], None]) -> None:
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+# ------------------------------------------------------------------------- local pool
+#: modules the fork server imports once; every worker is forked from it with them loaded
+PRELOAD = ("pipeline.batch_preload",)
+#: seconds the workers get to stop after SIGTERM (then SIGKILL)
+STOP_GRACE_S = 5.0
+#: how often a worker checks that the batch process is still alive, s
+WATCH_PERIOD_S = 0.25
 
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(jobs, len(args)) or 1, mp_context=ctx) as pool:
-        futs = {pool.submit(process_one, *a): k for k, a in enumerate(args)}
-        for fut in as_completed(futs):
-            k = futs[fut]
-            try:
-                d = fut.result()
-            except Exception as e:  # noqa: BLE001 - a worker died (e.g. killed, out of memory)
-                d = _failed(args[k], f"worker process failed: {type(e).__name__}: {e}")
-            done(k, d)
+
+class _Terminated(BaseException):
+    """SIGTERM/SIGHUP in the batch process (not an Exception: nothing may swallow it)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _mp_context(start_method: str | None = None):
+    """The ``forkserver`` context where the platform has it (a clean single-threaded server
+    process, started by exec, that imports :data:`PRELOAD` once; workers are forked from it,
+    so neither the caller's threads nor its imports leak into them), else ``spawn``."""
+    import multiprocessing
+
+    methods = multiprocessing.get_all_start_methods()
+    method = start_method or ("forkserver" if "forkserver" in methods else "spawn")
+    ctx = multiprocessing.get_context(method)
+    if method == "forkserver":
+        ctx.set_forkserver_preload(list(PRELOAD))
+    return ctx
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True
+    return True
+
+
+def _watch_parent(parent_pid: int) -> None:
+    """Make this worker die with the batch process: the kernel's parent-death signal
+    (:func:`pipeline.batch_preload.die_with_parent`, Linux; the parent is the fork server,
+    which has the same signal set on the batch process) and, everywhere, a thread that polls
+    the batch process every :data:`WATCH_PERIOD_S` and kills this worker when it has gone
+    (it needs the interpreter lock: it acts between two compiled calls)."""
+    import threading
+
+    from .batch_preload import die_with_parent
+
+    die_with_parent()
+
+    def watch() -> None:
+        while _pid_alive(parent_pid):
+            time.sleep(WATCH_PERIOD_S)
+        os.kill(os.getpid(), signal.SIGKILL)
+
+    if not _pid_alive(parent_pid):  # gone before the signal was set
+        os._exit(1)
+    threading.Thread(target=watch, name="insgps-parent-watch", daemon=True).start()
+
+
+def _on_sigterm_in_worker(signum, frame):
+    raise SystemExit(128 + signum)  # unwinds: the atomic writer removes its temporary file
+
+
+def _worker_main(conn, parent_pid: int) -> None:
+    """Worker loop: receive ``(k, args)``, send back ``(k, process_one(*args))``; stop on
+    ``None``, on a closed pipe, on SIGTERM (after unwinding) or when the batch process dies.
+    Ctrl-C is the batch process's to handle (it stops the workers)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _on_sigterm_in_worker)
+    _watch_parent(parent_pid)
+    while True:
+        try:
+            task = conn.recv()
+        except (EOFError, OSError):
+            return
+        if task is None:
+            return
+        k, a = task
+        d = process_one(*a)
+        try:
+            conn.send((k, d))
+        except OSError:
+            return
+
+
+def _death_reason(exitcode: int | None) -> str:
+    if exitcode is not None and exitcode < 0:
+        try:
+            name = signal.Signals(-exitcode).name
+        except ValueError:
+            name = "unknown"
+        return f"worker died (signal {-exitcode}, {name})"
+    return f"worker exited unexpectedly (status {exitcode})"
+
+
+class _Worker:
+    def __init__(self, ctx) -> None:
+        self.conn, child = ctx.Pipe(duplex=True)
+        self.proc = ctx.Process(target=_worker_main, args=(child, os.getpid()), daemon=True,
+                                name="insgps-batch-worker")
+        self.proc.start()
+        child.close()
+        self.task: int | None = None
+
+
+def _clean_after(a: tuple) -> None:
+    """Remove the temporary files a dead worker left for the outputs of ``a``."""
+    from .atomic import remove_stale_temporaries
+
+    out = Path(a[1])
+    for p in (out, out.with_suffix(".rrd")):
+        with contextlib.suppress(OSError):
+            remove_stale_temporaries(p)
+
+
+class _Pool:
+    """``n`` worker processes, one task at a time each, so that a worker that dies (killed,
+    out of memory) costs exactly the file it had: that file is reported failed, a new worker
+    takes its place, the others go on (unlike ``ProcessPoolExecutor``, which fails every
+    pending task once one worker dies)."""
+
+    def __init__(self, ctx, n: int) -> None:
+        self.ctx = ctx
+        self.workers: list[_Worker] = []
+        for _ in range(n):
+            self.workers.append(_Worker(ctx))
+
+    def run(self, args: list[tuple], done: Callable[[int, dict], None]) -> None:
+        from multiprocessing.connection import wait
+
+        queue = list(range(len(args)))[::-1]
+
+        def assign(w: _Worker) -> None:
+            if queue:
+                w.task = queue.pop()
+                w.conn.send((w.task, args[w.task]))
+
+        for w in self.workers:
+            assign(w)
+        while any(w.task is not None for w in self.workers):
+            busy = [w for w in self.workers if w.task is not None]
+            ready = set(wait([w.conn for w in busy] + [w.proc.sentinel for w in busy]))
+            for i, w in enumerate(self.workers):
+                if w.task is None:
+                    continue
+                if w.conn in ready:
+                    try:
+                        k, d = w.conn.recv()
+                    except (EOFError, OSError):
+                        pass  # died: the sentinel tells how
+                    else:
+                        w.task = None
+                        done(k, d)
+                        assign(w)
+                        continue
+                if w.proc.sentinel in ready or not w.proc.is_alive():
+                    w.proc.join()
+                    k, a = w.task, args[w.task]
+                    w.task = None
+                    w.conn.close()
+                    _clean_after(a)
+                    done(k, _failed(a, f"{Path(a[0]).name}: {_death_reason(w.proc.exitcode)}"))
+                    if queue:  # a new worker takes the dead one's place
+                        self.workers[i] = _Worker(self.ctx)
+                        assign(self.workers[i])
+
+    def close(self, args: list[tuple] | None = None) -> None:
+        """Stop every worker: ``None`` to the idle ones, SIGTERM to busy ones (they unwind
+        and remove their temporary files), SIGKILL after :data:`STOP_GRACE_S`; then remove
+        temporary files left for the outputs that were in progress."""
+        busy = [w.task for w in self.workers if w.task is not None]
+        for w in self.workers:
+            if not w.proc.is_alive():
+                continue
+            if w.task is None:
+                with contextlib.suppress(OSError):
+                    w.conn.send(None)
+            else:
+                with contextlib.suppress(OSError):
+                    w.proc.terminate()
+        deadline = time.monotonic() + STOP_GRACE_S
+        for w in self.workers:
+            w.proc.join(max(0.0, deadline - time.monotonic()))
+        for w in self.workers:
+            if w.proc.is_alive():
+                w.proc.kill()
+                w.proc.join()
+            w.conn.close()
+        if args is not None:
+            for k in busy:
+                _clean_after(args[k])
+
+
+@contextlib.contextmanager
+def _terminate_on_signals():
+    """In the main thread: SIGTERM and SIGHUP raise :class:`_Terminated` so that the pool is
+    stopped and temporary files removed; then the signal is delivered again with the
+    previous handler (the process ends as it would have)."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    hit = []
+
+    def handler(signum, frame):
+        if not hit:  # a second signal must not interrupt the clean-up of the first
+            hit.append(signum)
+            raise _Terminated(signum)
+
+    sigs = [s for s in (getattr(signal, "SIGTERM", None), getattr(signal, "SIGHUP", None)) if s is not None]
+    old = {s: signal.signal(s, handler) for s in sigs}
+    try:
+        yield
+    except _Terminated as t:
+        for s, h in old.items():
+            signal.signal(s, h)
+        old = {}
+        os.kill(os.getpid(), t.signum)
+        raise SystemExit(128 + t.signum)  # the previous handler did not end the process
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 def _run_dask(args: list[tuple], jobs: int, scheduler: str | None,

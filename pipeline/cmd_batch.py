@@ -41,18 +41,22 @@ def batch(
     task = None
 
     def on_start(n: int) -> None:
+        # called once the worker processes exist: the display's refresh thread starts after
         nonlocal task
         task = progress.add_task("", total=n)
+        progress.start()
 
     def on_item(item) -> None:
         from pathlib import Path
 
         progress.update(task, advance=1, description=f"{Path(item.input).name}: {item.status}")
 
-    with progress:
+    try:
         result = run_batch(spec, jobs=jobs, outdir=outdir, variants=variants, config_path=config,
                            engine=engine, scheduler=scheduler, force=force, rrd=rrd,
                            on_item=on_item, on_start=on_start)
+    finally:
+        progress.stop()
     if as_json:
         print(json.dumps(result.to_dict(), indent=2))
     else:
