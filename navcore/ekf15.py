@@ -26,9 +26,15 @@ latitude, ``omega_in = omega_ie + omega_en``, ``f_n = C_nb f_b``:
   ``d omega_ie = Omega [-sin L, 0, -cos L] dL`` and
   ``d omega_en = [dv_E / R_E' + v_E dD / R_E'^2, -dv_N / R_N' - v_N dD / R_N'^2,
   -tan L dv_E / R_E' - v_E dN / (R_N' R_E' cos^2 L) - v_E tan L dD / R_E'^2]``;
-* biases: first-order Gauss-Markov ``b' = -b / tau + w`` (``tau`` =
-  ``bias_correlation_time_s``; driving PSDs ``2 B^2 / tau + K^2`` from
-  :class:`~navcore.filter_config.FilterConfig`).
+* biases: random walks ``b' = w`` driven by the PSDs ``2 B^2 / tau + K^2`` of
+  :class:`~navcore.filter_config.FilterConfig` (``tau`` = ``bias_correlation_time_s``).
+  A first-order Gauss-Markov state ``b' = -b / tau + w`` with the same PSD (the paper's
+  drift model, still available: ``bias_random_walk=False``) reverts to the steady-state
+  sigma ``sqrt(B^2 + K^2 tau / 2)`` after a few ``tau``: it forgets the turn-on residual,
+  the rate random walk ``K`` (unbounded) and the flicker floor's long correlation times,
+  and after a 1 h GPS outage it claimed a z-gyro bias known to 1.7 deg/h when the
+  simulated one was off by 4-14 deg/h. The random walk has the same short-term growth
+  (``2 B^2 t / tau`` against ``2 B^2 t / tau`` for ``t << tau``) and keeps growing.
 
 System noise ``G w`` with ``w = [w_g, w_a, w_bg, w_ba]``: ``psi' += C_nb w_g`` (ARW PSD
 ``Q_g^2``), ``dv' += C_nb w_a`` (VRW PSD ``Q_a^2``), identity on the bias states.
@@ -48,8 +54,17 @@ Processing loop (one numba kernel, :func:`ekf15_kernel`)
    correct_gated`): GPS position and velocity with lever arm (the latest fix of the
    interval, moved to the epoch with the GPS velocity); vehicle heading from GPS course
    once at start (in-motion heading initialization, a hard reset of yaw); during a GPS
-   outage the non-holonomic constraint and a height constraint at the last GPS height;
-   a zero-velocity update while at rest. After
+   outage the non-holonomic constraint (white-equivalent sigma of a constraint error
+   correlated over ``nhc_correlation_time_s``, :func:`nhc_white_equivalent_sigma`) and a
+   height constraint at the last GPS height; a zero-velocity update and a zero angular
+   rate update (ZARU, :func:`navcore.measurements.zaru_meas`, [Groves] §15.3.3) while at
+   rest. Rest is an interval the detector (``at_rest``) calls quiet *and* whose horizontal
+   INS velocity is consistent with zero (:func:`_motion_nis`, gate
+   :data:`ZUPT_MOTION_PROBABILITY`): an IMU cannot tell a cruise at constant velocity from
+   rest, the INS velocity can. GPS positions are updated with the white-equivalent noise
+   of their correlated error but gated on their marginal sigma
+   (:func:`navcore.kalman.correct_gated_split`), so that single outliers of a few tens of
+   metres are rejected. After
    :data:`navcore.kalman.GATE_RECOVERY_FIXES` consecutive rejected GPS positions
    (velocities) the position (velocity) covariance is inflated by the innovation and the
    fix is taken (a ``filter_reset`` event): the filter re-acquires the GPS after an outage
@@ -99,8 +114,10 @@ from navcore.kalman import (
     GATE_RECOVERY_FIXES,
     LAYOUT_EKF15,
     LAYOUT_EKF21,
+    chi2_threshold,
     chi2_thresholds,
     correct_gated,
+    correct_gated_split,
     discretize_series,
     mat_mul,
     mat_mul_t,
@@ -114,6 +131,7 @@ from navcore.measurements import (
     nhc_meas,
     vehicle_heading,
     wrap_pi,
+    zaru_meas,
     zupt_meas,
 )
 from navcore.nav_types import (
@@ -165,6 +183,13 @@ orbit/clock, multipath) are correlated over minutes (Groves 2013 §9.4; Gauss-Ma
 models with 30-300 s are usual); treating 1 Hz fixes as independent makes the filter
 average them and claim a position sigma several times too small. The filter keeps 15
 states and inflates ``R`` instead (see :func:`ekf15_kernel`)."""
+
+#: Probability of the motion test that must pass before an interval the rest detector
+#: calls quiet is used for a ZUPT (:func:`_motion_nis`, 2 dof). Below the gate probability
+#: of the updates on purpose: a ZUPT taken while the vehicle moves corrupts the velocity by
+#: the whole speed and the filter never knows, a missed ZUPT only leaves the velocity to
+#: the other measurements.
+ZUPT_MOTION_PROBABILITY = 0.95
 
 # epoch flags (bit field stored per filter epoch)
 EPOCH_GPS = 1
@@ -333,6 +358,19 @@ def euler_sigma(P_att, yaw):
 
 
 @njit(cache=True)
+def _motion_nis(v_n, P, zupt_sig):
+    """NIS of the hypothesis "at rest" on the horizontal INS velocity (2 dof):
+    ``v_h^T (P_vh + zupt_sig^2 I)^-1 v_h`` with ``P_vh`` the N, E velocity covariance."""
+    a = P[IV, IV] + zupt_sig * zupt_sig
+    b = P[IV, IV + 1]
+    d = P[IV + 1, IV + 1] + zupt_sig * zupt_sig
+    det = a * d - b * b
+    if det <= 0.0:
+        return np.inf
+    return (d * v_n[0] * v_n[0] - 2.0 * b * v_n[0] * v_n[1] + a * v_n[1] * v_n[1]) / det
+
+
+@njit(cache=True)
 def _push_event(ev_code, ev_t, ne, code, t):
     # the buffer is sized for every epoch event; only IMU-gap events can exhaust it, and
     # the ones beyond the capacity are dropped (their epochs still carry EPOCH_IMU_GAP)
@@ -365,7 +403,7 @@ def ekf15_kernel(t, dth, dvel, dts,
                  qc, tau_g, tau_a, period, lever_b, C_vb, gates,
                  def_pos_sig, def_vel_sig, nhc_sig, height_sig, zupt_sig, at_rest,
                  outage_thr, heading_thr, heading_init_needed, use_constraints, gps_corr_s,
-                 layout, sg0, sa0, height_grade):
+                 layout, sg0, sa0, height_grade, motion_gate, zaru_sig, use_zaru):
     """The whole EKF run, 15 or 21 states (see the module doc for the steps).
 
     Parameters
@@ -393,6 +431,11 @@ def ekf15_kernel(t, dth, dvel, dts,
     height_grade : float, 1-sigma road grade (dimensionless): the height constraint's sigma
         grows with the distance travelled in the outage
         (:func:`navcore.measurements.height_constraint_sigma`).
+    motion_gate : float, chi-square gate (2 dof) of the motion test: an interval the rest
+        detector calls quiet is taken as rest only if the INS horizontal velocity is
+        consistent with zero, ``v_h^T (P_vh + R_zupt)^-1 v_h <= motion_gate``.
+    zaru_sig : (3,) 1-sigma of the mean rate over one interval at rest (rad/s).
+    use_zaru : bool, zero angular rate update with each ZUPT.
 
     Returns
     -------
@@ -492,6 +535,7 @@ def ekf15_kernel(t, dth, dvel, dts,
     n_rej_vel = 0
     acc_q = np.zeros(4)
     acc_dvn = np.zeros(3)
+    acc_dth = np.zeros(3)
     dvn_k = np.zeros(3)
     v_buf = np.empty(3)
     q_buf = np.empty(4)
@@ -520,6 +564,7 @@ def ekf15_kernel(t, dth, dvel, dts,
         quat_rotate_into(q, dvc, dvn_k)
         for i in range(3):
             acc_dvn[i] += dvn_k[i]
+            acc_dth[i] += dthc[i]
         for i in range(4):
             acc_q[i] += 0.5 * q[i] * dt_m
         if with_scale:
@@ -625,6 +670,11 @@ def ekf15_kernel(t, dth, dvel, dts,
                         jn = _record(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc,
                                      jn, te, MEAS_HEADING, np.array([dyaw]),
                                      np.array([[sig_h * sig_h]]), 0.0, np.inf, True)
+                # the update uses the white-equivalent noise of the correlated GPS error;
+                # the gate its marginal sigma (one fix against its own error distribution)
+                R_gate = np.zeros((3, 3))
+                for i in range(3):
+                    R_gate[i, i] = sp[i] * sp[i]
                 if gps_corr_s > 0.0:
                     dtf = min(gps_t[fix] - prev_fix_t, gps_corr_s)
                     rho = np.exp(-max(dtf, period) / gps_corr_s)
@@ -637,7 +687,7 @@ def ekf15_kernel(t, dth, dvel, dts,
                     z[1] += gv[1] * dtg
                     if np.isfinite(gv[2]):
                         z[2] += gv[2] * dtg
-                x, P, y, S, nis, acc = correct_gated(x, P, z, H, R, gates[3])
+                x, P, y, S, nis, acc = correct_gated_split(x, P, z, H, R, R_gate, gates[3])
                 if acc:
                     n_rej_pos = 0
                 else:
@@ -699,7 +749,11 @@ def ekf15_kernel(t, dth, dvel, dts,
                     x, P, y, S, nis, acc = correct_gated(x, P, z, H, R, gates[1])
                     jn = _record(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc, jn,
                                  te, MEAS_HEIGHT, y, S, nis, gates[1], acc)
-            if rest_all:
+            # rest: the detector sees an IMU as quiet in a cruise too (an IMU cannot tell
+            # uniform motion from rest); the INS velocity can: rest is offered only when
+            # the horizontal INS velocity is consistent with zero
+            at_rest_now = rest_all and _motion_nis(v, P, zupt_sig) <= motion_gate
+            if at_rest_now:
                 flags |= EPOCH_ZUPT
                 if not in_zupt:
                     in_zupt = True
@@ -708,6 +762,12 @@ def ekf15_kernel(t, dth, dvel, dts,
                 x, P, y, S, nis, acc = correct_gated(x, P, z, H, R, gates[3])
                 jn = _record(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc, jn,
                              te, MEAS_ZUPT, y, S, nis, gates[3], acc)
+                if use_zaru and acc:
+                    for i in range(3):
+                        omega_b[i] = acc_dth[i] / t_acc
+                    z, H, R = zaru_meas(layout, omega_b, C_nb, lat, zaru_sig)
+                    # (not in the innovation log: navcore.nav_types has no ZARU kind)
+                    x, P, _y, _S, _nis, _acc = correct_gated(x, P, z, H, R, gates[3])
             elif in_zupt:
                 in_zupt = False
                 ne = _push_event(ev_code, ev_t, ne, _EV_ZUPT_END, te)
@@ -740,6 +800,7 @@ def ekf15_kernel(t, dth, dvel, dts,
             ke += 1
             acc_q[:] = 0.0
             acc_dvn[:] = 0.0
+            acc_dth[:] = 0.0
             acc_Cw[:, :] = 0.0
             acc_Cf[:, :] = 0.0
             t_acc = 0.0
@@ -803,6 +864,30 @@ def _attr(obj, *names, default=None):
     return default
 
 
+def white_equivalent_factor(interval_s: float, correlation_s: float) -> float:
+    """Sigma factor that turns a first-order Gauss-Markov error sampled every
+    ``interval_s`` into the white sequence with the same low-frequency power,
+    ``sqrt((1 + rho) / (1 - rho))``, ``rho = exp(-interval_s / correlation_s)`` (the
+    variance of the mean of ``n`` samples of a Gauss-Markov sequence is that of ``n``
+    independent samples times ``(1 + rho) / (1 - rho)`` for large ``n``; Gelb 1974 §3.8).
+    1 for ``correlation_s <= 0`` (white errors)."""
+    if correlation_s <= 0.0:
+        return 1.0
+    rho = np.exp(-float(interval_s) / float(correlation_s))
+    return float(np.sqrt((1.0 + rho) / (1.0 - rho)))
+
+
+def nhc_white_equivalent_sigma(config) -> np.ndarray:
+    """Noise of the non-holonomic constraint as the EKF applies it every ``kf_period_s``:
+    ``nhc_sigma_m_per_s`` times :func:`white_equivalent_factor` of
+    ``nhc_correlation_time_s``. Constraint violations (side slip, suspension travel, and
+    the first-order model of the constraint about an INS velocity and attitude in error)
+    are correlated over seconds; applied at 2 Hz as white noise they are averaged and the
+    filter claims an attitude (heading) it cannot observe (2, (2,) m/s)."""
+    f = white_equivalent_factor(config.kf_period_s, config.nhc_correlation_time_s)
+    return np.asarray(config.nhc_sigma_m_per_s, dtype=float) * f
+
+
 def initial_covariance(config, sigmas: dict | None = None) -> np.ndarray:
     """Diagonal initial covariance ``P0``: (15, 15), or (21, 21) with
     ``config.scale_factor_states``.
@@ -859,6 +944,8 @@ def run_ekf15_full(
     use_constraints: bool = True,
     initial_sigmas: dict | None = None,
     gps_pos_correlation_s: float = GPS_POS_CORRELATION_S,
+    use_zaru: bool = True,
+    bias_random_walk: bool = True,
 ) -> Ekf15Run:
     """Run the 15-state EKF and keep everything (see :class:`Ekf15Run`).
 
@@ -886,6 +973,12 @@ def run_ekf15_full(
         Overrides of :func:`initial_covariance`.
     gps_pos_correlation_s : float
         Correlation time of the GPS position errors (s); 0 treats them as white.
+    use_zaru : bool
+        Zero angular rate update with every accepted ZUPT.
+    bias_random_walk : bool
+        Bias states as random walks driven by the configuration's drift PSD (default, see
+        the module doc); ``False``: first-order Gauss-Markov with
+        ``bias_correlation_time_s``.
 
     Returns
     -------
@@ -920,7 +1013,8 @@ def run_ekf15_full(
         gps = GpsData(t_s=z0, lat_rad=z0, lon_rad=z0, height_m=z0, vel_n=np.zeros((0, 3)),
                       sigma_pos_ned_m=np.zeros((0, 3)), sigma_vel_ned_m_per_s=np.zeros((0, 3)))
     P0 = initial_covariance(config, sig)
-    tau = float(config.bias_correlation_time_s)
+    # bias states: random walks driven by the Gauss-Markov PSD (module doc, "bias model")
+    tau = np.inf if bias_random_walk else float(config.bias_correlation_time_s)
     gates = chi2_thresholds(float(config.gate_probability), 15)
     rest = np.zeros(N, dtype=np.bool_) if at_rest is None else np.asarray(at_rest, dtype=np.bool_)
     if rest.shape != (N,):
@@ -938,11 +1032,13 @@ def run_ekf15_full(
         process_noise_psd(config), tau, tau, float(config.kf_period_s),
         np.ascontiguousarray(mounting.lever_arm_b, dtype=float), np.ascontiguousarray(mounting.C_vb, dtype=float),
         gates, np.asarray(config.gps_pos_sigma_m, dtype=float), np.asarray(config.gps_vel_sigma_m_per_s, dtype=float),
-        np.asarray(config.nhc_sigma_m_per_s, dtype=float), float(config.height_constraint_sigma_m),
+        nhc_white_equivalent_sigma(config), float(config.height_constraint_sigma_m),
         float(config.zupt_sigma_m_per_s), rest, float(config.outage_threshold_s),
         float(config.heading_speed_threshold_m_per_s), not heading_known, bool(use_constraints),
         float(gps_pos_correlation_s), LAYOUT_EKF21 if config.scale_factor_states else LAYOUT_EKF15,
         sg0, sa0, float(config.height_constraint_grade),
+        chi2_threshold(2, ZUPT_MOTION_PROBABILITY),
+        np.ascontiguousarray(config.zaru_sigma(float(config.kf_period_s)), dtype=float), bool(use_zaru),
     )
     (n_lat, n_lon, n_h, n_v, n_q, s_pos, s_vel, s_eul, e_t, e_row, e_flags, e_x, e_Pm, e_Pp,
      e_Phi, e_bias, i_t, i_kind, i_z, i_sig, i_nis, i_thr, i_acc, ev_code, ev_t) = out

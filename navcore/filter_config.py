@@ -87,7 +87,17 @@ class FilterConfig:
         GPS 1-sigma N, E, D when the receiver reports none.
     nhc_sigma_m_per_s : (2,)
         Non-holonomic constraint noise, lateral and vertical (vehicle frame).
+    nhc_correlation_time_s : float
+        Correlation time of the constraint's violations (s); the full-state EKF applies
+        the constraint every ``kf_period_s`` with the white-equivalent sigma
+        (:func:`navcore.ekf15.nhc_white_equivalent_sigma`); 0 treats them as white.
     height_constraint_sigma_m, zupt_sigma_m_per_s : float
+    zaru_sigma_rad_per_s : float
+        1-sigma of the mean angular rate over one filter interval at rest beyond the white
+        rate noise and quantization (rad/s): the angular vibration of an idling engine or a
+        rocking platform not averaged out in ``kf_period_s``. The zero angular rate update
+        adds it (root sum square) to ``sqrt(Q^2 / T + 3 Qz^2 / T^2)``
+        (:meth:`zaru_sigma`). Default 2.5e-5 rad/s (5 deg/h).
     gate_probability : float
         Chi-square innovation gate probability.
     heading_speed_threshold_m_per_s : float
@@ -146,8 +156,10 @@ class FilterConfig:
     gps_pos_sigma_m: np.ndarray = field(default_factory=lambda: np.array([2.0, 2.0, 4.0]))
     gps_vel_sigma_m_per_s: np.ndarray = field(default_factory=lambda: np.array([0.1, 0.1, 0.2]))
     nhc_sigma_m_per_s: np.ndarray = field(default_factory=lambda: np.array([0.1, 0.1]))
+    nhc_correlation_time_s: float = 2.0
     height_constraint_sigma_m: float = 1.0
     zupt_sigma_m_per_s: float = 0.02
+    zaru_sigma_rad_per_s: float = 2.5e-5
     gate_probability: float = 0.9999
     heading_speed_threshold_m_per_s: float = 3.0
     static_detect_window_s: float = 1.0
@@ -189,12 +201,14 @@ class FilterConfig:
             if np.any(getattr(self, name) < 0.0):
                 raise ValueError(f"{name} must be >= 0")
         for name in ("kf_period_s", "bias_correlation_time_s", "height_constraint_sigma_m",
-                     "zupt_sigma_m_per_s", "static_detect_window_s", "outage_threshold_s",
+                     "zupt_sigma_m_per_s", "zaru_sigma_rad_per_s", "static_detect_window_s", "outage_threshold_s",
                      "gps_error_correlation_time_s",
                      "heading_sigma_rad", "gyro_bias_sigma_rad_per_s", "accel_bias_sigma_m_per_s2",
                      "gyro_scale_sigma_ppm", "accel_scale_sigma_ppm"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0")
+        if self.nhc_correlation_time_s < 0.0:
+            raise ValueError("nhc_correlation_time_s must be >= 0")
         if self.height_constraint_grade < 0.0:
             raise ValueError("height_constraint_grade must be >= 0")
         if not 0.0 < self.gate_probability < 1.0:
@@ -393,6 +407,16 @@ class FilterConfig:
         """
         return self.gyro_white_noise_rad_per_sqrt_s**2 * dt + 3.0 * self.gyro_quantization_rad**2
 
+    def zaru_sigma(self, interval_s: float) -> np.ndarray:
+        """1-sigma of the mean gyro rate over ``interval_s`` at rest (rad/s), (3,).
+
+        ``sqrt(gyro_increment_variance(T) / T^2 + zaru_sigma_rad_per_s^2)``: the white rate
+        noise and the quantization of the summed increment (IEEE 952 Annex C) plus the
+        vibration allowance; the noise of the zero angular rate update.
+        """
+        T = float(interval_s)
+        return np.sqrt(self.gyro_increment_variance(T) / (T * T) + self.zaru_sigma_rad_per_s**2)
+
     def accel_increment_variance(self, dt: float) -> np.ndarray:
         """Variance of one velocity increment at rest over ``dt`` ((m/s)^2), (3,)."""
         return self.accel_white_noise_m_per_s_per_sqrt_s**2 * dt + 3.0 * self.accel_quantization_m_per_s**2
@@ -445,8 +469,10 @@ SECTIONS: dict[str, tuple[str, ...]] = {
         "gps_pos_sigma_m",
         "gps_vel_sigma_m_per_s",
         "nhc_sigma_m_per_s",
+        "nhc_correlation_time_s",
         "height_constraint_sigma_m",
         "zupt_sigma_m_per_s",
+        "zaru_sigma_rad_per_s",
         "gate_probability",
         "heading_speed_threshold_m_per_s",
         "static_detect_window_s",

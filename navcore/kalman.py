@@ -448,6 +448,45 @@ def correct_gated(x, P, z, H, R, threshold):
     return x_new, P_new, y, S, nis, True
 
 
+@njit(cache=True)
+def correct_gated_split(x, P, z, H, R_update, R_gate, threshold):
+    """:func:`correct` with ``R_update`` behind a chi-square gate computed with ``R_gate``.
+
+    For a measurement with time-correlated errors that the filter does not carry as states,
+    the update uses an inflated white-equivalent noise ``R_update`` (so that a run of fixes
+    is not averaged as if independent), while the gate asks whether this one measurement is
+    consistent with its *marginal* error distribution ``R_gate`` and the state
+    uncertainty: ``NIS = y^T (H P H^T + R_gate)^-1 y``. Gating on the inflated ``R`` would
+    let outliers of several marginal sigmas through.
+
+    Parameters
+    ----------
+    x, P, z, H
+        As in :func:`correct`.
+    R_update : (m, m)
+        Noise covariance of the update.
+    R_gate : (m, m)
+        Noise covariance of the gate test.
+    threshold : float
+        Gate on the NIS (``<= 0`` or ``inf`` disables it).
+
+    Returns
+    -------
+    x, P : updated (unchanged when rejected)
+    innovation : (m,)
+    S : (m, m)
+        ``H P H^T + R_gate`` (the covariance the NIS refers to).
+    nis : float
+    accepted : bool
+    """
+    y, S, B = _innovation(x, P, z, H, R_gate)
+    nis, L, ok = _nis(S, y)
+    if threshold > 0.0 and nis > threshold:
+        return x.copy(), P.copy(), y, S, nis, False
+    x_new, P_new, _y, _S, _nis2 = correct(x, P, z, H, R_update)
+    return x_new, P_new, y, S, nis, True
+
+
 # --- matrix exponential and Van Loan -------------------------------------------------------
 # Pade (6, 6) coefficients c_k = (2q - k)! q! / ((2q)! k! (q - k)!), q = 6 [Moler] eq. 3.1.
 _PADE6 = np.array(

@@ -25,6 +25,9 @@ Non-holonomic constraint (vehicle frame ``v``): lateral and vertical velocity ar
 Height constraint: ``z = -(h_ins - h_ref)`` (down position error), ``H_pos_D = 1``, with a
 sigma that grows with the distance travelled (:func:`height_constraint_sigma`).
 ZUPT: ``z = v_ins``, ``H_vel = I``.
+ZARU (zero angular rate update, [Groves] §15.3.3): at rest the compensated mean rate is the
+residual gyro bias plus the Earth rate in body axes, ``z = omega_c - C_bn_ins omega_ie_n``,
+``H_gyro = I``, ``H_att = -C_bn [omega_ie_n x]``.
 Heading: ``z = wrap(yaw_ins - yaw_meas)``, ``H_yaw = 1`` (the yaw error is ``psi_D`` for
 small tilts). With GPS course over ground the vehicle's heading is the measurement and the
 INS vehicle heading is that of ``C_nb C_vb^T e_x``; its noise ``sigma_v / speed``.
@@ -48,7 +51,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from navcore.earth import meridian_radius, transverse_radius
+from navcore.earth import OMEGA_IE_RAD_PER_S, meridian_radius, transverse_radius
 from navcore.kalman import L_ATT, L_GYRO, L_N, L_NATT, L_POS, L_VEL, L_YAW
 from navcore.rotations import dcm_from_quat, skew
 
@@ -307,6 +310,68 @@ def zupt_meas(layout, v_n, sigma_m_per_s):
 
 
 @njit(cache=True)
+def zaru_meas(layout, omega_b, C_nb, lat, sigma_rad_per_s):
+    """Zero angular rate update: the IMU at rest turns with the Earth only.
+
+    Model ([Groves] §15.3.3, "zero angular rate update"): at rest the true body rate is the
+    Earth rate, ``omega_ib_b = C_bn omega_ie_n`` with ``omega_ie_n = Omega [cos L, 0,
+    -sin L]``. The compensated rate is ``omega_c = omega_meas - b_g_est = omega_ib_b + b_g``
+    (``b_g`` the residual bias state, measured minus true). With ``C_nb_ins = (I + [psi x])
+    C_nb`` the true ``C_bn = C_bn_ins (I + [psi x])`` to first order, so::
+
+        z = omega_c - C_bn_ins omega_ie_n = b_g - C_bn_ins [omega_ie_n x] psi + noise,
+
+    ``H_gyro = I`` (body axes) and ``H_att = -C_bn_ins [omega_ie_n x]`` (the gyrocompassing
+    coupling: 1 deg of attitude error is ``Omega * 1 deg = 1.3e-6 rad/s``; only the columns
+    of the attitude states present in the layout are filled, e.g. the tilts of KF2).
+
+    Parameters
+    ----------
+    layout : ndarray, shape (LAYOUT_SIZE,), int64
+        Needs a gyro block (``L_GYRO >= 0``) to be useful.
+    omega_b : ndarray, shape (3,)
+        Mean compensated body rate over the rest interval (rad/s): the sum of the
+        bias-compensated angle increments divided by the interval length.
+    C_nb : ndarray, shape (3, 3)
+        INS attitude (body to NED).
+    lat : float
+        Latitude (rad).
+    sigma_rad_per_s : ndarray, shape (3,)
+        1-sigma of the mean rate per body axis (rad/s): white rate noise over the interval
+        ``sqrt(Q^2 / T)`` plus what vibration leaves in the mean.
+
+    Returns
+    -------
+    z : (3,) rad/s;  H : (3, n);  R : (3, 3) (rad/s)^2
+    """
+    w_n = np.empty(3)
+    w_n[0] = OMEGA_IE_RAD_PER_S * np.cos(lat)
+    w_n[1] = 0.0
+    w_n[2] = -OMEGA_IE_RAD_PER_S * np.sin(lat)
+    z = np.empty(3)
+    for i in range(3):
+        # (C_bn w_n)_i = sum_j C_nb[j, i] w_n[j]
+        z[i] = omega_b[i] - (C_nb[0, i] * w_n[0] + C_nb[1, i] * w_n[1] + C_nb[2, i] * w_n[2])
+    H = np.zeros((3, layout[L_N]))
+    ig = layout[L_GYRO]
+    if ig >= 0:
+        for i in range(3):
+            H[i, ig + i] = 1.0
+    # -C_bn [w x]: row i, column c = -sum_j C_nb[j, i] [w x]_{j c}
+    Wx = skew(w_n)
+    A = np.zeros((3, 3))
+    for i in range(3):
+        for c in range(3):
+            s = 0.0
+            for j in range(3):
+                s += C_nb[j, i] * Wx[j, c]
+            A[i, c] = -s
+    _put_att(H, 0, 3, layout, A)
+    R = _diag(sigma_rad_per_s)
+    return z, H, R
+
+
+@njit(cache=True)
 def vehicle_heading(C_nb, C_vb):
     """Heading of the vehicle's forward axis ``C_nb C_vb^T e_x`` (rad, from north)."""
     u = C_nb @ C_vb[0, :]
@@ -465,6 +530,7 @@ __all__ = [
     "height_meas",
     "height_constraint_sigma",
     "zupt_meas",
+    "zaru_meas",
     "heading_meas",
     "cog_heading_meas",
     "vehicle_heading",

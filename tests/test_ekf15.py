@@ -5,7 +5,7 @@ import pytest
 from scipy.stats import chi2
 
 from navcore.earth import gravity_n, omega_ie_n
-from navcore.ekf15 import error_model_F, run_ekf15_full
+from navcore.ekf15 import GPS_POS_CORRELATION_S, error_model_F, run_ekf15_full
 from navcore.filter_config import FilterConfig
 from navcore.metrics import TruthTrack, evaluate_nav, interpolate_truth, nees_diag, position_error_ned
 from navcore.nav_types import GpsData, ImuData, Mounting
@@ -117,8 +117,11 @@ def test_fixed_seed_consistency_on_simulated_drive(drive_run):
     assert m.within_3sigma >= 0.9
     trs = interpolate_truth(tr, run.nav.t_s)
     e = position_error_ned(run.nav.lat_rad, run.nav.lon_rad, run.nav.height_m, trs)
-    idx = np.arange(0, len(e), 640)  # every 10 s: roughly independent samples
-    k = idx.size
+    idx = np.arange(0, len(e), 640)  # every 10 s
+    # the errors are correlated over the GPS error correlation time (60 s, the filter's
+    # GPS_POS_CORRELATION_S): the mean of the 10 s samples has the spread of about one
+    # independent sample per 60 s
+    k = idx.size * 10.0 / GPS_POS_CORRELATION_S
     lo, hi = chi2.ppf(0.005, 2 * k) / k, chi2.ppf(0.995, 2 * k) / k
     nees_v = np.mean(nees_diag((run.nav.vel_n - trs.vel_n)[idx, :2],
                                run.nav.sigma_vel_ned_m_per_s[idx, :2]))
