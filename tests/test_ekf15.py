@@ -219,3 +219,69 @@ def test_gps_reacquired_after_consecutive_rejections():
     trs = interpolate_truth(tr, run.nav.t_s[-1:])
     e = position_error_ned(run.nav.lat_rad[-1:], run.nav.lon_rad[-1:], run.nav.height_m[-1:], trs)[0]
     assert abs(e[0] - 300.0) < 5.0, e
+
+
+def test_zaru_holds_heading_at_rest():
+    """Static IMU, error-free increments plus a constant gyro bias, no GPS, heading known:
+    with ZUPT only the vertical gyro bias is unobservable and the yaw drifts by ``b_z t``
+    (the analytic drift of the unaided heading); the zero angular rate update estimates the
+    bias and holds the heading."""
+    from navcore.ekf15 import IG
+    from navcore.nav_types import MEAS_ZUPT
+
+    sim = _static_case(300.0)
+    bg = np.array([3.0e-5, -2.0e-5, 1.0e-4])  # rad/s (b_z = 20.6 deg/h)
+    n = sim.n_samples
+    imu = ImuData(sim.t_s, sim.dtheta_true + bg * sim.dt, sim.dv_true.copy(), np.full(n, sim.dt))
+    cfg = FilterConfig.from_profile("table2")
+    ini = dict(lat=sim.truth_lat[0], lon=sim.truth_lon[0], h=sim.truth_h[0], v_n=np.zeros(3),
+               q_nb=sim.truth_q_nb[0], heading_known=True, heading_sigma_rad=np.deg2rad(0.5),
+               sigmas={"gyro_bias_rad_per_s": np.full(3, 2.0e-4)})
+    yaw_err = {}
+    for zaru in (False, True):
+        run = run_ekf15_full(imu, None, cfg, Mounting(), ini, at_rest=np.ones(n, bool), use_zaru=zaru)
+        assert np.all(run.innovations.accepted[run.innovations.kind == MEAS_ZUPT])
+        yaw_err[zaru] = run.nav.euler_rad[-1, 2] - sim.truth_yaw[-1]
+        if zaru:
+            b_est = run.bias[-1, 0:3]
+            sig = np.sqrt(np.diagonal(run.P_plus[-1])[IG:IG + 3])
+            np.testing.assert_allclose(b_est, bg, atol=5e-7)
+            assert np.all(np.abs(b_est - bg) < 3 * sig)
+            # yaw error within the filter's 3-sigma
+            assert abs(yaw_err[zaru]) < 3 * run.nav.sigma_euler_rad[-1, 2]
+    drift = bg[2] * sim.duration_s  # 0.03 rad = 1.7 deg
+    assert abs(yaw_err[False]) > 0.5 * drift
+    assert abs(yaw_err[True]) < 0.02 * drift  # < 0.035 deg
+
+
+def test_no_zupt_while_the_ins_moves():
+    """A rest detector fooled by a cruise (at_rest everywhere) inside a GPS outage: the EKF
+    offers no ZUPT while the INS velocity says the vehicle moves, and does at the initial
+    rest; the cruise keeps its speed."""
+    from navcore.ekf15 import EPOCH_ZUPT
+    from navcore.nav_types import MEAS_ZUPT
+
+    sim = simulate("straight", duration_s=120.0, seed=2)
+    cfg = FilterConfig.from_profile("table2")
+    gps = sim.gps_data()
+    keep = gps.t_s < 45.0  # outage from 45 s: cruise at 15 m/s, then the stop at 105-120 s
+    import dataclasses as dc
+
+    gps = dc.replace(gps, **{f.name: getattr(gps, f.name)[keep] for f in dc.fields(gps)})
+    ini = dict(lat=sim.truth_lat[0], lon=sim.truth_lon[0], h=sim.truth_h[0], v_n=np.zeros(3),
+               roll=sim.truth_roll[0], pitch=sim.truth_pitch[0], yaw=sim.truth_yaw[0], heading_known=True,
+               heading_sigma_rad=np.deg2rad(1.0))
+    n = sim.n_samples
+    run = run_ekf15_full(sim.imu_data(), gps, cfg, Mounting(), ini, at_rest=np.ones(n, bool))
+    inn = run.innovations
+    tz = inn.t_s[inn.kind == MEAS_ZUPT]
+    speed_at = np.interp(tz, sim.truth_t_s, sim.truth_speed)
+    assert np.sum(tz < 10.0) >= 15  # the initial rest: ZUPTs
+    assert np.all(speed_at < 0.5), speed_at.max()  # none while moving
+    moving = np.interp(run.epoch_t_s, sim.truth_t_s, sim.truth_speed) > 0.5
+    assert not np.any(run.epoch_flags[moving] & EPOCH_ZUPT)
+    # the cruise inside the outage keeps its speed (a ZUPT would have zeroed it)
+    m = (run.nav.t_s > 50.0) & (run.nav.t_s < 100.0)
+    v_err = np.linalg.norm(run.nav.vel_n[m] - np.array([np.interp(run.nav.t_s[m], sim.truth_t_s, sim.truth_vel_n[:, i])
+                                                         for i in range(3)]).T, axis=1)
+    assert v_err.max() < 0.5

@@ -13,8 +13,8 @@ Bounds stated here (and where they come from)
   ``fix_rejected`` event at the outlier's time;
 * after a 30 m step (or the end of an outage) the paper's filters accept GPS again within
   :data:`navcore.parallel_kf.GATE_RECOVERY_FIXES` fixes (1 Hz GPS: 3 s), with a
-  ``filter_reset`` event; the EKF accepts the step at once (its gate is wider, see
-  ``gps_error_correlation_time_s``).
+  ``filter_reset`` event; so does the EKF (its gate uses the marginal GPS sigma, see
+  :func:`navcore.kalman.correct_gated_split`), and it rejects single 50 m outliers too.
 
 Known limit (not asserted): ``ekf15``/``smoother`` have no gate recovery; when the INS
 error after an IMU gap exceeds the gate they can reject GPS for a long time (30 s of IMU
@@ -128,6 +128,31 @@ def test_single_100m_outliers_all_rejected_with_events(drive):
         assert all(np.any(np.abs(ev_t - tt) < 1e-6) for tt in t_out), name
         # the good fixes keep being used
         assert acc[~at_outlier].mean() > 0.99, name
+
+
+@pytest.mark.parametrize("size_m", [50.0])
+def test_single_50m_outliers_rejected_by_the_ekf(drive, size_m):
+    """The EKF updates with the white-equivalent noise of the correlated GPS error (about
+    11x the marginal sigma) but gates each fix on its marginal sigma: single 50 m outliers
+    (seeded directions, 12 of them) are all rejected while the good fixes pass at about the
+    gate probability (0.9999: at most 2 false rejections of ~580 good fixes)."""
+    sim, imu, gps, cfg = drive
+    rng = np.random.default_rng(50)
+    idx = np.arange(120, len(gps.t_s) - 20, 40)
+    ang = rng.uniform(0.0, 2.0 * np.pi, idx.size)
+    lat = gps.lat_rad.copy()
+    lon = gps.lon_rad.copy()
+    lat[idx] += size_m * np.cos(ang) / meridian_radius(lat[idx])
+    lon[idx] += size_m * np.sin(ang) / (transverse_radius(lat[idx]) * np.cos(lat[idx]))
+    res = run(drive, gps=dc.replace(gps, lat_rad=lat, lon_rad=lon), variants=("ekf15", "smoother"))
+    assert_healthy(res)
+    t_out = gps.t_s[idx]
+    for name, r in res.items():
+        t, acc = pos_innovations(r)
+        at_outlier = np.isin(t, t_out)
+        assert at_outlier.sum() == len(idx), name
+        assert not acc[at_outlier].any(), f"{name}: {int(acc[at_outlier].sum())} outliers accepted"
+        assert np.sum(~acc[~at_outlier]) <= 2, name
 
 
 def test_30m_step_accepted_again_within_bound(drive):
