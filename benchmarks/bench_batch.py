@@ -1,17 +1,32 @@
-"""Throughput of ``insgps batch``: 8 one-hour recordings, local pool with 1 and 2 jobs, and
-the dask engine (LocalCluster, 2 worker processes).
+"""Throughput of ``insgps batch``: 8 one-hour recordings, ``--jobs 1`` against ``--jobs 2``,
+and where the wall time goes in each.
 
 Builds one hour of 64 Hz data (``simulate long-drive --duration 3600`` -> ``ingest``) and
-copies it under 8 names (the work per file is the same as 8 different drives). Each
-configuration runs as a fresh ``insgps batch`` subprocess into an empty output directory,
-so every one pays its own start-up (imports, numba cache load, pool or cluster start) as a
-user does; the wall time of the subprocess is measured (median of ``--repeats``).
+copies it under 8 names (the work per file is the same as 8 different drives). Every run is
+a fresh ``insgps batch`` subprocess into an empty output directory, so each pays its own
+start-up (interpreter, imports, numba cache load, pool start) as a user does. The
+configurations run interleaved (one of each, then again), so that a change of machine load
+hits them alike; figures are medians over ``--repeats`` runs.
+
+Configurations
+--------------
+``jobs1``        ``insgps batch --jobs 1``: the files one after the other in the batch process.
+``jobs2``        ``insgps batch --jobs 2``: the default pool (workers forked from a fork
+                 server that has imported the processing modules).
+``jobs2-spawn``  the same pool with the ``spawn`` start method (each worker a new
+                 interpreter importing everything itself), for comparison (``--compare``).
+``dask2``        ``--engine dask --jobs 2`` (LocalCluster), with ``--dask``.
+
+Breakdown (from the per-file ``worker``, ``started`` and ``seconds`` of ``--json``):
+start-up = launch to the first file's start; first file = median over workers of each
+worker's first file (it pays the numba cache load); other files = median of the rest, with
+the read / run / write medians of :func:`pipeline.process.process_recording`; busiest worker
+= the largest sum of file times of one worker; tail = last file's end to process exit.
 
 Target (performance issue): jobs 2 >= 1.7x jobs 1 on a 2-core machine.
 
-Run: ``uv run python benchmarks/bench_batch.py [--files 8] [--duration 3600]
-[--variants all] [--repeats 1] [--json]`` (default variants: ``combined_constrained`` +
-``ins_only``).
+Run: ``uv run python benchmarks/bench_batch.py [--files 8] [--duration 3600] [--repeats 3]
+[--compare] [--dask] [--variants LIST] [--json]``.
 """
 
 from __future__ import annotations
@@ -27,26 +42,59 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_process import build_input  # noqa: E402
 
-CONFIGS = (("local", 1), ("local", 2), ("dask", 2))
+CLI = "import sys; from pipeline.cli import main; sys.exit(main())"
+SPAWN = "import sys; import pipeline.batch as b; b.START_METHOD = 'spawn'; from pipeline.cli import main; sys.exit(main())"
+CONFIGS = {
+    "jobs1": (CLI, ["--jobs", "1"]),
+    "jobs2": (CLI, ["--jobs", "2"]),
+    "jobs2-spawn": (SPAWN, ["--jobs", "2"]),
+    "dask2": (CLI, ["--jobs", "2", "--engine", "dask"]),
+}
+TARGET = 1.7
 
 
-def run_batch_cli(indir: Path, outdir: Path, engine: str, jobs: int, variants: str) -> tuple[float, dict]:
+def run_one(code: str, opts: list[str], indir: Path, outdir: Path, variants: str) -> dict:
     if outdir.exists():
         shutil.rmtree(outdir)
-    t = time.perf_counter()
     vopt = ["--variants", variants] if variants else []
-    p = subprocess.run([sys.executable, "-m", "pipeline.cli", "batch", str(indir), "--jobs", str(jobs),
-                        "--engine", engine, "-o", str(outdir), *vopt, "--json"],
-                       capture_output=True, text=True)
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    launch = time.time()
+    t = time.perf_counter()
+    p = subprocess.run([sys.executable, "-c", code, "batch", str(indir), *opts, "-o", str(outdir),
+                        *vopt, "--json"], capture_output=True, text=True, env=env)
     wall = time.perf_counter() - t
+    end = launch + wall
     if p.returncode != 0:
-        raise SystemExit(f"batch failed ({engine}, {jobs}): {p.stderr.strip()}")
-    return wall, json.loads(p.stdout)
+        raise SystemExit(f"batch failed ({' '.join(opts)}): {p.stderr.strip()[-800:]}")
+    items = json.loads(p.stdout)["items"]
+    by_worker: dict[int, list[dict]] = {}
+    for it in sorted(items, key=lambda it: it["started"]):
+        by_worker.setdefault(it["worker"], []).append(it)
+    firsts = [w[0] for w in by_worker.values()]
+    rest = [it for w in by_worker.values() for it in w[1:]]
+    med = lambda xs: statistics.median(xs) if xs else float("nan")  # noqa: E731
+    phase = lambda k: med([it["summary"]["timing"][k] for it in rest])  # noqa: E731
+    return {
+        "wall_s": wall,
+        "startup_s": min(it["started"] for it in items) - launch,
+        "first_file_s": med([it["seconds"] for it in firsts]),
+        "file_s": med([it["seconds"] for it in rest]),
+        "read_s": phase("read_s"), "run_s": phase("run_s"), "write_s": phase("write_s"),
+        "busiest_worker_s": max(sum(it["seconds"] for it in w) for w in by_worker.values()),
+        "tail_s": end - max(it["started"] + it["seconds"] for it in items),
+        "workers": len(by_worker),
+    }
+
+
+ROWS = (("wall_s", "wall"), ("startup_s", "start-up to first file"), ("first_file_s", "first file per worker"),
+        ("file_s", "other files, each"), ("read_s", "  read"), ("run_s", "  run"), ("write_s", "  write"),
+        ("busiest_worker_s", "busiest worker, files"), ("tail_s", "tail (last file to exit)"))
 
 
 def main() -> int:
@@ -54,9 +102,12 @@ def main() -> int:
     ap.add_argument("--files", type=int, default=8)
     ap.add_argument("--duration", type=float, default=3600.0)
     ap.add_argument("--variants", default="", help="variant list for --variants (default: the default set)")
-    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--compare", action="store_true", help="also the spawn start method")
+    ap.add_argument("--dask", action="store_true", help="also the dask engine (LocalCluster, 2 workers)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
+    names = ["jobs1", "jobs2"] + (["jobs2-spawn"] if args.compare else []) + (["dask2"] if args.dask else [])
     with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
         tmp = Path(tmp)
         rec = build_input(tmp / "build", args.duration)
@@ -64,37 +115,35 @@ def main() -> int:
         indir.mkdir()
         for k in range(args.files):
             shutil.copyfile(rec, indir / f"drive{k:02d}.mcap")
-        # warm the numba cache once so that no configuration pays compilation
-        vopt = ["--variants", args.variants] if args.variants else []
-        subprocess.run([sys.executable, "-m", "pipeline.cli", "process", str(rec), "-o",
-                        str(tmp / "warm.nav.mcap"), *vopt], check=True, stdout=subprocess.DEVNULL)
-        res = {"files": args.files, "duration_s": args.duration, "variants": args.variants,
-               "cpus": os.cpu_count(), "load_avg_start": os.getloadavg(), "runs": {}}
-        for engine, jobs in CONFIGS:
-            walls = []
-            for _ in range(args.repeats):
-                wall, d = run_batch_cli(indir, tmp / f"out-{engine}-{jobs}", engine, jobs, args.variants)
-                walls.append(wall)
-                per_file = statistics.median(it["seconds"] for it in d["items"])
-                max_file = max(it["seconds"] for it in d["items"])
-            w = statistics.median(walls)
-            res["runs"][f"{engine}-{jobs}"] = {"wall_s": w, "walls_s": walls, "files_per_s": args.files / w,
-                                               "median_file_s": per_file, "max_file_s": max_file}
-        r = res["runs"]
-        res["speedup_local_2_vs_1"] = r["local-1"]["wall_s"] / r["local-2"]["wall_s"]
+        # fill the numba cache once so that no configuration pays compilation
+        run_one(CLI, ["--jobs", "1"], indir, tmp / "warm", args.variants)
+        res = {"files": args.files, "duration_s": args.duration, "variants": args.variants or "default",
+               "cpus": os.cpu_count(), "repeats": args.repeats, "load_avg_start": os.getloadavg(),
+               "runs": {n: [] for n in names}}
+        for _ in range(args.repeats):
+            for n in names:
+                code, opts = CONFIGS[n]
+                res["runs"][n].append(run_one(code, opts, indir, tmp / f"out-{n}", args.variants))
         res["load_avg_end"] = os.getloadavg()
+    res["median"] = {n: {k: statistics.median(r[k] for r in runs) for k in runs[0]} for n, runs in res["runs"].items()}
+    m = res["median"]
+    res["speedup_jobs2_vs_jobs1"] = m["jobs1"]["wall_s"] / m["jobs2"]["wall_s"]
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
-    print(f"insgps batch: {args.files} files x {args.duration:.0f} s at 64 Hz, variants {args.variants or 'default'}, "
-          f"{res['cpus']} CPUs (load average {res['load_avg_start'][0]:.1f} -> {res['load_avg_end'][0]:.1f})")
-    print(f"{'engine':<10}{'jobs':>5}{'wall s':>9}{'files/s':>9}{'median s/file':>15}{'max s/file':>12}")
-    for engine, jobs in CONFIGS:
-        x = r[f"{engine}-{jobs}"]
-        print(f"{engine:<10}{jobs:>5}{x['wall_s']:>9.2f}{x['files_per_s']:>9.3f}{x['median_file_s']:>15.2f}"
-              f"{x['max_file_s']:>12.2f}")
-    ok = "ok" if res["speedup_local_2_vs_1"] >= 1.7 else "MISSED"
-    print(f"speed-up local jobs 2 vs 1: {res['speedup_local_2_vs_1']:.2f}x (target >= 1.7x) {ok}")
+    print(f"insgps batch: {args.files} files x {args.duration:.0f} s at 64 Hz, variants {res['variants']}, "
+          f"{res['cpus']} CPUs, medians of {args.repeats} interleaved runs (load average "
+          f"{res['load_avg_start'][0]:.1f} -> {res['load_avg_end'][0]:.1f})")
+    print(f"{'[s]':<26}" + "".join(f"{n:>13}" for n in names))
+    for key, label in ROWS:
+        print(f"{label:<26}" + "".join(f"{m[n][key]:>13.2f}" for n in names))
+    walls = {n: " ".join(f"{r['wall_s']:.1f}" for r in res["runs"][n]) for n in names}
+    print(f"{'walls':<26}" + "".join(f"{walls[n]:>13}" for n in names))
+    for n in names[1:]:
+        print(f"speed-up {n} vs jobs1: {m['jobs1']['wall_s'] / m[n]['wall_s']:.2f}x")
+    ok = "met" if res["speedup_jobs2_vs_jobs1"] >= TARGET else "NOT MET"
+    print(f"jobs1 {m['jobs1']['wall_s']:.2f} s, jobs2 {m['jobs2']['wall_s']:.2f} s: "
+          f"{res['speedup_jobs2_vs_jobs1']:.2f}x (target >= {TARGET}x) {ok}")
     return 0
 
 

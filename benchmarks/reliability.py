@@ -13,6 +13,9 @@ Prints, each with met / not met:
   wrong time);
 * ``insgps process`` runs killed with SIGKILL at seeded random points that left a damaged
   file under the final name;
+* ``insgps batch --jobs 2`` runs with a worker SIGKILLed, or the batch process SIGKILLed or
+  SIGTERMed, at seeded random points: damaged outputs, the killed worker's file reported
+  failed with its reason, workers still running after the batch process, reruns differing;
 * single 100 m GPS outliers rejected by the gate (%, every variant);
 * peak memory (``ru_maxrss`` of the ``insgps process`` subprocess, from ``wait4``) on 1 h
   and 24 h simulated long drives (``--quick``: 1 h only).
@@ -212,7 +215,7 @@ def kill_runs(rec: Path, work: Path, n: int) -> dict:
 
     rng = np.random.default_rng(SEED)
     args = lambda d: ["process", str(rec), "-o", str(d / "out" / "drive.nav.mcap"), "--variants", "combined_constrained"]
-    damaged = killed_n = rerun_diff = leftovers = 0
+    damaged = killed_n = rerun_diff = leftovers = after_rerun = 0
     for k in range(n):
         ref_dir = work / f"ref{k}"
         (ref_dir / "out").mkdir(parents=True)
@@ -230,11 +233,92 @@ def kill_runs(rec: Path, work: Path, n: int) -> dict:
             damaged += 1
         leftovers += sum(1 for f in (d / "out").iterdir() if f.name.endswith(".tmp"))
         rc2, _, err2 = run_cli(args(d), d)
+        after_rerun += sum(1 for f in (d / "out").iterdir() if f.name.endswith(".tmp"))
         if rc2 != 0 or sha(final) != ref:
             rerun_diff += 1
             print(f"    rerun {k} after kill {plan}: exit {rc2}, "
                   f"{'output differs' if rc2 == 0 else err2.strip()[-300:]}")
-    return dict(runs=n, killed=killed_n, damaged=damaged, rerun_differs=rerun_diff, leftover_tmp=leftovers)
+    return dict(runs=n, killed=killed_n, damaged=damaged, rerun_differs=rerun_diff, leftover_tmp=leftovers,
+                tmp_after_rerun=after_rerun)
+
+
+def pool_kill_runs(work: Path, n: int) -> tuple[dict, float]:
+    """``insgps batch --jobs 2`` (4 recordings of 300 s) with, in turn: a worker SIGKILLed
+    while it writes (that file must be reported failed with its one-line reason, the others
+    complete), the batch process SIGKILLed, and the batch process SIGTERMed, each at a
+    seeded random point (in the write phase or 0.5-4 s after the start). Afterwards: no
+    worker running ``STOP_BOUND_S`` after the batch process, nothing under a final name but
+    complete outputs, inputs unchanged, a rerun byte-identical to a sequential run."""
+    import signal as sg
+
+    from pipeline.batch import run_batch
+    from pipeline.simulate import simulate_capture
+    from test_batch_faults import (DURATION_S, RUN_TIMEOUT_S, STOP_BOUND_S, VARIANTS, copy_inputs,
+                                   descendants, running, start_batch, wait_for_temp)
+    from test_faults import sha
+
+    fleet = work / "fleet"
+    fleet.mkdir(parents=True)
+    for seed in (2, 3):
+        corpus.write_sim_recording(fleet / f"drive{seed - 2}.mcap",
+                                   simulate_capture("long-drive", duration_s=DURATION_S, seed=seed, outages=[]))
+    for k in (2, 3):
+        shutil.copyfile(fleet / f"drive{k - 2}.mcap", fleet / f"drive{k}.mcap")
+    res = run_batch(fleet, jobs=1, outdir=work / "ref", variants=VARIANTS)
+    if res.n_processed != 4:
+        raise SystemExit(f"sequential reference batch failed: {[it.reason for it in res.items]}")
+    ref = {p.name: sha(p) for p in (work / "ref").iterdir()}
+    rng = np.random.default_rng(SEED + 7)
+    modes = ("worker-kill", "batch-SIGKILL", "batch-SIGTERM")
+    st = {m: dict(runs=0, damaged=0, rerun_differs=0, inputs_changed=0, leftover_tmp=0, orphans=0,
+                  stop_s=[], reported=0, others_ok=0) for m in modes}
+    for k in range(n):
+        mode = modes[k % len(modes)]
+        s = st[mode]
+        s["runs"] += 1
+        indir, outdir, before = copy_inputs(fleet, work / f"pool{k}")
+        p = start_batch(indir, outdir)
+        family: set[int] = set()
+        try:
+            if mode == "worker-kill":
+                victim, pid = wait_for_temp(outdir, p)
+                time.sleep(float(rng.uniform(0.0, 0.05)))
+                os.kill(pid, sg.SIGKILL)
+                out, err = p.communicate(timeout=RUN_TIMEOUT_S)
+                items = {Path(it["output"]).name: it for it in __import__("json").loads(out)["items"]}
+                failed = [x for x, it in items.items() if it["status"] == "failed"]
+                s["reported"] += (p.returncode == 1 and len(failed) == 1 and "worker died (signal 9"
+                                  in items[failed[0]]["reason"] and len(err.decode().strip().splitlines()) == 1)
+                s["others_ok"] += all(sha(outdir / x) == ref[x] for x in items if x not in failed)
+            else:
+                if k % 2 == 0:
+                    wait_for_temp(outdir, p)
+                    time.sleep(float(rng.uniform(0.0, 0.1)))
+                else:
+                    time.sleep(float(rng.uniform(0.5, 4.0)))
+                family = descendants(p.pid)
+                os.kill(p.pid, sg.SIGKILL if mode == "batch-SIGKILL" else sg.SIGTERM)
+                p.communicate(timeout=RUN_TIMEOUT_S)
+                t = time.monotonic()
+                while running(family) and time.monotonic() - t < STOP_BOUND_S:
+                    time.sleep(0.01)
+                s["orphans"] += len(running(family))
+                s["stop_s"].append(time.monotonic() - t)
+        finally:
+            if p.poll() is None:
+                os.killpg(p.pid, sg.SIGKILL)
+                p.wait()
+            for q in running(family):
+                os.kill(q, sg.SIGKILL)
+        left = {f.name for f in outdir.iterdir()}
+        s["leftover_tmp"] += sum(x.endswith(".tmp") for x in left)
+        s["damaged"] += sum(sha(outdir / x) != ref[x] for x in left if not x.endswith(".tmp"))
+        r = start_batch(indir, outdir)
+        r.communicate(timeout=RUN_TIMEOUT_S)
+        s["rerun_differs"] += r.returncode != 0 or {f.name: sha(f) for f in outdir.iterdir()} != ref
+        s["inputs_changed"] += {f.name: sha(f) for f in indir.iterdir()} != before
+        shutil.rmtree(work / f"pool{k}")
+    return st, STOP_BOUND_S
 
 
 # ------------------------------------------------------------------------- outliers
@@ -316,8 +400,21 @@ def main() -> None:
         corpus.write_sim_recording(rec, simulate_capture("long-drive", duration_s=75.0, seed=2, outages=[]))
         k = kill_runs(rec, work / "kills", 6 if args.quick else 10)
         print(f"kill runs with damaged output    {k['damaged']} of {k['runs']} ({k['killed']} killed before finishing, "
-              f"{k['leftover_tmp']} temporary files left beside the output, reruns differing {k['rerun_differs']})  "
-              f"{verdict(k['damaged'] == 0 and k['rerun_differs'] == 0)}")
+              f"{k['leftover_tmp']} temporary files left beside the output, {k['tmp_after_rerun']} after the rerun, "
+              f"reruns differing {k['rerun_differs']})  "
+              f"{verdict(k['damaged'] == 0 and k['rerun_differs'] == 0 and k['tmp_after_rerun'] == 0)}")
+        pk, bound = pool_kill_runs(work / "pool", 6 if args.quick else 12)
+        for mode, x in pk.items():
+            ok = x["damaged"] == 0 and x["rerun_differs"] == 0 and x["orphans"] == 0 and x["inputs_changed"] == 0
+            extra = (f"reported failed with the reason {x['reported']}/{x['runs']}, other files complete {x['others_ok']}/{x['runs']}"
+                     if mode == "worker-kill" else
+                     f"workers running {bound:.0f} s after the batch process {x['orphans']}, stopped within max "
+                     f"{max(x['stop_s'], default=0.0):.2f} s")
+            if mode == "worker-kill":
+                ok = ok and x["reported"] == x["runs"] and x["others_ok"] == x["runs"]
+            print(f"batch --jobs 2, {mode:<14} damaged {x['damaged']} of {x['runs']} runs ({extra}, "
+                  f"temporary files left before the rerun {x['leftover_tmp']}, reruns differing {x['rerun_differs']}, "
+                  f"inputs changed {x['inputs_changed']})  {verdict(ok)}")
         o = outliers()
         rej = sum(a for a, _ in o.values())
         tot = sum(b_ for _, b_ in o.values())

@@ -66,6 +66,8 @@ class BatchItem:
     reason : why it failed or was skipped (None when processed).
     seconds : wall time spent on this file in its worker, s.
     summary : :meth:`pipeline.process.ProcessResult.to_dict` of a processed file.
+    worker : process id of the worker that handled it (0 if none did, e.g. it died first).
+    started : when the worker started on it, s since the epoch (``time.time()``; 0 if none).
     """
 
     input: str
@@ -74,6 +76,8 @@ class BatchItem:
     reason: str | None = None
     seconds: float = 0.0
     summary: dict | None = None
+    worker: int = 0
+    started: float = 0.0
 
 
 @dataclass
@@ -163,7 +167,8 @@ def process_one(
 
     t0 = time.perf_counter()
     item = {"input": str(input_path), "output": str(output_path), "status": "failed",
-            "reason": None, "seconds": 0.0, "summary": None}
+            "reason": None, "seconds": 0.0, "summary": None, "worker": os.getpid(),
+            "started": time.time()}
     try:
         if not force:
             ok, why = process.up_to_date(input_path, output_path, config_path=config_path,
@@ -304,12 +309,14 @@ def _run(inputs: list[Path], ctx, *, jobs, outdir, variants, config_path, engine
 
 def _failed(a: tuple, reason: str) -> dict:
     return {"input": a[0], "output": a[1], "status": "failed", "reason": reason,
-            "seconds": 0.0, "summary": None}
+            "seconds": 0.0, "summary": None, "worker": 0, "started": 0.0}
 
 
 # ------------------------------------------------------------------------- local pool
 #: modules the fork server imports once; every worker is forked from it with them loaded
 PRELOAD = ("pipeline.batch_preload",)
+#: start method of the local pool; None: ``forkserver`` where available, else ``spawn``
+START_METHOD: str | None = None
 #: seconds the workers get to stop after SIGTERM (then SIGKILL)
 STOP_GRACE_S = 5.0
 #: how often a worker checks that the batch process is still alive, s
@@ -331,7 +338,7 @@ def _mp_context(start_method: str | None = None):
     import multiprocessing
 
     methods = multiprocessing.get_all_start_methods()
-    method = start_method or ("forkserver" if "forkserver" in methods else "spawn")
+    method = start_method or START_METHOD or ("forkserver" if "forkserver" in methods else "spawn")
     ctx = multiprocessing.get_context(method)
     if method == "forkserver":
         ctx.set_forkserver_preload(list(PRELOAD))

@@ -6,9 +6,9 @@ process group) either after a seeded random delay or a seeded random
 moment after its output's temporary file appears (the write phase, where a partial file
 could be left). Afterwards: nothing under the final name unless it is the complete output
 (byte-identical to an uninterrupted run), the inputs byte-identical, and a rerun in the same
-directory completes with byte-identical output. Runs go four at a time to keep the test
-short; temporary files a SIGKILL leaves behind (``.<name>.*.tmp``, never under the final
-name) are counted and reported in the assertion messages.
+directory completes with byte-identical output and removes the temporary files the SIGKILL
+left behind (``.<name>.<host>.p<pid>...tmp``, never under the final name; see
+:mod:`pipeline.atomic`). Runs go four at a time to keep the test short.
 
 Disk full: a 256 KiB tmpfs when ``mount -t tmpfs`` is allowed (root), else and always also
 an injected ``ENOSPC`` in the atomic writer: non-zero exit, one line naming the output and
@@ -144,6 +144,8 @@ def test_process_killed_at_random_points(recordings, tmp_path):
         assert sha(d / "drive.mcap") == before, "input modified"
         assert rc2 == 0, err2
         assert sha(d / "out" / "drive.nav.mcap") == ref, "rerun output differs from an uninterrupted run"
+        assert sorted(f.name for f in (d / "out").iterdir()) == ["drive.nav.mcap"], \
+            "the rerun left the killed run's temporary files"
         if not killed:
             assert rc == 0 and h == ref
     assert damaged == 0, f"{damaged} runs left a damaged file under the final name"
@@ -189,6 +191,8 @@ def test_batch_killed_at_random_points(recordings, tmp_path):
         assert {n: sha(d / "in" / n) for n in before} == before, "input modified"
         assert rc2 == 0, err2
         assert {n: sha(d / "out" / n) for n in names} == ref, "rerun outputs differ from an uninterrupted run"
+        assert sorted(f.name for f in (d / "out").iterdir()) == sorted(names), \
+            "the rerun left the killed run's temporary files"
     assert damaged == 0
     assert kills >= N_BATCH_KILLS // 2
 
