@@ -13,10 +13,24 @@ to date and is not recomputed (see :func:`pipeline.process.up_to_date`).
 Engines
 -------
 ``local``
-    a :class:`concurrent.futures.ProcessPoolExecutor` with the ``spawn`` start method
-    (fork after numba/threads is unsafe), ``jobs`` workers; with ``jobs=1`` (or a single
-    file) the files are processed one after the other in the calling process (no pool to
-    start; :func:`process_one` still isolates failures).
+    ``jobs`` worker processes forked from a ``forkserver`` (``spawn`` where the platform has
+    no fork server): the server is a fresh interpreter that imports the processing modules
+    once (:mod:`pipeline.batch_preload`), so a worker starts in milliseconds with them loaded,
+    and neither the caller's threads (a progress display, a notebook) nor its state are
+    forked. The server is started first and boots while this process validates the
+    arguments. Each worker takes one file at a time; it loads the numba cache on its first
+    file. With ``jobs=1`` (or a single file) the files are processed one after the other in
+    the calling process (the same start-up, paid once: imports and cache load;
+    :func:`process_one` still isolates failures).
+
+    Faults: a worker that dies (SIGKILL, out of memory) costs its file only: the file is
+    reported failed ("worker died (signal 9, SIGKILL)"), the temporary file it left is
+    removed, a new worker takes its place. The workers die with the batch process, even when
+    it is SIGKILLed (parent-death signal, see :func:`_watch_parent`). SIGTERM or SIGHUP of
+    the batch process stops the workers (SIGTERM: they unwind and remove their temporary
+    files; SIGKILL after :data:`STOP_GRACE_S`), then the process ends by the same signal;
+    Ctrl-C stops them the same way before ``KeyboardInterrupt`` goes on. Outputs are written through :mod:`pipeline.atomic`: a final name only ever holds
+    a complete output, and the next run removes temporary files of dead writers.
 ``dask``
     ``dask.distributed`` (the optional extra ``insgps[cluster]``): connect to ``scheduler``
     (e.g. ``tcp://10.0.0.5:8786``) or, without one, start a ``LocalCluster`` with ``jobs``
