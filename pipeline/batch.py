@@ -271,9 +271,7 @@ def run_batch(
             if ctx.get_start_method() == "forkserver":
                 # the server boots (interpreter start, imports) while this process
                 # validates the arguments; the workers are forked from it afterwards
-                from multiprocessing import forkserver
-
-                forkserver.ensure_running()
+                _start_forkserver(variants)
         results = _run(inputs, ctx, jobs=jobs, outdir=outdir, variants=variants,
                        config_path=config_path, engine=engine, scheduler=scheduler,
                        force=force, rrd=rrd, on_item=on_item, on_start=on_start)
@@ -357,6 +355,25 @@ def _mp_context(start_method: str | None = None):
     if method == "forkserver":
         ctx.set_forkserver_preload(list(PRELOAD))
     return ctx
+
+
+def _start_forkserver(variants: Sequence[str] | str | None) -> None:
+    """Start the fork server now (it boots while the caller goes on) with the batch's
+    variants in its environment only, for :func:`pipeline.batch_preload.warm`."""
+    from multiprocessing import forkserver
+
+    from .batch_preload import VARIANTS_ENV
+
+    spec = "" if variants is None else (variants if isinstance(variants, str) else ",".join(variants))
+    old = os.environ.get(VARIANTS_ENV)
+    os.environ[VARIANTS_ENV] = spec
+    try:
+        forkserver.ensure_running()
+    finally:
+        if old is None:
+            os.environ.pop(VARIANTS_ENV, None)
+        else:
+            os.environ[VARIANTS_ENV] = old
 
 
 def _pid_alive(pid: int) -> bool:

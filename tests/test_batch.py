@@ -116,3 +116,42 @@ def test_bad_arguments_fail_fast(folder, tmp_path):
         run_batch(tmp_path / "empty*.mcap")
     rc, _out, err = _main(["batch", str(tmp_path / "none")])
     assert rc != 0 and "no recordings" in err
+
+
+def test_sequential_and_pool_outputs_identical(local_run, folder, tmp_path):
+    from pipeline.batch import run_batch
+
+    _rc, _d, _err, pool_out = local_run
+    res = run_batch(folder, jobs=1, outdir=tmp_path, variants=VARIANTS)
+    assert (res.n_processed, res.n_failed) == (N_GOOD, 1)
+    assert {it.worker for it in res.items} == {__import__("os").getpid()}  # in this process
+    for k in range(N_GOOD):
+        assert (pool_out / f"run{k}.nav.mcap").read_bytes() == (tmp_path / f"run{k}.nav.mcap").read_bytes()
+
+
+def test_pool_workers_forked_from_a_single_threaded_server(local_run):
+    """The workers were forked from the fork server, which is one thread (fork is safe:
+    neither the warm-up nor the imports left threads behind), not from this process."""
+    import os
+    from multiprocessing import forkserver
+
+    _rc, d, _err, _out = local_run
+    pid = forkserver._forkserver._forkserver_pid
+    assert pid is not None and os.path.isdir(f"/proc/{pid}")
+    assert len(os.listdir(f"/proc/{pid}/task")) == 1
+    workers = {it["worker"] for it in d["items"]}
+    assert len(workers) == 2 and os.getpid() not in workers
+    assert "INSGPS_BATCH_VARIANTS" not in os.environ  # set for the server only
+
+
+def test_warm_recording_processes(tmp_path):
+    """The fork server's warm-up recording goes through the whole processing (else the
+    warm-up would silently do nothing)."""
+    from pipeline.batch_preload import warm, write_warm_recording
+    from pipeline.process import process_recording
+
+    rec = write_warm_recording(tmp_path / "w.mcap", duration_s=40.0)
+    res = process_recording(rec, tmp_path / "w.nav.mcap", variants=VARIANTS)
+    assert (res.imu_samples, res.gps_fixes) == (40 * 64, 40)
+    assert res.to_dict()["variants"][VARIANTS]["states"] >= 40 * 64
+    assert warm(VARIANTS) and warm(None)
