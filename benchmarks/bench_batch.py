@@ -12,12 +12,12 @@ Configurations
 --------------
 ``jobs1``        ``insgps batch --jobs 1``: the files one after the other in the batch process.
 ``jobs2``        ``insgps batch --jobs 2``: the default pool (workers forked from a fork
-                 server that has imported the processing modules).
+                 server that has imported the processing modules and processed a short
+                 synthetic recording, so the numba kernels are loaded before the fork).
 ``jobs2-spawn``  the same pool with the ``spawn`` start method (each worker a new
                  interpreter importing everything itself), for comparison (``--compare``).
-``jobs2-warm``   the default pool whose fork server also processes a 60 s recording before
-                 forking, so that the workers start with the numba kernels loaded
-                 (``--compare``).
+``jobs2-cold``   the same pool without the warm-up: each worker loads numba's cache on its
+                 first file (``--compare``).
 ``dask2``        ``--engine dask --jobs 2`` (LocalCluster), with ``--dask``.
 
 Breakdown (from the per-file ``worker``, ``started`` and ``seconds`` of ``--json``):
@@ -53,37 +53,22 @@ from bench_process import build_input  # noqa: E402
 
 CLI = "import sys; from pipeline.cli import main; sys.exit(main())"
 SPAWN = "import sys; import pipeline.batch as b; b.START_METHOD = 'spawn'; from pipeline.cli import main; sys.exit(main())"
-WARM = ("import sys; import pipeline.batch as b; b.PRELOAD = b.PRELOAD + ('bench_batch_warm',); "
-        "from pipeline.cli import main; sys.exit(main())")
-# imported by the fork server after pipeline.batch_preload: processes a 60 s recording, so
-# that the workers are forked with every kernel of the processing loaded from numba's cache
-WARM_MODULE = """
-import os, shutil, tempfile
-from pipeline.process import process_recording
-_d = tempfile.mkdtemp(prefix="insgps-warm-")
-try:
-    process_recording(os.environ["INSGPS_BENCH_WARM_RECORDING"], os.path.join(_d, "w.nav.mcap"),
-                      variants=os.environ.get("INSGPS_BENCH_WARM_VARIANTS") or None)
-finally:
-    shutil.rmtree(_d, ignore_errors=True)
-"""
+COLD = "import sys; import pipeline.batch as b; b.WARM = False; from pipeline.cli import main; sys.exit(main())"
 CONFIGS = {
     "jobs1": (CLI, ["--jobs", "1"]),
     "jobs2": (CLI, ["--jobs", "2"]),
     "jobs2-spawn": (SPAWN, ["--jobs", "2"]),
-    "jobs2-warm": (WARM, ["--jobs", "2"]),
+    "jobs2-cold": (COLD, ["--jobs", "2"]),
     "dask2": (CLI, ["--jobs", "2", "--engine", "dask"]),
 }
 TARGET = 1.7
 
 
-def run_one(code: str, opts: list[str], indir: Path, outdir: Path, variants: str, extra_env: dict | None = None) -> dict:
+def run_one(code: str, opts: list[str], indir: Path, outdir: Path, variants: str) -> dict:
     if outdir.exists():
         shutil.rmtree(outdir)
     vopt = ["--variants", variants] if variants else []
-    env = dict(os.environ, **(extra_env or {}))
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT)] + ([env.pop("_WARM_DIR")] if "_WARM_DIR" in env else [])
-                                        + [os.environ.get("PYTHONPATH", "")])
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     launch = time.time()
     t = time.perf_counter()
     p = subprocess.run([sys.executable, "-c", code, "batch", str(indir), *opts, "-o", str(outdir),
@@ -127,7 +112,7 @@ def main() -> int:
     ap.add_argument("--dask", action="store_true", help="also the dask engine (LocalCluster, 2 workers)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    names = ["jobs1", "jobs2"] + (["jobs2-spawn", "jobs2-warm"] if args.compare else []) + (["dask2"] if args.dask else [])
+    names = ["jobs1", "jobs2"] + (["jobs2-cold", "jobs2-spawn"] if args.compare else []) + (["dask2"] if args.dask else [])
     with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
         tmp = Path(tmp)
         rec = build_input(tmp / "build", args.duration)
@@ -137,20 +122,13 @@ def main() -> int:
             shutil.copyfile(rec, indir / f"drive{k:02d}.mcap")
         # fill the numba cache once so that no configuration pays compilation
         run_one(CLI, ["--jobs", "1"], indir, tmp / "warm", args.variants)
-        warm_env = {}
-        if args.compare:
-            (tmp / "warmmod").mkdir()
-            (tmp / "warmmod" / "bench_batch_warm.py").write_text(WARM_MODULE)
-            warm_env = {"_WARM_DIR": str(tmp / "warmmod"), "INSGPS_BENCH_WARM_VARIANTS": args.variants,
-                        "INSGPS_BENCH_WARM_RECORDING": str(build_input(tmp / "build-warm", 60.0))}
         res = {"files": args.files, "duration_s": args.duration, "variants": args.variants or "default",
                "cpus": os.cpu_count(), "repeats": args.repeats, "load_avg_start": os.getloadavg(),
                "runs": {n: [] for n in names}}
         for _ in range(args.repeats):
             for n in names:
                 code, opts = CONFIGS[n]
-                res["runs"][n].append(run_one(code, opts, indir, tmp / f"out-{n}", args.variants,
-                                              warm_env if n == "jobs2-warm" else None))
+                res["runs"][n].append(run_one(code, opts, indir, tmp / f"out-{n}", args.variants))
         res["load_avg_end"] = os.getloadavg()
     res["median"] = {n: {k: statistics.median(r[k] for r in runs) for k in runs[0]} for n, runs in res["runs"].items()}
     m = res["median"]

@@ -25,6 +25,7 @@ import errno
 import os
 import re
 import socket
+import sys
 import tempfile
 from pathlib import Path
 from typing import BinaryIO, Iterator
@@ -148,6 +149,53 @@ def _mkstemp(path: Path, suffix: str) -> tuple[int, str]:
     return fd, tmp
 
 
+#: start writing back to disk every this many bytes (0: leave it all to the final fsync)
+WRITEBACK_BYTES = 8 << 20
+
+
+def _sync_file_range():
+    """libc ``sync_file_range`` (Linux) or None."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        import ctypes
+
+        f = ctypes.CDLL(None, use_errno=True).sync_file_range
+        f.argtypes = [ctypes.c_int, ctypes.c_int64, ctypes.c_int64, ctypes.c_uint]
+        return f
+    except (OSError, AttributeError):
+        return None
+
+
+_SFR = _sync_file_range()
+_SFR_WRITE = 2  # SYNC_FILE_RANGE_WRITE: start writeback of dirty pages, do not wait
+
+
+class _WritebackFile:
+    """A binary file whose dirty pages are handed to the disk every :data:`WRITEBACK_BYTES`
+    (``sync_file_range(2)``, start only, no wait), so that the disk writes while the output
+    is still being produced and the final ``fsync`` has little left to wait for (the page
+    cache alone would hold everything until the fsync, which then writes it all at once)."""
+
+    def __init__(self, f) -> None:
+        self._f = f
+        self._done = 0
+        self._synced = 0
+
+    def write(self, b) -> int:
+        n = self._f.write(b)
+        self._done += len(b)
+        if self._done - self._synced >= WRITEBACK_BYTES:
+            self._f.flush()
+            with contextlib.suppress(OSError):
+                _SFR(self._f.fileno(), self._synced, self._done - self._synced, _SFR_WRITE)
+            self._synced = self._done
+        return n
+
+    def __getattr__(self, name):
+        return getattr(self._f, name)
+
+
 def _output_error(e: OSError, path: Path) -> OutputError:
     reason = "disk full" if e.errno == errno.ENOSPC else (e.strerror or str(e))
     return OutputError(f"cannot write output: {reason}", path=path)
@@ -167,7 +215,7 @@ def atomic_output(path: str | Path, mode: str = "wb") -> Iterator[BinaryIO]:
     try:
         fd, tmp = _mkstemp(path, "")
         with os.fdopen(fd, mode) as f:
-            yield f
+            yield _WritebackFile(f) if (_SFR is not None and WRITEBACK_BYTES and "b" in mode) else f
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)

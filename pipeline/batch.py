@@ -329,6 +329,9 @@ def _failed(a: tuple, reason: str) -> dict:
 PRELOAD = ("pipeline.batch_preload",)
 #: start method of the local pool; None: ``forkserver`` where available, else ``spawn``
 START_METHOD: str | None = None
+#: the fork server processes a short synthetic recording before forking workers
+#: (:func:`pipeline.batch_preload.warm`)
+WARM = True
 #: seconds the workers get to stop after SIGTERM (then SIGKILL)
 STOP_GRACE_S = 5.0
 #: how often a worker checks that the batch process is still alive, s
@@ -364,7 +367,11 @@ def _start_forkserver(variants: Sequence[str] | str | None) -> None:
 
     from .batch_preload import VARIANTS_ENV
 
+    from .batch_preload import NO_WARM
+
     spec = "" if variants is None else (variants if isinstance(variants, str) else ",".join(variants))
+    if not WARM:
+        spec = NO_WARM
     old = os.environ.get(VARIANTS_ENV)
     os.environ[VARIANTS_ENV] = spec
     try:

@@ -22,8 +22,10 @@ import os
 import signal
 import sys
 
-#: environment variable carrying the batch's ``--variants`` to the fork server ('' = default)
+#: environment variable carrying the batch's ``--variants`` to the fork server ('' = default,
+#: :data:`NO_WARM` = no warm-up)
 VARIANTS_ENV = "INSGPS_BATCH_VARIANTS"
+NO_WARM = "off"
 WARM_DURATION_S = 40.0
 WARM_RATE_HZ = 64
 
@@ -129,4 +131,6 @@ if VARIANTS_ENV in os.environ:  # in the fork server (the batch process sets it 
     die_with_parent()
     import pipeline.process  # noqa: E402,F401  (import once, fork many)
 
-    warm(os.environ.pop(VARIANTS_ENV))
+    _spec = os.environ.pop(VARIANTS_ENV)
+    if _spec != NO_WARM:
+        warm(_spec)
