@@ -163,6 +163,7 @@ class Prepared:
         self.rest_flag = rest_flag
         self.initial = initial
         self.dt0 = float(np.median(imu.dt_s)) if dt0 is None else float(dt0)
+        self._gps_arrays = None
 
     @property
     def mounting(self) -> Mounting:
@@ -393,7 +394,9 @@ class _PaperRun:
         self.code = pk.KERNEL_VARIANTS[name]
         self.method = 0 if c.mechanization == "full" else 1
         params, P1, P2, Ph, gate = _kernel_inputs(prep)
-        self.gps_arrays = _gps_arrays(prep.gps, c)
+        if prep._gps_arrays is None:
+            prep._gps_arrays = _gps_arrays(prep.gps, c)  # shared by the variants
+        self.gps_arrays = prep._gps_arrays
         self.const = (np.ascontiguousarray(prep.C_vb), np.ascontiguousarray(prep.lever_arm_b), params,
                       c.kf1_accel_psd(), c.kf1_position_psd(), c.gyro_arw_psd(), c.kf2_velocity_psd(),
                       c.gyro_drift_psd(), np.asarray(c.nhc_sigma_m_per_s, dtype=np.float64), gate)
@@ -556,6 +559,7 @@ class StreamRun:
         dt0 = float(head.dt_s[0])
         self.rest = RestDetector(config, self.prep.dt0, gps, t0 - dt0)
         self.paper = {n: _PaperRun(n, self.prep, t0, dt0) for n in names if n in pk.KERNEL_VARIANTS}
+        self.prep.imu = None  # the head served the alignment; the samples come through feed()
         self.buffered = [n for n in names if n not in pk.KERNEL_VARIANTS]
         self._buf_imu: list[ImuData] = []
         self._buf_rest: list[np.ndarray] = []

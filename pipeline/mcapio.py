@@ -786,6 +786,13 @@ class ChannelMessages:
     def message(self, i: int) -> bytes:
         return self.data[self.offsets[i] : self.offsets[i + 1]].tobytes()
 
+    def compact(self) -> "ChannelMessages":
+        """A copy that holds only its own bytes (the messages of a batch are views into the
+        whole decompressed chunk, which they would otherwise keep alive)."""
+        a, b = int(self.offsets[0]), int(self.offsets[-1])
+        return ChannelMessages(self.log_time.copy(), self.publish_time.copy(), self.sequence.copy(),
+                               self.data[a:b].copy(), self.offsets - a)
+
     @staticmethod
     def empty() -> "ChannelMessages":
         z = np.zeros(0, dtype=np.int64)

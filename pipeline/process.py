@@ -535,7 +535,7 @@ def read_engine_inputs(path: str | Path, doc: dict | None = None):
             imu_cid = next((c.id for c in stream.channels.values() if c.topic == IMU_TOPIC), None)
         for cid, msgs in batch.messages.items():
             if cid != imu_cid:
-                parts.setdefault(cid, []).append(msgs)
+                parts.setdefault(cid, []).append(msgs.compact())
                 continue
             if codec is None:
                 ch = stream.channels[cid]
@@ -648,7 +648,7 @@ def read_stream_inputs(path: str | Path, doc: dict | None = None, head_s: float 
             imu_cid = next((c.id for c in stream.channels.values() if c.topic == IMU_TOPIC), None)
         for cid, msgs in batch.messages.items():
             if cid != imu_cid:
-                parts.setdefault(cid, []).append(msgs)
+                parts.setdefault(cid, []).append(msgs.compact())
                 continue
             lt = msgs.log_time
             if not len(lt):
@@ -673,7 +673,10 @@ def read_stream_inputs(path: str | Path, doc: dict | None = None, head_s: float 
         return engine_inputs(header, doc), header, scan  # raises MissingChannelError
     if cols is None:
         raise MissingChannelError("fewer than 2 IMU samples", path=path, topic=IMU_TOPIC)
-    return engine_inputs(header, doc, imu=cols.finish(path)), header, scan
+    inputs = engine_inputs(header, doc, imu=cols.finish(path))
+    # the second pass copies the input from the file: the GPS messages are not needed again
+    header.messages_by_channel = {cid: ChannelMessages.empty() for cid in header.messages_by_channel}
+    return inputs, header, scan
 
 
 class _ImuFeed:
@@ -1400,6 +1403,7 @@ def process_recording(
         if scan.ordered:
             # the IMU is processed as the second pass reads it (bounded memory)
             run = StreamRun(names, inputs.imu, inputs.gps, config, inputs.mounting)
+            inputs.imu = None  # the head was only needed for the alignment
             imu_cid = next((c.id for c in recording.channels.values() if c.topic == IMU_TOPIC), None)
             feed = _ImuFeed(run, inputs.t0_ns, _ImuDecoder(recording, input_path), imu_cid)
         else:
