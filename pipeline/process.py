@@ -33,7 +33,9 @@ inputs (:class:`navcore.nav_types.ImuData`, :class:`~navcore.nav_types.GpsData`,
   so the same input and configuration give byte-identical outputs on any machine.
 
 The free-running INS ``ins_only`` is always run besides the requested variants: it costs
-one mechanization pass and is the viewer's reference for heading drift.
+one mechanization pass and is the viewer's reference for heading drift. When it was not
+asked for, its ``/nav/ins_only/state`` is written at :data:`REFERENCE_RATE_HZ` (16 Hz, the
+viewer's rate), not at the IMU rate.
 
 Writing streams too (:func:`write_output`): a second pass over the input copies its
 messages chunk by chunk, the navigation messages of the same time window are encoded and
@@ -90,6 +92,11 @@ FIX_RATE_HZ = 8.0
 """Rate of ``/nav/<v>/fix`` (Hz): the IMU-rate state decimated to the first sample of each
 1/8 s bin; a map needs no more, and the full rate is in ``/nav/<v>/state``."""
 
+REFERENCE_RATE_HZ = 16.0
+"""Rate of ``/nav/ins_only/state`` when ``ins_only`` was not asked for but added as the
+heading-drift reference (Hz): the viewer's rate for IMU-rate series; asked for (``--variants
+ins_only,...`` or ``all``) it is written at the IMU rate like every variant."""
+
 GPS_VEL_MATCH_NS = 50_000_000
 """A /gps/velocity message belongs to the fix with the nearest time within 50 ms."""
 
@@ -136,6 +143,19 @@ def resolve_variants(spec: str | Sequence[str] | None) -> tuple[str, ...]:
     if REFERENCE_VARIANT not in out:
         out.append(REFERENCE_VARIANT)
     return tuple(out)
+
+
+def reference_added(spec: str | Sequence[str] | None) -> bool:
+    """True when :func:`resolve_variants` adds ``ins_only`` only as the heading-drift
+    reference (it was not asked for): its state is then written at
+    :data:`REFERENCE_RATE_HZ`."""
+    if spec is None:
+        return True
+    if isinstance(spec, str):
+        names = [s.strip() for s in spec.split(",") if s.strip()]
+    else:
+        names = [str(s) for s in spec]
+    return names != ["all"] and REFERENCE_VARIANT not in names
 
 
 def load_config(path: str | Path | None) -> tuple[dict, str]:
@@ -755,6 +775,29 @@ def _state_columns(res: VariantResult, rows=slice(None)) -> dict[str, np.ndarray
     }
 
 
+class _BinDecimator:
+    """Indices of the first sample in each ``1/rate_hz`` bin, the bins counted from the
+    first time ever given; successive calls continue the same bins (window by window)."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.period_ns = int(round(1e9 / rate_hz))
+        self.ref = None
+        self.last = None
+
+    def __call__(self, t_ns: np.ndarray) -> np.ndarray:
+        if not t_ns.shape[0]:
+            return np.zeros(0, dtype=np.int64)
+        if self.ref is None:
+            self.ref = int(t_ns[0])
+        bins = (t_ns - self.ref) // self.period_ns
+        keep = np.ones(bins.shape[0], dtype=bool)
+        keep[1:] = bins[1:] != bins[:-1]
+        if self.last is not None:
+            keep[0] = bins[0] != self.last
+        self.last = int(bins[-1])
+        return np.flatnonzero(keep)
+
+
 def _decimate(t_ns: np.ndarray, rate_hz: float) -> np.ndarray:
     """Indices of the first sample in each ``1/rate_hz`` bin of ``t_ns``."""
     n = t_ns.shape[0]
@@ -881,9 +924,10 @@ class _Stream:
 
 
 def variant_streams(writer, res: VariantResult, t0_ns: int, gps_t_s: np.ndarray,
-                    outage_s: float) -> list[_Stream]:
+                    outage_s: float, state_rate_hz: float | None = None) -> list[_Stream]:
     """Register the ``/nav/<name>/*`` channels of one variant on an open McapBulkWriter and
-    return their streams (nothing queued yet; see :func:`write_output`)."""
+    return their streams (nothing queued yet; see :func:`write_output`). ``state_rate_hz``
+    decimates ``/nav/<name>/state`` (None: every state)."""
     name = res.name
     base = f"{NAV_PREFIX}{name}"
     streams: list[_Stream] = []
@@ -893,7 +937,11 @@ def variant_streams(writer, res: VariantResult, t0_ns: int, gps_t_s: np.ndarray,
         streams.append(_Stream(cid, t_ns, columns, messages))
 
     t_state = _t_ns(t0_ns, res.nav.t_s)
-    put("state", "insgps.NavState", t_state, lambda rows: _state_columns(res, rows))
+    if state_rate_hz is None:
+        put("state", "insgps.NavState", t_state, lambda rows: _state_columns(res, rows))
+    else:
+        sidx = _decimate(t_state, state_rate_hz)
+        put("state", "insgps.NavState", t_state[sidx], lambda rows: _state_columns(res, sidx[rows]))
     idx = _decimate(t_state, FIX_RATE_HZ)
     put("fix", "foxglove.LocationFix", t_state[idx], lambda rows: _fix_columns(res, idx[rows]))
     filt = res.filt
@@ -922,10 +970,12 @@ class _VariantOut:
     window as :class:`navcore.engine.StreamRun` returns results (same messages as
     :func:`variant_streams` on the concatenated result); counts for the summary."""
 
-    def __init__(self, writer, name: str, t0_ns: int) -> None:
+    def __init__(self, writer, name: str, t0_ns: int, state_rate_hz: float | None = None) -> None:
         self.w = writer
         self.name = name
         self.t0_ns = t0_ns
+        self.state_dec = _BinDecimator(state_rate_hz) if state_rate_hz is not None else None
+        self.fix_dec = _BinDecimator(FIX_RATE_HZ)
         base = f"{NAV_PREFIX}{name}"
         md = {"variant": name}
         filters = name != REFERENCE_VARIANT
@@ -937,8 +987,6 @@ class _VariantOut:
             if on:
                 self.cid[suffix] = writer.add_channel(f"{base}/{suffix}", schema, metadata=md)
         self.counts = {f"{base}/{s}": 0 for s in self.cid}
-        self.fix_ref = None  # first state time: the 1/FIX_RATE_HZ bins count from it
-        self.fix_bin = None
         self.events: list = []
         self.summary = VariantSummary(name, 0, 0, 0, 0, 0, 0)
 
@@ -956,18 +1004,13 @@ class _VariantOut:
         t_state = _t_ns(self.t0_ns, res.nav.t_s)
         if not t_state.shape[0] and not res.events:
             return
-        self._put("state", t_state, _state_columns(res))
-        if t_state.shape[0]:
-            if self.fix_ref is None:
-                self.fix_ref = int(t_state[0])
-            bins = (t_state - self.fix_ref) // int(round(1e9 / FIX_RATE_HZ))
-            keep = np.ones(bins.shape[0], dtype=bool)
-            keep[1:] = bins[1:] != bins[:-1]
-            if self.fix_bin is not None:
-                keep[0] = bins[0] != self.fix_bin
-            self.fix_bin = int(bins[-1])
-            idx = np.flatnonzero(keep)
-            self._put("fix", t_state[idx], _fix_columns(res, idx))
+        if self.state_dec is None:
+            self._put("state", t_state, _state_columns(res))
+        else:
+            sidx = self.state_dec(t_state)
+            self._put("state", t_state[sidx], _state_columns(res, sidx))
+        idx = self.fix_dec(t_state)
+        self._put("fix", t_state[idx], _fix_columns(res, idx))
         filt = res.filt
         t_f = _t_ns(self.t0_ns, filt.t_s)
         if "ins_error" in self.cid:
@@ -987,7 +1030,7 @@ class _VariantOut:
         self.events = self.events[j:]
         s = summarize_variant(res)
         acc = self.summary
-        acc.states += s.states
+        acc.states = self.counts[f"{NAV_PREFIX}{self.name}/state"]
         acc.epochs += s.epochs
         acc.fixes_rejected += s.fixes_rejected
 
@@ -1035,15 +1078,17 @@ def write_variant(writer, res: VariantResult, t0_ns: int, gps_t_s: np.ndarray, o
     return _stream_counts(writer, streams)
 
 
-def summarize_variant(res: VariantResult) -> VariantSummary:
-    """Counts for the run summary (see :class:`VariantSummary`)."""
+def summarize_variant(res: VariantResult, state_rate_hz: float | None = None) -> VariantSummary:
+    """Counts for the run summary (see :class:`VariantSummary`); ``state_rate_hz`` as the
+    state channel was decimated."""
     inn = res.innovations
     kind = np.asarray(inn.kind)
     rej = ~np.asarray(inn.accepted, dtype=bool) & np.isin(kind, (MEAS_GPS_POS, MEAS_GPS_VEL))
     kinds = [e.kind for e in res.events]
     return VariantSummary(
         name=res.name,
-        states=int(np.asarray(res.nav.t_s).shape[0]),
+        states=int(np.asarray(res.nav.t_s).shape[0]) if state_rate_hz is None
+        else int(_decimate(_t_ns(0, res.nav.t_s), state_rate_hz).shape[0]),
         epochs=int(np.asarray(res.filt.t_s).shape[0]),
         fixes_rejected=int(np.unique(np.asarray(inn.t_s)[rej]).shape[0]),
         outages=kinds.count("outage_start"),
@@ -1087,6 +1132,7 @@ def write_output(
     digests: dict | None = None,
     feed: "_ImuFeed | None" = None,
     summaries: dict | None = None,
+    state_rates: dict[str, float] | None = None,
 ) -> dict[str, int]:
     """Write the output recording atomically; return the message count of every topic.
 
@@ -1107,9 +1153,12 @@ def write_output(
     :class:`navcore.engine.StreamRun`, whose window results are written at once (the paper's
     variants); what :meth:`~navcore.engine.StreamRun.finish` returns last (the rest, and
     ``ekf15`` / ``smoother``) is written at the end. ``summaries`` (a dict) receives a
-    :class:`VariantSummary` per variant.
+    :class:`VariantSummary` per variant. ``state_rates`` decimates ``/nav/<name>/state`` of
+    the named variants to that rate (Hz).
     """
     from .mcapio import McapBulkWriter, open_batches
+
+    rates = dict(state_rates or {})
 
     counts: dict[str, int] = {}
     with McapBulkWriter(path, compression=compression, lz4_level=OUTPUT_LZ4_LEVEL) as w:
@@ -1122,10 +1171,11 @@ def write_output(
             counts[ch.topic] = 0
         streams: list[_Stream] = []
         for res in results:
-            streams.extend(variant_streams(w, res, t0_ns, gps_t_s, outage_s))
+            streams.extend(variant_streams(w, res, t0_ns, gps_t_s, outage_s, rates.get(res.name)))
             if summaries is not None:
-                summaries[res.name] = summarize_variant(res)
-        outs = {n: _VariantOut(w, n, t0_ns) for n in feed.run.paper} if feed is not None else {}
+                summaries[res.name] = summarize_variant(res, rates.get(res.name))
+        outs = ({n: _VariantOut(w, n, t0_ns, rates.get(n)) for n in feed.run.paper}
+                if feed is not None else {})
         hashers = _Digests(recording.channels) if digests is not None else None
 
         def copy(messages: dict, t_end: int | None) -> None:
@@ -1161,9 +1211,9 @@ def write_output(
                 if name in outs:
                     outs[name].window(r)
                 else:
-                    streams.extend(variant_streams(w, r, t0_ns, gps_t_s, outage_s))
+                    streams.extend(variant_streams(w, r, t0_ns, gps_t_s, outage_s, rates.get(name)))
                     if summaries is not None:
-                        summaries[name] = summarize_variant(r)
+                        summaries[name] = summarize_variant(r, rates.get(name))
             for o in outs.values():
                 o.close()
                 counts.update(o.counts)
@@ -1438,7 +1488,8 @@ def process_recording(
         counts = write_output(output_path, recording, whole, inputs.t0_ns, inputs.gps.t_s, prov,
                               outage_s=config.outage_threshold_s, replace_prefixes=replace_prefixes,
                               extra=extra, compression=compression, stream_input=True, digests=digests,
-                              feed=feed, summaries=sums)
+                              feed=feed, summaries=sums,
+                              state_rates={REFERENCE_VARIANT: REFERENCE_RATE_HZ} if reference_added(variants) else None)
     except ValueError as e:
         raise RecordingError(f"cannot process: {e}", path=input_path) from e
     summaries = [sums[n] for n in names]

@@ -302,10 +302,14 @@ def log_frames(
             if v == "ins_only":
                 continue
             s = frames[f"/nav/{v}/state"]
-            if s.height != free.height:
+            # same state times (ins_only may be the 16 Hz reference: a subset of them)
+            tf, ts = free["t_ns"].to_numpy(), s["t_ns"].to_numpy()
+            j = np.searchsorted(ts, tf)
+            ok = (j < ts.shape[0]) & (ts[np.minimum(j, ts.shape[0] - 1)] == tf)
+            if not ok.any():
                 continue
-            drift = _wrap_deg(free["yaw_deg"].to_numpy() - s["yaw_deg"].to_numpy())
-            lg.scalars(f"/heading_drift/{v}", s["t_ns"].to_numpy(), drift, f"ins_only − {v}", [_colour(v)])
+            drift = _wrap_deg(free["yaw_deg"].to_numpy()[ok] - s["yaw_deg"].to_numpy()[j[ok]])
+            lg.scalars(f"/heading_drift/{v}", tf[ok], drift, f"ins_only − {v}", [_colour(v)])
 
     # --- filter health of the main variant ---
     if main_variant is not None:

@@ -156,7 +156,12 @@ def test_new_channels_decode_with_mcap_protobuf(processed):
     names = [v.name for v in res.variants]
     assert names == ["combined_constrained", "ekf15", "ins_only"]
     for v in res.variants:
-        assert n_state[f"/nav/{v.name}/state"] == v.states == res.imu_samples + 1
+        if v.name == "ins_only":
+            # added as the heading-drift reference (not asked for): 16 Hz
+            assert n_state["/nav/ins_only/state"] == v.states
+            assert abs(v.states - 16 * SIM_DURATION_S) <= 2
+        else:
+            assert n_state[f"/nav/{v.name}/state"] == v.states == res.imu_samples + 1
         # fix decimated to FIX_RATE_HZ = 8 Hz: one per 1/8 s bin of the states
         duration_s = SIM_DURATION_S
         assert abs(n_state[f"/nav/{v.name}/fix"] - 8 * duration_s) <= 2
@@ -222,6 +227,17 @@ def test_streamed_paper_variant_equals_one_pass(tmp_path):
     assert abs(len(fix) - 8 * SIM_DURATION_S) <= 2
     s = next(v for v in res.variants if v.name == "feedback")
     assert s.states == len(ref.nav.t_s) and s.epochs == len(ref.filt.t_s) and s.events == len(ref.events)
+    # the reference ins_only at 16 Hz: the first state of each 1/16 s bin, across windows
+    from pipeline.frames import read_frame
+
+    st_ins = read_frame(res.output, "/nav/ins_only/state")["t_ns"].to_numpy()
+    t_all = df["t_ns"].to_numpy()
+    bins = (t_all - t_all[0]) // 62_500_000
+    first = np.concatenate([[True], bins[1:] != bins[:-1]])
+    np.testing.assert_array_equal(st_ins, t_all[first])
+    # asked for, ins_only is written at the IMU rate
+    res2 = process_recording(rec, tmp_path / "out2.nav.mcap", variants="feedback,ins_only")
+    assert read_frame(res2.output, "/nav/ins_only/state").height == len(ref.nav.t_s)
 
 
 def test_imu_out_of_order_is_sorted_first(tmp_path):
