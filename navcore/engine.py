@@ -352,6 +352,7 @@ def _kernel_inputs(prep: Prepared):
     params[pk.P_ZUPT_INS_SPEED] = pk.ZUPT_INS_SPEED_M_PER_S
     params[pk.P_COG_SIGMA] = float(np.max(c.gps_vel_sigma_m_per_s[:2]))
     params[pk.P_HEIGHT_GRADE] = c.height_constraint_grade
+    params[pk.P_ZARU_SIGMA:pk.P_ZARU_SIGMA + 3] = c.zaru_sigma(c.kf_period_s)
     P1 = np.diag(np.concatenate([c.gps_pos_sigma_m**2, np.full(3, INITIAL_VEL_SIGMA_M_PER_S**2)]))
     sb = gyro_bias_sigma(prep)
     tilt_sigma = float(prep.initial.get("tilt_sigma_rad", INITIAL_TILT_SIGMA_RAD))

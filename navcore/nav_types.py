@@ -19,7 +19,8 @@ MEAS_NHC = 2
 MEAS_HEIGHT = 3
 MEAS_ZUPT = 4
 MEAS_HEADING = 5
-MEAS_NAMES = ("gps_pos", "gps_vel", "nhc", "height", "zupt", "heading")
+MEAS_ZARU = 6
+MEAS_NAMES = ("gps_pos", "gps_vel", "nhc", "height", "zupt", "heading", "zaru")
 
 # Integration modes, as stored in /nav/*/mode.
 MODE_FEEDBACK = 0

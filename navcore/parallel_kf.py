@@ -90,6 +90,7 @@ from navcore.measurements import (
     height_constraint_sigma,
     height_meas,
     nhc_meas,
+    zaru_meas,
     zupt_meas,
 )
 from navcore.nav_types import (
@@ -98,6 +99,7 @@ from navcore.nav_types import (
     MEAS_HEADING,
     MEAS_HEIGHT,
     MEAS_NHC,
+    MEAS_ZARU,
     MEAS_ZUPT,
     MODE_FEEDBACK,
     MODE_FEEDFORWARD,
@@ -156,7 +158,8 @@ P_ZUPT_GPS_SPEED = 7
 P_ZUPT_INS_SPEED = 8
 P_COG_SIGMA = 9
 P_HEIGHT_GRADE = 10
-P_SIZE = 11
+P_ZARU_SIGMA = 11  # (3) 1-sigma of the mean rate over one interval at rest
+P_SIZE = 14
 
 #: Order of the Taylor discretization of KF1 (:func:`navcore.kalman.discretize_series`):
 #: ``F1^2 = 0``, so order 3 is exact (``Phi = I + F T``, ``Qd = Q T + (F Q + Q F^T) T^2 / 2
@@ -320,7 +323,8 @@ S_SIG_P = 48       # (3) output sigmas held between epochs
 S_SIG_V = 51       # (3)
 S_SIG_E = 54       # (3)
 S_T_PREV = 57      # time of the previous sample (NaN before the first)
-S_SIZE = 58
+S_ACC_DTH = 58     # (3) compensated angle increments of the interval (ZARU)
+S_SIZE = 61
 # Integer state IS (IS_SIZE,):
 IS_MODE, IS_IN_OUTAGE, IS_ZUPT_ON, IS_JG, IS_N_REJECTED, IS_N_CONSEC_REJ = 0, 1, 2, 3, 4, 5
 IS_SIZE = 6
@@ -491,6 +495,9 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
     acc_q = ST[S_ACC_Q:S_ACC_Q + 4].copy()
     acc_dvn = ST[S_ACC_DVN:S_ACC_DVN + 3].copy()
     acc_T = ST[S_ACC_T]
+    acc_dth = ST[S_ACC_DTH:S_ACC_DTH + 3].copy()
+    omega_m = np.zeros(3)
+    zaru_sig = params[P_ZARU_SIGMA:P_ZARU_SIGMA + 3].copy()
     corr_dp = ST[S_CORR_DP:S_CORR_DP + 3].copy()
     corr_dv = ST[S_CORR_DV:S_CORR_DV + 3].copy()
     corr_dlat = ST[S_CORR_DLAT]
@@ -568,6 +575,7 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
             quat_rotate_into(q, dv_c, dvn_k)
             for i in range(3):
                 acc_dvn[i] += dvn_k[i]
+                acc_dth[i] += dth_c[i]
             for i in range(4):
                 acc_q[i] += 0.5 * q[i] * dtk
         if method == 0:
@@ -618,8 +626,11 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
             Phi2, Qd2 = discretize_series(F2, G2, Qc2, T, KF2_SERIES_ORDER)
             x2, P2 = predict(x2, P2, Phi2, Qd2)
             Ph[0, 0] = Ph[0, 0] + params[P_HDG_PSD] * T
+            for i in range(3):
+                omega_m[i] = acc_dth[i] / acc_T if acc_T > 0.0 else 0.0
             acc_q[:] = 0.0
             acc_dvn[:] = 0.0
+            acc_dth[:] = 0.0
             acc_T = 0.0
 
             # ---- the fix of this epoch (latest in (t_last_epoch, te + dt/2])
@@ -796,6 +807,21 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
                     i_thr[n_in] = gate[3]
                     i_acc[n_in] = accz
                     n_in += 1
+                if accz2:
+                    # zero angular rate update: the mean compensated rate over the interval
+                    # is the residual gyro drift plus the Earth rate (KF2's Gb states)
+                    za, Ha, Ra = zaru_meas(LAYOUT_KF2, omega_m, C_nb, lat, zaru_sig)
+                    x2, P2, ya, Sa, nisa, acca = correct_gated(x2, P2, za, Ha, Ra, gate[3])
+                    if n_in < J_cap:
+                        i_t[n_in] = te
+                        i_kind[n_in] = MEAS_ZARU
+                        for i in range(3):
+                            i_z[n_in, i] = ya[i]
+                            i_sig[n_in, i] = np.sqrt(Sa[i, i])
+                        i_nis[n_in] = nisa
+                        i_thr[n_in] = gate[3]
+                        i_acc[n_in] = acca
+                        n_in += 1
 
             # ---- virtual measurements during outages
             if variant == V_COMBINED_CONSTRAINED and in_outage and not at_rest:
@@ -946,6 +972,7 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
     ST[S_ACC_Q:S_ACC_Q + 4] = acc_q
     ST[S_ACC_DVN:S_ACC_DVN + 3] = acc_dvn
     ST[S_ACC_T] = acc_T
+    ST[S_ACC_DTH:S_ACC_DTH + 3] = acc_dth
     ST[S_CORR_DP:S_CORR_DP + 3] = corr_dp
     ST[S_CORR_DV:S_CORR_DV + 3] = corr_dv
     ST[S_CORR_DLAT] = corr_dlat

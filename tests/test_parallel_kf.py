@@ -163,3 +163,31 @@ def test_gate_rejects_a_100_m_outlier(straight):
     e = _ned_error(r.nav, s)
     near = (r.nav.t_s > 55.0) & (r.nav.t_s < 70.0)
     assert np.max(np.hypot(e[near, 0], e[near, 1])) < 5.0
+
+
+def test_zero_angular_rate_update_holds_the_heading_at_rest():
+    """The paper's laboratory case (Figs. 8-9): an IMU at rest with an uncalibrated vertical
+    gyro bias and no GPS. The free INS drifts in heading by ``b_z t`` (the analytic drift);
+    with the KF (ZUPT + ZARU at the detected rest) the drift states estimate the bias and
+    hold the heading."""
+    from navcore.nav_types import MEAS_ZARU
+
+    sim = simulate("static", duration_s=300.0, seed=0)
+    bg = np.array([3.0e-5, -2.0e-5, 1.0e-4])  # rad/s (b_z = 20.6 deg/h)
+    n = sim.n_samples
+    imu = ImuData(sim.t_s, sim.dtheta_true + bg * sim.dt, sim.dv_true.copy(), np.full(n, sim.dt))
+    cfg = FilterConfig.from_profile("table2")
+    ini = dict(lat=float(sim.truth_lat[0]), lon=float(sim.truth_lon[0]), h=float(sim.truth_h[0]),
+               yaw=float(sim.truth_yaw[0]), v_n=np.zeros(3), gyro_bias_rad_per_s=np.zeros(3),
+               gyro_bias_sigma_rad_per_s=np.full(3, 2.0e-4))
+    res = engine.run_variants(["ins_only", "feedback"], imu, None, cfg, initial=ini)
+    drift = bg[2] * sim.duration_s  # 0.03 rad = 1.7 deg
+    yaw_free = res["ins_only"].nav.euler_rad[-1, 2] - sim.truth_yaw[-1]
+    yaw_kf = res["feedback"].nav.euler_rad[-1, 2] - sim.truth_yaw[-1]
+    assert abs(yaw_free - drift) < 0.05 * drift
+    assert abs(yaw_kf) < 0.03 * drift
+    inn = res["feedback"].innovations
+    zaru = inn.kind == MEAS_ZARU
+    assert zaru.sum() > 0.9 * sim.duration_s / cfg.kf_period_s - 10 and inn.accepted[zaru].all()
+    # the estimated gyro bias (compensation + drift state) at the end
+    np.testing.assert_allclose(res["feedback"].filt.ins_error[-1, 9:12], bg, atol=2e-6)
