@@ -426,22 +426,27 @@ def report(R: dict) -> None:
           f"`insgps ingest` CLI wall {R['cli_ingest_s']:.2f} s")
     sc = R["scaling"]
     per_h = {k: sc[k]["first"]["total_s"] * 3600.0 / (sc[k]["imu_samples"] / 64.0) for k in sc}
-    print("linear cost, process default, s per hour of data: "
+    print("linear cost, process default, s per hour of data (each run one process, start-up included): "
           + ", ".join(f"{k} {per_h[k]:.3f}" for k in ("10min", "1h", "6h") if k in per_h))
-    if "6h" in per_h:
-        ratio = per_h["6h"] / per_h["1h"]
-        print(f"  6 h / 1 h per-hour ratio {ratio:.2f} (linear within 25 %: {ok(0.75 < ratio < 1.25)})")
+    hours = {k: sc[k]["imu_samples"] / 64.0 / 3600.0 for k in sc}
+    tot = {k: sc[k]["first"]["total_s"] for k in sc}
+    if "6h" in per_h and "10min" in per_h:
+        # cost = start-up + slope x hours: the slopes of the two steps must agree
+        s1 = (tot["1h"] - tot["10min"]) / (hours["1h"] - hours["10min"])
+        s2 = (tot["6h"] - tot["1h"]) / (hours["6h"] - hours["1h"])
+        a = tot["1h"] - s2 * hours["1h"]
+        ratio = s2 / s1
+        print(f"  marginal cost per hour: 10min->1h {s1:.3f} s, 1h->6h {s2:.3f} s (ratio {ratio:.2f}; "
+              f"linear within 25 %: {ok(0.75 < ratio < 1.25)}); fixed cost per run ~{a:.2f} s "
+              f"(numba cache loading, alignment)")
     if "mem_24h" in R:
         m = R["mem_24h"]
-        arrays_mb = e["array_bytes_per_sample"] * m["imu_samples"] / 2**20
-        arrays_1h_mb = e["array_bytes_per_sample"] * n / 2**20
-        bound = 1.5 * d["rss_mb"] + arrays_mb
+        bound = 1.5 * d["rss_mb"]
         print(f"peak memory (ru_maxrss): 1 h {d['rss_mb']:.0f} MB, 24 h {m['rss_mb']:.0f} MB "
-              f"({m['imu_samples']} IMU samples, process {m['total_s']:.1f} s)")
-        print(f"  engine input + result arrays: {arrays_1h_mb:.0f} MB at 1 h, {arrays_mb:.0f} MB at 24 h; "
-              f"24 h peak minus them {m['rss_mb'] - arrays_mb:.0f} MB")
+              f"({m['imu_samples']} IMU samples, process {m['total_s']:.1f} s); the IMU is processed "
+              f"window by window, result arrays live for one input chunk")
         print(f"  24 h < {TARGETS['peak_24h_mb']:.0f} MB: {ok(m['rss_mb'] < TARGETS['peak_24h_mb'])}; "
-              f"24 h <= 1.5 x 1 h + arrays ({bound:.0f} MB): {ok(m['rss_mb'] <= bound)}")
+              f"24 h <= 1.5 x 1 h ({bound:.0f} MB): {ok(m['rss_mb'] <= bound)}")
     b = R["batch"]
     sp = b[1] / b[2]
     bf = R["batch_file_s"]
