@@ -30,14 +30,23 @@ def process(
 
     if in_place and output is not None:
         raise ConfigError("--in-place and --output exclude each other")
+    from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn
+
     err = Console(stderr=True)
-    labels = {"read": "reading", "run": "mechanization + filters", "write": "writing", "verify": "verifying"}
-    with err.status("processing", spinner="dots") as status:
+    labels = {"read": "reading", "run": "preparing", "write": "mechanization + filters + writing",
+              "verify": "verifying"}
+    with Progress(TextColumn("{task.description}"), BarColumn(), TaskProgressColumn(), TimeElapsedColumn(),
+                  console=err, transient=True, disable=not err.is_terminal) as bar:
+        task = bar.add_task(recording, total=1.0)
+
         def progress(phase: str) -> None:
-            status.update(f"{recording}: {labels.get(phase, phase)}")
+            bar.update(task, description=f"{recording}: {labels.get(phase, phase)}")
+
+        def fraction(f: float) -> None:
+            bar.update(task, completed=f)
 
         res = process_recording(recording, output, config_path=config, variants=variants,
-                                in_place=in_place, progress=progress if err.is_terminal else None)
+                                in_place=in_place, progress=progress, on_progress=fraction)
     rrd_summary = None
     if rrd is not None:
         from pathlib import Path

@@ -596,6 +596,8 @@ class ImuScan:
 
     messages: int = 0
     ordered: bool = True
+    t_first_ns: int | None = None
+    t_last_ns: int | None = None
 
 
 class _ImuDecoder:
@@ -679,6 +681,8 @@ def read_stream_inputs(path: str | Path, doc: dict | None = None, head_s: float 
             t_max = int(lt.max()) if t_max is None else max(t_max, int(lt.max()))
             if t_first is None:
                 t_first = int(lt[0])
+            scan.t_first_ns = t_first if scan.t_first_ns is None else min(scan.t_first_ns, int(lt.min()))
+            scan.t_last_ns = t_max
             if cols is None or int(lt[0]) - t_first <= head_ns:
                 c = decode(cid, msgs)
                 if cols is None:
@@ -704,8 +708,11 @@ class _ImuFeed:
     :func:`sanitize_imu`, plus samples not after the last one fed) and fed to a
     :class:`navcore.engine.StreamRun`."""
 
-    def __init__(self, run, t0_ns: int, decode, imu_cid: int | None) -> None:
+    def __init__(self, run, t0_ns: int, decode, imu_cid: int | None, t_end_ns: int | None = None,
+                 on_progress: Callable[[float], None] | None = None) -> None:
         self.run = run
+        self.t_end_ns = t_end_ns
+        self.on_progress = on_progress
         self.t0_ns = t0_ns
         self.decode = decode
         self.imu_cid = imu_cid
@@ -741,6 +748,8 @@ class _ImuFeed:
         t_e = time.perf_counter()
         out = self.run.feed(ImuData(t_s=t_s, dtheta_b=d, dv_b=v, dt_s=dt))
         self.engine_s += time.perf_counter() - t_e
+        if self.on_progress is not None and self.t_end_ns is not None and self.t_end_ns > self.t0_ns:
+            self.on_progress(min(1.0, (self.last_ns - self.t0_ns) / (self.t_end_ns - self.t0_ns)))
         return out
 
 
@@ -1392,6 +1401,7 @@ def process_recording(
     extra: Callable[[object], dict[str, int] | None] | None = None,
     provenance_extra: dict[str, str] | None = None,
     compression: str = OUTPUT_COMPRESSION,
+    on_progress: Callable[[float], None] | None = None,
 ) -> ProcessResult:
     """Process one recording (see the module docstring).
 
@@ -1410,6 +1420,8 @@ def process_recording(
     provenance_extra : more ``insgps.provenance`` entries.
     compression : chunk compression of the output (``"lz4"``, ``"zstd"`` or ``""``; see
         :data:`OUTPUT_COMPRESSION`).
+    on_progress : called with the fraction of the recording processed (0..1) after each
+        input chunk.
 
     Returns
     -------
@@ -1455,7 +1467,8 @@ def process_recording(
             run = StreamRun(names, inputs.imu, inputs.gps, config, inputs.mounting)
             inputs.imu = None  # the head was only needed for the alignment
             imu_cid = next((c.id for c in recording.channels.values() if c.topic == IMU_TOPIC), None)
-            feed = _ImuFeed(run, inputs.t0_ns, _ImuDecoder(recording, input_path), imu_cid)
+            feed = _ImuFeed(run, inputs.t0_ns, _ImuDecoder(recording, input_path), imu_cid,
+                            t_end_ns=scan.t_last_ns, on_progress=on_progress)
         else:
             # IMU log times out of order: decode and sort the whole channel, then process
             inputs, recording = read_engine_inputs(input_path, doc)

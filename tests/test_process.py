@@ -444,3 +444,12 @@ def test_sanitize_imu_drops_unusable_samples_into_gaps():
     assert list(t2 // 15_625_000) == [0, 1, 3, 4, 5, 6, 9]
     assert np.isfinite(d2).all() and np.isfinite(v2).all() and (dt2 > 0).all()
     assert not np.any(d2 == 1.0)  # the first sample of a repeated time is the one kept
+
+
+def test_progress_reports_the_fraction_processed(recording, tmp_path):
+    from pipeline.process import process_recording
+
+    seen = []
+    process_recording(recording, tmp_path / "p.nav.mcap", on_progress=seen.append)
+    assert seen and all(0.0 <= f <= 1.0 for f in seen)
+    assert seen == sorted(seen) and seen[-1] == pytest.approx(1.0, abs=1e-6)
