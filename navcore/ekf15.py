@@ -60,8 +60,11 @@ Processing loop (one numba kernel, :func:`ekf15_kernel`)
    rate update (ZARU, :func:`navcore.measurements.zaru_meas`, [Groves] §15.3.3) while at
    rest. Rest is an interval the detector (``at_rest``) calls quiet *and* whose horizontal
    INS velocity is consistent with zero (:func:`_motion_nis`, gate
-   :data:`ZUPT_MOTION_PROBABILITY`): an IMU cannot tell a cruise at constant velocity from
-   rest, the INS velocity can. GPS positions are updated with the white-equivalent noise
+   :data:`ZUPT_MOTION_PROBABILITY`) *and* slower than
+   :data:`navcore.measurements.ZUPT_INS_SPEED_M_PER_S`: an IMU cannot tell a cruise at
+   constant velocity from rest, the INS velocity can (the test alone has no power once the
+   velocity sigma is large: late in a 100 s outage an INS at 8 m/s with a 2.8 m/s
+   along-track sigma passed it, and the ZUPT threw the position 150 m off). GPS positions are updated with the white-equivalent noise
    of their correlated error but gated on their marginal sigma
    (:func:`navcore.kalman.correct_gated_split`), so that single outliers of a few tens of
    metres are rejected. After
@@ -123,6 +126,7 @@ from navcore.kalman import (
     mat_mul_t,
 )
 from navcore.measurements import (
+    ZUPT_INS_SPEED_M_PER_S,
     course_over_ground,
     gps_position_meas,
     gps_velocity_meas,
@@ -403,7 +407,7 @@ def ekf15_kernel(t, dth, dvel, dts,
                  qc, tau_g, tau_a, period, lever_b, C_vb, gates,
                  def_pos_sig, def_vel_sig, nhc_sig, height_sig, zupt_sig, at_rest,
                  outage_thr, heading_thr, heading_init_needed, use_constraints, gps_corr_s,
-                 layout, sg0, sa0, height_grade, motion_gate, zaru_sig, use_zaru):
+                 layout, sg0, sa0, height_grade, motion_gate, zaru_sig, use_zaru, rest_speed):
     """The whole EKF run, 15 or 21 states (see the module doc for the steps).
 
     Parameters
@@ -436,6 +440,9 @@ def ekf15_kernel(t, dth, dvel, dts,
         consistent with zero, ``v_h^T (P_vh + R_zupt)^-1 v_h <= motion_gate``.
     zaru_sig : (3,) 1-sigma of the mean rate over one interval at rest (rad/s).
     use_zaru : bool, zero angular rate update with each ZUPT.
+    rest_speed : float, the horizontal INS speed must also be below this (m/s) for a ZUPT
+        (:data:`navcore.measurements.ZUPT_INS_SPEED_M_PER_S`): the motion test alone has no
+        power when the velocity sigma is large.
 
     Returns
     -------
@@ -752,7 +759,10 @@ def ekf15_kernel(t, dth, dvel, dts,
             # rest: the detector sees an IMU as quiet in a cruise too (an IMU cannot tell
             # uniform motion from rest); the INS velocity can: rest is offered only when
             # the horizontal INS velocity is consistent with zero
-            at_rest_now = rest_all and _motion_nis(v, P, zupt_sig) <= motion_gate
+            # and the INS speed is low: with a large velocity sigma (late in an outage) an
+            # INS cruising at 8 m/s is "consistent" with rest at 2.4 sigma
+            at_rest_now = (rest_all and np.sqrt(v[0] * v[0] + v[1] * v[1]) < rest_speed
+                           and _motion_nis(v, P, zupt_sig) <= motion_gate)
             if at_rest_now:
                 flags |= EPOCH_ZUPT
                 if not in_zupt:
@@ -1039,6 +1049,7 @@ def run_ekf15_full(
         sg0, sa0, float(config.height_constraint_grade),
         chi2_threshold(2, ZUPT_MOTION_PROBABILITY),
         np.ascontiguousarray(config.zaru_sigma(float(config.kf_period_s)), dtype=float), bool(use_zaru),
+        float(ZUPT_INS_SPEED_M_PER_S),
     )
     (n_lat, n_lon, n_h, n_v, n_q, s_pos, s_vel, s_eul, e_t, e_row, e_flags, e_x, e_Pm, e_Pp,
      e_Phi, e_bias, i_t, i_kind, i_z, i_sig, i_nis, i_thr, i_acc, ev_code, ev_t) = out

@@ -55,6 +55,16 @@ from navcore.earth import OMEGA_IE_RAD_PER_S, meridian_radius, transverse_radius
 from navcore.kalman import L_ATT, L_GYRO, L_N, L_NATT, L_POS, L_VEL, L_YAW
 from navcore.rotations import dcm_from_quat, skew
 
+#: A ZUPT is taken over an interval the IMU rest detector calls quiet only when the epoch's
+#: GPS fix is slower than this (m/s) ...
+ZUPT_GPS_SPEED_M_PER_S = 0.3
+#: ... or, with no fix, when the horizontal INS speed is below this (m/s). An IMU cannot
+#: tell a cruise at constant velocity from rest; without GPS the INS speed is the best
+#: estimate of the vehicle's. A test of "consistent with rest" alone (the INS velocity
+#: within its own sigma of zero) has no power when the velocity sigma is large, as late in
+#: a GPS outage: an INS showing 8 m/s with a 2.8 m/s along-track sigma passes it.
+ZUPT_INS_SPEED_M_PER_S = 0.5
+
 
 @njit(cache=True)
 def wrap_pi(a):

@@ -82,7 +82,9 @@ from navcore.kalman import (
     predict,
     discretize_series,
 )
-from navcore.measurements import (
+from navcore.measurements import (  # noqa: F401 (ZUPT_* re-exported for the engine)
+    ZUPT_GPS_SPEED_M_PER_S,
+    ZUPT_INS_SPEED_M_PER_S,
     cog_heading_meas,
     course_over_ground,
     gps_position_meas,
@@ -170,10 +172,8 @@ KF1_SERIES_ORDER = 3
 #: row) and 2e-8 (Qd, relative to ``sqrt(Qd_ii Qd_jj)``) for both profiles.
 KF2_SERIES_ORDER = 4
 
-#: ZUPT allowed when the epoch's fix is slower than this (m/s) ...
-ZUPT_GPS_SPEED_M_PER_S = 0.3
-#: ... or, with no fix, when the INS speed is below this (m/s).
-ZUPT_INS_SPEED_M_PER_S = 0.5
+# ZUPT allowed when the epoch's fix is slower than ZUPT_GPS_SPEED_M_PER_S or, with no fix,
+# when the INS speed is below ZUPT_INS_SPEED_M_PER_S (navcore.measurements, shared with ekf15)
 
 
 @njit(cache=True)

@@ -285,3 +285,40 @@ def test_no_zupt_while_the_ins_moves():
     v_err = np.linalg.norm(run.nav.vel_n[m] - np.array([np.interp(run.nav.t_s[m], sim.truth_t_s, sim.truth_vel_n[:, i])
                                                          for i in range(3)]).T, axis=1)
     assert v_err.max() < 0.5
+
+
+def test_no_zupt_when_the_velocity_sigma_is_large():
+    """The motion test has no power when the velocity sigma is large (late in a GPS
+    outage): a cruise at 15 m/s with a 10 m/s velocity sigma is "consistent" with rest at
+    1.5 sigma. With a rest detector fooled by the cruise and no GPS, the EKF takes no ZUPT
+    while the INS shows the cruise speed, keeps the speed, and takes ZUPTs at the final
+    stop (INS speed below navcore.measurements.ZUPT_INS_SPEED_M_PER_S)."""
+    from navcore.ekf15 import EPOCH_ZUPT, ZUPT_MOTION_PROBABILITY
+    from navcore.measurements import ZUPT_INS_SPEED_M_PER_S
+
+    sim = simulate("straight", duration_s=140.0, seed=2)  # cruise 15 m/s 25-115 s, stop 130 s
+    cfg = FilterConfig.from_profile("table2")
+    # error-free increments: the INS keeps the true speed, so the final stop shows as one
+    i0 = int(np.searchsorted(sim.t_s, 40.0))
+    imu = ImuData(sim.t_s[i0:], sim.dtheta_true[i0:], sim.dv_true[i0:], np.full(sim.n_samples - i0, sim.dt))
+    t_init = imu.t_s[0] - imu.dt_s[0]
+    tr = interpolate_truth(_truth(sim), np.array([t_init]))
+    v_sig = 10.0
+    # the premise: the old test alone (NIS of the INS velocity against rest) passes
+    nis = 15.0**2 / (v_sig**2 + cfg.zupt_sigma_m_per_s**2)
+    assert nis < chi2.ppf(ZUPT_MOTION_PROBABILITY, 2)
+    ini = dict(lat=tr.lat_rad[0], lon=tr.lon_rad[0], h=tr.height_m[0], v_n=tr.vel_n[0],
+               roll=tr.euler_rad[0, 0], pitch=tr.euler_rad[0, 1], yaw=tr.euler_rad[0, 2],
+               heading_known=True, heading_sigma_rad=np.deg2rad(1.0))
+    # the detector fooled by the cruise (a quiet IMU), not by the braking
+    spd = np.interp(imu.t_s, sim.truth_t_s, sim.truth_speed)
+    quiet = np.abs(np.gradient(spd, imu.t_s)) < 1e-3
+    run = run_ekf15_full(imu, None, cfg, Mounting(), ini, at_rest=quiet,
+                         initial_sigmas={"vel_m_per_s": np.full(3, v_sig)})
+    speed = np.interp(run.epoch_t_s, sim.truth_t_s, sim.truth_speed)
+    zupt = (run.epoch_flags & EPOCH_ZUPT) != 0
+    assert not np.any(zupt & (speed > ZUPT_INS_SPEED_M_PER_S))
+    assert np.sum(zupt & (run.epoch_t_s > 131.0)) >= 10  # the final rest: ZUPTs
+    m = (run.nav.t_s > 45.0) & (run.nav.t_s < 110.0)
+    v_true = np.array([np.interp(run.nav.t_s[m], sim.truth_t_s, sim.truth_vel_n[:, i]) for i in range(3)]).T
+    assert np.linalg.norm(run.nav.vel_n[m] - v_true, axis=1).max() < 0.5
