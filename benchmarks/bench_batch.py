@@ -10,10 +10,11 @@ hits them alike; figures are medians over ``--repeats`` runs.
 
 Configurations
 --------------
-``jobs1``        ``insgps batch --jobs 1``: the files one after the other in the batch process.
-``jobs2``        ``insgps batch --jobs 2``: the default pool (workers forked from a fork
+``jobs1``        ``insgps batch --jobs 1``: a pool of one worker.
+``jobs2``        ``insgps batch --jobs 2``: two workers. Workers are forked from a fork
                  server that has imported the processing modules and processed a short
-                 synthetic recording, so the numba kernels are loaded before the fork).
+                 synthetic recording, so the numba kernels are loaded before the fork.
+``jobs1-inproc`` ``--jobs 1`` in the batch process itself, no worker (``--compare``).
 ``jobs2-spawn``  the same pool with the ``spawn`` start method (each worker a new
                  interpreter importing everything itself), for comparison (``--compare``).
 ``jobs2-cold``   the same pool without the warm-up: each worker loads numba's cache on its
@@ -53,12 +54,15 @@ from bench_process import build_input  # noqa: E402
 
 CLI = "import sys; from pipeline.cli import main; sys.exit(main())"
 SPAWN = "import sys; import pipeline.batch as b; b.START_METHOD = 'spawn'; from pipeline.cli import main; sys.exit(main())"
+INPROC = ("import sys; import pipeline.batch as b; b.IN_PROCESS_SINGLE = True; from pipeline.cli import main; "
+          "sys.exit(main())")
 COLD = "import sys; import pipeline.batch as b; b.WARM = False; from pipeline.cli import main; sys.exit(main())"
 CONFIGS = {
     "jobs1": (CLI, ["--jobs", "1"]),
     "jobs2": (CLI, ["--jobs", "2"]),
     "jobs2-spawn": (SPAWN, ["--jobs", "2"]),
     "jobs2-cold": (COLD, ["--jobs", "2"]),
+    "jobs1-inproc": (INPROC, ["--jobs", "1"]),
     "dask2": (CLI, ["--jobs", "2", "--engine", "dask"]),
 }
 TARGET = 1.7
@@ -112,7 +116,7 @@ def main() -> int:
     ap.add_argument("--dask", action="store_true", help="also the dask engine (LocalCluster, 2 workers)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    names = ["jobs1", "jobs2"] + (["jobs2-cold", "jobs2-spawn"] if args.compare else []) + (["dask2"] if args.dask else [])
+    names = ["jobs1", "jobs2"] + (["jobs1-inproc", "jobs2-cold", "jobs2-spawn"] if args.compare else []) + (["dask2"] if args.dask else [])
     with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
         tmp = Path(tmp)
         rec = build_input(tmp / "build", args.duration)
@@ -139,13 +143,18 @@ def main() -> int:
     print(f"insgps batch: {args.files} files x {args.duration:.0f} s at 64 Hz, variants {res['variants']}, "
           f"{res['cpus']} CPUs, medians of {args.repeats} interleaved runs (load average "
           f"{res['load_avg_start'][0]:.1f} -> {res['load_avg_end'][0]:.1f})")
-    print(f"{'[s]':<26}" + "".join(f"{n:>13}" for n in names))
+    W = 16
+    print(f"{'[s]':<26}" + "".join(f"{n:>{W}}" for n in names))
     for key, label in ROWS:
-        print(f"{label:<26}" + "".join(f"{m[n][key]:>13.2f}" for n in names))
+        print(f"{label:<26}" + "".join(f"{m[n][key]:>{W}.2f}" for n in names))
     walls = {n: " ".join(f"{r['wall_s']:.1f}" for r in res["runs"][n]) for n in names}
-    print(f"{'walls':<26}" + "".join(f"{walls[n]:>13}" for n in names))
-    for n in names[1:]:
-        print(f"speed-up {n} vs jobs1: {m['jobs1']['wall_s'] / m[n]['wall_s']:.2f}x")
+    print(f"{'walls':<26}" + "".join(f"{walls[n]:>{W}}" for n in names))
+    for n in names:
+        if n.startswith("jobs2"):
+            line = f"speed-up {n} vs jobs1: {m['jobs1']['wall_s'] / m[n]['wall_s']:.2f}x"
+            if "jobs1-inproc" in m:
+                line += f", vs jobs1-inproc: {m['jobs1-inproc']['wall_s'] / m[n]['wall_s']:.2f}x"
+            print(line)
     ok = "met" if res["speedup_jobs2_vs_jobs1"] >= TARGET else "NOT MET"
     print(f"jobs1 {m['jobs1']['wall_s']:.2f} s, jobs2 {m['jobs2']['wall_s']:.2f} s: "
           f"{res['speedup_jobs2_vs_jobs1']:.2f}x (target >= {TARGET}x) {ok}")

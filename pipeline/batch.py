@@ -15,13 +15,14 @@ Engines
 ``local``
     ``jobs`` worker processes forked from a ``forkserver`` (``spawn`` where the platform has
     no fork server): the server is a fresh interpreter that imports the processing modules
-    once (:mod:`pipeline.batch_preload`), so a worker starts in milliseconds with them loaded,
-    and neither the caller's threads (a progress display, a notebook) nor its state are
-    forked. The server is started first and boots while this process validates the
-    arguments. Each worker takes one file at a time; it loads the numba cache on its first
-    file. With ``jobs=1`` (or a single file) the files are processed one after the other in
-    the calling process (the same start-up, paid once: imports and cache load;
-    :func:`process_one` still isolates failures).
+    and processes a short synthetic recording once (:mod:`pipeline.batch_preload`), so a
+    worker starts in milliseconds with numba's kernels loaded (the cache is loaded once per
+    batch, not once per worker), and neither the caller's threads (a progress display, a
+    notebook) nor its state are forked. The server is started first and boots while this process validates the
+    arguments. Each worker takes one file at a time. ``jobs=1`` is a pool of one worker,
+    so that one file costs the same start-up (paid once per worker, not per file) and has
+    the same isolation whatever ``jobs`` is (:data:`IN_PROCESS_SINGLE` runs it in the
+    calling process instead).
 
     Faults: a worker that dies (SIGKILL, out of memory) costs its file only: the file is
     reported failed ("worker died (signal 9, SIGKILL)"), the temporary file it left is
@@ -29,8 +30,9 @@ Engines
     it is SIGKILLed (parent-death signal, see :func:`_watch_parent`). SIGTERM or SIGHUP of
     the batch process stops the workers (SIGTERM: they unwind and remove their temporary
     files; SIGKILL after :data:`STOP_GRACE_S`), then the process ends by the same signal;
-    Ctrl-C stops them the same way before ``KeyboardInterrupt`` goes on. Outputs are written through :mod:`pipeline.atomic`: a final name only ever holds
-    a complete output, and the next run removes temporary files of dead writers.
+    Ctrl-C stops them the same way before ``KeyboardInterrupt`` goes on. Outputs are
+    written through :mod:`pipeline.atomic`: a final name only ever holds a complete output,
+    and the next run removes temporary files of dead writers.
 ``dask``
     ``dask.distributed`` (the optional extra ``insgps[cluster]``): connect to ``scheduler``
     (e.g. ``tcp://10.0.0.5:8786``) or, without one, start a ``LocalCluster`` with ``jobs``
@@ -82,6 +84,7 @@ class BatchItem:
     summary : :meth:`pipeline.process.ProcessResult.to_dict` of a processed file.
     worker : process id of the worker that handled it (0 if none did, e.g. it died first).
     started : when the worker started on it, s since the epoch (``time.time()``; 0 if none).
+    cpu_s : processor time (user + system) of the worker on this file, s.
     """
 
     input: str
@@ -92,6 +95,7 @@ class BatchItem:
     summary: dict | None = None
     worker: int = 0
     started: float = 0.0
+    cpu_s: float = 0.0
 
 
 @dataclass
@@ -180,9 +184,10 @@ def process_one(
     from . import process
 
     t0 = time.perf_counter()
+    c0 = os.times()
     item = {"input": str(input_path), "output": str(output_path), "status": "failed",
             "reason": None, "seconds": 0.0, "summary": None, "worker": os.getpid(),
-            "started": time.time()}
+            "started": time.time(), "cpu_s": 0.0}
     try:
         if not force:
             ok, why = process.up_to_date(input_path, output_path, config_path=config_path,
@@ -203,6 +208,8 @@ def process_one(
         item["reason"] = f"{Path(input_path).name}: {type(e).__name__}: {e}"
     finally:
         item["seconds"] = time.perf_counter() - t0
+        c1 = os.times()
+        item["cpu_s"] = (c1.user - c0.user) + (c1.system - c0.system)
     return item
 
 
@@ -243,8 +250,9 @@ def run_batch(
     engine : 'local' or 'dask'.  scheduler : dask scheduler address (dask engine only).
     force : reprocess even when the output is up to date.
     on_item : called in the parent with each finished :class:`BatchItem` (progress).
-    on_start : called once with the number of files, after the worker processes have been
-        started (a progress display started from it starts its thread after them).
+    on_start : called once with the number of files, before the first file starts (a
+        thread it starts is not inherited by the workers: they are forked from the fork
+        server or spawned, never forked from this process).
     start_method : multiprocessing start method of the local pool (default ``forkserver``
         where available, else ``spawn``).
 
@@ -266,7 +274,7 @@ def run_batch(
     t0 = time.perf_counter()
     with _terminate_on_signals():
         ctx = None
-        if engine == "local" and jobs > 1 and len(inputs) > 1:
+        if engine == "local" and not (IN_PROCESS_SINGLE and min(jobs, len(inputs)) == 1):
             ctx = _mp_context(start_method)
             if ctx.get_start_method() == "forkserver":
                 # the server boots (interpreter start, imports) while this process
@@ -300,19 +308,19 @@ def _run(inputs: list[Path], ctx, *, jobs, outdir, variants, config_path, engine
         if on_item is not None:
             on_item(BatchItem(**d))
 
+    if on_start is not None:
+        # (while the fork server boots; threads it starts, e.g. a progress display, are not
+        # inherited: workers are forked from the server, or spawned)
+        on_start(len(args))
     if ctx is not None:
         pool = _Pool(ctx, min(jobs, len(args)))
         try:
-            if on_start is not None:  # after the workers exist (e.g. a progress thread)
-                on_start(len(args))
             pool.run(args, _done)
         finally:
             pool.close(args)
         return results
-    if on_start is not None:
-        on_start(len(args))
     if engine == "local":
-        for k, a in enumerate(args):  # one worker: this process, no pool to start
+        for k, a in enumerate(args):  # IN_PROCESS_SINGLE: this process, no pool
             _done(k, process_one(*a))
     else:
         _run_dask(args, jobs, scheduler, _done)
@@ -321,7 +329,7 @@ def _run(inputs: list[Path], ctx, *, jobs, outdir, variants, config_path, engine
 
 def _failed(a: tuple, reason: str) -> dict:
     return {"input": a[0], "output": a[1], "status": "failed", "reason": reason,
-            "seconds": 0.0, "summary": None, "worker": 0, "started": 0.0}
+            "seconds": 0.0, "summary": None, "worker": 0, "started": 0.0, "cpu_s": 0.0}
 
 
 # ------------------------------------------------------------------------- local pool
@@ -329,6 +337,9 @@ def _failed(a: tuple, reason: str) -> dict:
 PRELOAD = ("pipeline.batch_preload",)
 #: start method of the local pool; None: ``forkserver`` where available, else ``spawn``
 START_METHOD: str | None = None
+#: with one worker (``jobs=1`` or one file), process in the calling process instead of a
+#: worker (no fork server to start, but a killed or crashing file ends the whole batch)
+IN_PROCESS_SINGLE = False
 #: the fork server processes a short synthetic recording before forking workers
 #: (:func:`pipeline.batch_preload.warm`)
 WARM = True
@@ -491,8 +502,10 @@ class _Pool:
         def assign(w: _Worker) -> None:
             if queue:
                 w.task = queue.pop()
-                w.conn.send((w.task, args[w.task]))
+                with contextlib.suppress(OSError):  # died meanwhile: its sentinel reports it
+                    w.conn.send((w.task, args[w.task]))
 
+        start_error = "no worker process left"
         for w in self.workers:
             assign(w)
         while any(w.task is not None for w in self.workers):
@@ -519,8 +532,16 @@ class _Pool:
                     _clean_after(a)
                     done(k, _failed(a, f"{Path(a[0]).name}: {_death_reason(w.proc.exitcode)}"))
                     if queue:  # a new worker takes the dead one's place
-                        self.workers[i] = _Worker(self.ctx)
-                        assign(self.workers[i])
+                        try:
+                            self.workers[i] = _Worker(self.ctx)
+                        except Exception as e:  # noqa: BLE001 - the others may go on
+                            start_error = f"no worker process could be started: {type(e).__name__}: {e}"
+                        else:
+                            assign(self.workers[i])
+            if queue and not any(w.task is not None for w in self.workers):
+                while queue:  # every worker is gone and none can be started
+                    k = queue.pop()
+                    done(k, _failed(args[k], f"{Path(args[k][0]).name}: {start_error}"))
 
     def close(self, args: list[tuple] | None = None) -> None:
         """Stop every worker: ``None`` to the idle ones, SIGTERM to busy ones (they unwind

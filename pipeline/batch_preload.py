@@ -134,3 +134,10 @@ if VARIANTS_ENV in os.environ:  # in the fork server (the batch process sets it 
     _spec = os.environ.pop(VARIANTS_ENV)
     if _spec != NO_WARM:
         warm(_spec)
+    # what is alive now lives on in every worker: leave it out of the garbage collector's
+    # passes, which would otherwise write to (and so copy) those pages in each worker
+    # (gc.freeze, Python documentation of the gc module, "before a POSIX fork() call")
+    import gc
+
+    gc.collect()
+    gc.freeze()

@@ -27,39 +27,45 @@ def batch(
 ) -> None:
     """Process every recording (skipping *.nav.mcap outputs and up-to-date outputs); one
     failing file is reported and skipped, the exit status is non-zero if any failed."""
-    from rich.console import Console
-    from rich.markup import escape
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-    from rich.table import Table
-
     from .batch import run_batch
 
-    err = Console(stderr=True)
-    progress = Progress(TextColumn("[bold]batch"), BarColumn(), MofNCompleteColumn(),
-                        TimeElapsedColumn(), TextColumn("{task.description}"),
-                        console=err, transient=True, disable=not err.is_terminal)
+    progress = None
     task = None
 
     def on_start(n: int) -> None:
-        # called once the worker processes exist: the display's refresh thread starts after
-        nonlocal task
+        # called while the fork server boots: rich is imported off the critical path (its
+        # refresh thread is harmless: workers are forked from the server, not from here)
+        nonlocal progress, task
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        err = Console(stderr=True)
+        progress = Progress(TextColumn("[bold]batch"), BarColumn(), MofNCompleteColumn(),
+                            TimeElapsedColumn(), TextColumn("{task.description}"),
+                            console=err, transient=True, disable=not err.is_terminal)
         task = progress.add_task("", total=n)
         progress.start()
 
     def on_item(item) -> None:
         from pathlib import Path
 
-        progress.update(task, advance=1, description=f"{Path(item.input).name}: {item.status}")
+        if progress is not None:
+            progress.update(task, advance=1, description=f"{Path(item.input).name}: {item.status}")
 
     try:
         result = run_batch(spec, jobs=jobs, outdir=outdir, variants=variants, config_path=config,
                            engine=engine, scheduler=scheduler, force=force, rrd=rrd,
                            on_item=on_item, on_start=on_start)
     finally:
-        progress.stop()
+        if progress is not None:
+            progress.stop()
     if as_json:
         print(json.dumps(result.to_dict(), indent=2))
     else:
+        from rich.console import Console
+        from rich.markup import escape
+        from rich.table import Table
+
         out = Console()
         table = Table(title=f"insgps batch: {len(result.items)} file(s), engine {result.engine}, "
                             f"{result.jobs} job(s), {result.wall_s:.1f} s")

@@ -122,7 +122,14 @@ def test_sequential_and_pool_outputs_identical(local_run, folder, tmp_path):
     from pipeline.batch import run_batch
 
     _rc, _d, _err, pool_out = local_run
-    res = run_batch(folder, jobs=1, outdir=tmp_path, variants=VARIANTS)
+    import pipeline.batch as batch
+
+    old = batch.IN_PROCESS_SINGLE
+    batch.IN_PROCESS_SINGLE = True
+    try:
+        res = run_batch(folder, jobs=1, outdir=tmp_path, variants=VARIANTS)
+    finally:
+        batch.IN_PROCESS_SINGLE = old
     assert (res.n_processed, res.n_failed) == (N_GOOD, 1)
     assert {it.worker for it in res.items} == {__import__("os").getpid()}  # in this process
     for k in range(N_GOOD):

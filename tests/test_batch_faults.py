@@ -49,11 +49,15 @@ def fleet(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def reference(fleet, tmp_path_factory) -> dict[str, str]:
-    """SHA-256 of every output of a sequential run (``--jobs 1``: in this process, no pool)."""
-    from pipeline.batch import run_batch
+    """SHA-256 of every output of a sequential run in this process (no pool)."""
+    import pipeline.batch as batch
 
     out = tmp_path_factory.mktemp("ref")
-    res = run_batch(fleet, jobs=1, outdir=out, variants=VARIANTS)
+    old, batch.IN_PROCESS_SINGLE = batch.IN_PROCESS_SINGLE, True
+    try:
+        res = batch.run_batch(fleet, jobs=1, outdir=out, variants=VARIANTS)
+    finally:
+        batch.IN_PROCESS_SINGLE = old
     assert res.n_processed == N_FILES, [it.reason for it in res.items]
     return {p.name: sha(p) for p in out.iterdir()}
 
