@@ -40,9 +40,14 @@ threshold (in-motion alignment, [Groves] §14.4.1); it owns the INS yaw.
 Modes
 -----
 ``feedback`` (MODE_FEEDBACK): after each epoch's updates the estimates reset the INS
-(position, velocity, attitude, gyro drift) and the states are zeroed (KF1's velocity and
-KF2's velocity refer to the same INS velocity: the reset by KF1's estimate shifts KF2's
-by the same amount). ``feed-forward`` (MODE_FEEDFORWARD): the INS runs free; the filters
+(position, velocity, attitude, gyro drift) and the states are zeroed. KF1's and KF2's
+velocity states are two estimates of the same INS velocity error; the INS is reset by KF1's
+(which also sees the position), and KF2's velocity states are zeroed with it, their
+covariance kept: the residual error's best estimate is zero. (Shifting them by KF1's
+estimate instead keeps the difference of the two estimates, which nothing measures: it
+random-walks while KF2's covariance shrinks, and over a 2 h drive with GPS vertical
+velocity the velocity NIS grew to 8 for 3 dof and 146 of 7,200 fixes were rejected; zeroed:
+3.7 and 9.) ``feed-forward`` (MODE_FEEDFORWARD): the INS runs free; the filters
 predict (and take whatever measurements exist) and their estimates are subtracted from the
 output. ``combined`` (the paper): feedback while GPS is available, feed-forward once no fix
 came for more than ``outage_threshold_s``, feedback again at the first fix (which first
@@ -885,7 +890,7 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
                 lat, lon, h = _shift_position(lat, lon, h, x1[0:3])
                 for i in range(3):
                     v[i] -= x1[3 + i]
-                    x2[2 + i] -= x1[3 + i]
+                    x2[2 + i] = 0.0
                     bg[i] += x2[5 + i]
                 mpsi[0] = x2[0]
                 mpsi[1] = x2[1]

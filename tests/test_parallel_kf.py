@@ -191,3 +191,24 @@ def test_zero_angular_rate_update_holds_the_heading_at_rest():
     assert zaru.sum() > 0.9 * sim.duration_s / cfg.kf_period_s - 10 and inn.accepted[zaru].all()
     # the estimated gyro bias (compensation + drift state) at the end
     np.testing.assert_allclose(res["feedback"].filt.ins_error[-1, 9:12], bg, atol=2e-6)
+
+
+def test_kf2_velocity_states_stay_consistent_over_hours():
+    """Two hours with GPS vertical velocity: the feedback reset must not let KF2's velocity
+    states drift away from the INS velocity error (the GPS velocity NIS stays near its 3 dof
+    and good fixes are not rejected). Shifting KF2's velocity by KF1's estimate at each reset
+    made the NIS grow to ~8 and rejected 2 % of the fixes."""
+    from navcore.nav_types import GpsData, MEAS_GPS_VEL
+
+    s = simulate("long-drive", duration_s=7200.0, seed=5)
+    g = s.gps_data()
+    m = s.gps_fix_quality > 0
+    g = GpsData(g.t_s, g.lat_rad, g.lon_rad, g.height_m, s.gps_vel_n[m], g.sigma_pos_ned_m, g.sigma_vel_ned_m_per_s)
+    r = engine.run_variants(["feedback"], s.imu_data(), g, FilterConfig.from_profile("table2"))["feedback"]
+    inn = r.innovations
+    k = inn.kind == 1  # MEAS_GPS_VEL
+    assert MEAS_GPS_VEL == 1
+    late = inn.t_s[k] > 3600.0
+    assert inn.nis[k][late].mean() < 5.0
+    assert abs(inn.z[k, 2][late].mean()) < 0.05
+    assert r.alignment["n_fixes_rejected"] < 0.005 * m.sum()
