@@ -38,6 +38,13 @@ latitude, ``omega_in = omega_ie + omega_en``, ``f_n = C_nb f_b``:
 
 System noise ``G w`` with ``w = [w_g, w_a, w_bg, w_ba]``: ``psi' += C_nb w_g`` (ARW PSD
 ``Q_g^2``), ``dv' += C_nb w_a`` (VRW PSD ``Q_a^2``), identity on the bias states.
+The scale-factor and misalignment residuals (no states with 15; misalignment only with
+the 21-state option) add white noise on ``psi'`` and ``dv'`` proportional to the interval's
+mean rate and specific force less gravity, :func:`sensor_error_noise`: without it the
+filter read the vertical velocity error a braking leaves through the accelerometer
+misalignment (0.8 mrad of 1 m/s^2 over 12 s: 1 cm/s) as the drift of a whole outage, and
+each stop's ZUPT moved the height by metres (a 1 h outage, ``table2``: 60 m vertical error
+against a 5.5 m sigma; 8 m against 4 m with it).
 
 Processing loop (one numba kernel, :func:`ekf15_kernel`)
 -------------------------------------------------------
@@ -56,7 +63,10 @@ Processing loop (one numba kernel, :func:`ekf15_kernel`)
    once at start (in-motion heading initialization, a hard reset of yaw); during a GPS
    outage the non-holonomic constraint (white-equivalent sigma of a constraint error
    correlated over ``nhc_correlation_time_s``, :func:`nhc_white_equivalent_sigma`) and a
-   height constraint at the last GPS height; a zero-velocity update and a zero angular
+   height constraint at the last GPS height (sigma: ``height_constraint_sigma_m`` and the
+   fix's vertical sigma, growing with the distance travelled; its error is the same every
+   epoch, so the vertical variance is held at the constraint's and not averaged below,
+   :func:`navcore.measurements.correlated_constraint_variance`); a zero-velocity update and a zero angular
    rate update (ZARU, :func:`navcore.measurements.zaru_meas`, [Groves] §15.3.3) while at
    rest. Rest is an interval the detector (``at_rest``) calls quiet *and* whose horizontal
    INS velocity is consistent with zero (:func:`_motion_nis`, gate
@@ -127,6 +137,7 @@ from navcore.kalman import (
 )
 from navcore.measurements import (
     ZUPT_INS_SPEED_M_PER_S,
+    correlated_constraint_variance,
     course_over_ground,
     gps_position_meas,
     gps_velocity_meas,
@@ -320,6 +331,47 @@ def noise_input_G(C_nb):
 
 
 @njit(cache=True)
+def sensor_error_noise(C_nb, omega_b, f_dyn_b, sig, T_c):
+    """PSDs (3, 3) of the attitude and velocity error rates caused by the scale-factor
+    and misalignment residuals the filter has no states for.
+
+    A residual scale factor ``s_i`` and misalignment ``M_ij`` make the sensor error
+    ``(diag(s) + M) u`` proportional to the measured quantity ``u`` (rate or specific
+    force): no error at rest, a coherent one through each turn or braking. For independent
+    elements of 1-sigma ``sigma_s`` (scale) and ``sigma_m`` (misalignment), body axis ``i``
+    has variance ``sigma_s^2 u_i^2 + sigma_m^2 (|u|^2 - u_i^2)``. An error held over a
+    manoeuvre of duration ``T_c`` is modelled as white noise of PSD ``var T_c``: over the
+    manoeuvre it gives the variance ``var T_c^2`` of the coherent error ``(s + M) u T_c``
+    (Groves 2013 §14.2.6 for the error terms, §3.4.3 for the white-noise approximation of
+    correlated errors). The accelerometer part acts on the specific force less the
+    gravity held at rest (its constant part is in the bias states).
+
+    Parameters
+    ----------
+    C_nb : (3, 3) mean attitude of the interval.
+    omega_b : (3,) mean body rate (rad/s);  f_dyn_b : (3,) specific force less gravity,
+        body axes (m/s^2).
+    sig : (4,) ``[sigma_s gyro, sigma_m gyro, sigma_s accel, sigma_m accel]``
+        (dimensionless, rad).
+    T_c : float, manoeuvre correlation time (s).
+
+    Returns
+    -------
+    Q_att, Q_vel : (3, 3) NED PSDs, rad^2/s and m^2/s^3.
+    """
+    w2 = omega_b[0] * omega_b[0] + omega_b[1] * omega_b[1] + omega_b[2] * omega_b[2]
+    f2 = f_dyn_b[0] * f_dyn_b[0] + f_dyn_b[1] * f_dyn_b[1] + f_dyn_b[2] * f_dyn_b[2]
+    dg = np.zeros((3, 3))
+    da = np.zeros((3, 3))
+    for i in range(3):
+        wi = omega_b[i] * omega_b[i]
+        fi = f_dyn_b[i] * f_dyn_b[i]
+        dg[i, i] = (sig[0] * sig[0] * wi + sig[1] * sig[1] * (w2 - wi)) * T_c
+        da[i, i] = (sig[2] * sig[2] * fi + sig[3] * sig[3] * (f2 - fi)) * T_c
+    return C_nb @ dg @ C_nb.T, C_nb @ da @ C_nb.T
+
+
+@njit(cache=True)
 def apply_correction(lat, lon, h, v_n, q_nb, x):
     """Remove an estimated error ``x`` (15,) from a nominal state (closed-loop reset).
 
@@ -407,7 +459,8 @@ def ekf15_kernel(t, dth, dvel, dts,
                  qc, tau_g, tau_a, period, lever_b, C_vb, gates,
                  def_pos_sig, def_vel_sig, nhc_sig, height_sig, zupt_sig, at_rest,
                  outage_thr, heading_thr, heading_init_needed, use_constraints, gps_corr_s,
-                 layout, sg0, sa0, height_grade, motion_gate, zaru_sig, use_zaru, rest_speed):
+                 layout, sg0, sa0, height_grade, motion_gate, zaru_sig, use_zaru, rest_speed,
+                 sensor_sig, maneuver_T):
     """The whole EKF run, 15 or 21 states (see the module doc for the steps).
 
     Parameters
@@ -443,6 +496,9 @@ def ekf15_kernel(t, dth, dvel, dts,
     rest_speed : float, the horizontal INS speed must also be below this (m/s) for a ZUPT
         (:data:`navcore.measurements.ZUPT_INS_SPEED_M_PER_S`): the motion test alone has no
         power when the velocity sigma is large.
+    sensor_sig : (4,) scale-factor and misalignment residual sigmas (gyro scale, gyro
+        misalignment, accel scale, accel misalignment; the scale terms 0 with scale-factor
+        states), :func:`sensor_error_noise`;  maneuver_T : its correlation time (s).
 
     Returns
     -------
@@ -519,6 +575,7 @@ def ekf15_kernel(t, dth, dvel, dts,
     last_fix_t = t_start
     prev_fix_t = -np.inf
     last_fix_h = np.nan
+    last_fix_sh = 0.0
     have_fix = False
     in_outage = False
     heading_done = not heading_init_needed
@@ -531,6 +588,8 @@ def ekf15_kernel(t, dth, dvel, dts,
     dvc = np.zeros(3)
     omega_b = np.zeros(3)
     f_mean = np.zeros(3)
+    w_mean = np.zeros(3)
+    f_dyn_n = np.zeros(3)
     x = np.zeros(nx)
     # interval sums of C_nb diag(dtheta_b) and C_nb diag(dv_b) (scale-factor columns of F)
     acc_Cw = np.zeros((3, 3))
@@ -615,6 +674,20 @@ def ekf15_kernel(t, dth, dvel, dts,
                         F[IA + i, ISG + j] = acc_Cw[i, j] / t_acc
                         F[IV + i, ISA + j] = acc_Cf[i, j] / t_acc
             Phi, Qd = discretize_series(F, G, Qc, t_acc, EKF15_SERIES_ORDER)
+            if maneuver_T > 0.0:
+                # scale-factor / misalignment residuals: white noise on the attitude and
+                # velocity error rates over this interval (sensor_error_noise)
+                g_loc = normal_gravity(lat, h)
+                for i in range(3):
+                    w_mean[i] = acc_dth[i] / t_acc
+                    f_dyn_n[i] = f_mean[i]
+                f_dyn_n[2] += g_loc
+                f_dyn_b = C_mean.T @ f_dyn_n
+                Qa, Qv = sensor_error_noise(C_mean, w_mean, f_dyn_b, sensor_sig, maneuver_T)
+                for i in range(3):
+                    for j in range(3):
+                        Qd[IA + i, IA + j] += Qa[i, j] * t_acc
+                        Qd[IV + i, IV + j] += Qv[i, j] * t_acc
             P = mat_mul_t(mat_mul(Phi, P), Phi) + Qd
             P = 0.5 * (P + P.T)
             e_Phi[ke] = Phi
@@ -682,6 +755,7 @@ def ekf15_kernel(t, dth, dvel, dts,
                 R_gate = np.zeros((3, 3))
                 for i in range(3):
                     R_gate[i, i] = sp[i] * sp[i]
+                last_fix_sh = sp[2]
                 if gps_corr_s > 0.0:
                     dtf = min(gps_t[fix] - prev_fix_t, gps_corr_s)
                     rho = np.exp(-max(dtf, period) / gps_corr_s)
@@ -751,11 +825,17 @@ def ekf15_kernel(t, dth, dvel, dts,
                 jn = _record(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc, jn,
                              te, MEAS_NHC, y, S, nis, gates[2], acc)
                 if np.isfinite(last_fix_h):
-                    z, H, R = height_meas(layout, h, last_fix_h,
-                                          height_constraint_sigma(height_sig, height_grade, dist_outage))
-                    x, P, y, S, nis, acc = correct_gated(x, P, z, H, R, gates[1])
-                    jn = _record(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc, jn,
-                                 te, MEAS_HEIGHT, y, S, nis, gates[1], acc)
+                    # the constraint's error (the reference fix's height error plus the
+                    # road's rise) is the same every epoch: the vertical variance is held at
+                    # its variance, never averaged below (correlated_constraint_variance)
+                    s0 = np.sqrt(height_sig * height_sig + last_fix_sh * last_fix_sh)
+                    s_c = height_constraint_sigma(s0, height_grade, dist_outage)
+                    Rh = correlated_constraint_variance(P[IP + 2, IP + 2], s_c)
+                    if np.isfinite(Rh):
+                        z, H, R = height_meas(layout, h, last_fix_h, np.sqrt(Rh))
+                        x, P, y, S, nis, acc = correct_gated(x, P, z, H, R, gates[1])
+                        jn = _record(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc, jn,
+                                     te, MEAS_HEIGHT, y, S, nis, gates[1], acc)
             # rest: the detector sees an IMU as quiet in a cruise too (an IMU cannot tell
             # uniform motion from rest); the INS velocity can: rest is offered only when
             # the horizontal INS velocity is consistent with zero
@@ -896,6 +976,19 @@ def nhc_white_equivalent_sigma(config) -> np.ndarray:
     filter claims an attitude (heading) it cannot observe (2, (2,) m/s)."""
     f = white_equivalent_factor(config.kf_period_s, config.nhc_correlation_time_s)
     return np.asarray(config.nhc_sigma_m_per_s, dtype=float) * f
+
+
+def sensor_error_sigmas(config) -> np.ndarray:
+    """``[sigma_s gyro, sigma_m gyro, sigma_s accel, sigma_m accel]`` (4,) of
+    :func:`sensor_error_noise` from the configuration (ppm to dimensionless); the scale
+    terms are 0 when the scale factors are states (``scale_factor_states``)."""
+    with_sf = bool(config.scale_factor_states)
+    return np.array([
+        0.0 if with_sf else float(config.gyro_scale_sigma_ppm) * 1e-6,
+        float(config.gyro_misalignment_sigma_rad),
+        0.0 if with_sf else float(config.accel_scale_sigma_ppm) * 1e-6,
+        float(config.accel_misalignment_sigma_rad),
+    ])
 
 
 def initial_covariance(config, sigmas: dict | None = None) -> np.ndarray:
@@ -1050,6 +1143,7 @@ def run_ekf15_full(
         chi2_threshold(2, ZUPT_MOTION_PROBABILITY),
         np.ascontiguousarray(config.zaru_sigma(float(config.kf_period_s)), dtype=float), bool(use_zaru),
         float(ZUPT_INS_SPEED_M_PER_S),
+        sensor_error_sigmas(config), float(config.maneuver_correlation_time_s),
     )
     (n_lat, n_lon, n_h, n_v, n_q, s_pos, s_vel, s_eul, e_t, e_row, e_flags, e_x, e_Pm, e_Pp,
      e_Phi, e_bias, i_t, i_kind, i_z, i_sig, i_nis, i_thr, i_acc, ev_code, ev_t) = out

@@ -81,6 +81,11 @@ class FilterConfig:
     gyro_scale_sigma_ppm, accel_scale_sigma_ppm : float
         1-sigma of the scale factors left after calibration (initial sigma of the EKF's
         scale-factor states).
+    gyro_misalignment_sigma_rad, accel_misalignment_sigma_rad : float
+        1-sigma of each off-diagonal misalignment element left after calibration (rad).
+        With the scale-factor sigmas they set the full-state EKF's noise of the
+        rate- and acceleration-proportional sensor errors it has no states for
+        (:func:`navcore.ekf15.sensor_error_noise`); 0 leaves them out.
     kf_period_s : float
         Filter epoch interval (the paper: 0.5 s).
     gps_pos_sigma_m : (3,) ; gps_vel_sigma_m_per_s : (3,)
@@ -92,6 +97,11 @@ class FilterConfig:
         the constraint every ``kf_period_s`` with the white-equivalent sigma
         (:func:`navcore.ekf15.nhc_white_equivalent_sigma`); 0 treats them as white.
     height_constraint_sigma_m, zupt_sigma_m_per_s : float
+    maneuver_correlation_time_s : float
+        Duration over which a scale-factor or misalignment error acts coherently (a turn, a
+        braking: ~10 s); the EKF turns these errors into white noise of PSD
+        ``sigma^2 |rate|^2 T`` with this ``T`` (:func:`navcore.ekf15.sensor_error_noise`).
+        0 leaves them out.
     zaru_sigma_rad_per_s : float
         1-sigma of the mean angular rate over one filter interval at rest beyond the white
         rate noise and quantization (rad/s): the angular vibration of an idling engine or a
@@ -151,6 +161,8 @@ class FilterConfig:
     accel_bias_sigma_m_per_s2: float = 2.0e-3 * G0_M_PER_S2
     gyro_scale_sigma_ppm: float = 1000.0
     accel_scale_sigma_ppm: float = 1000.0
+    gyro_misalignment_sigma_rad: float = 1.0e-3
+    accel_misalignment_sigma_rad: float = 1.0e-3
     # [filter]
     kf_period_s: float = 0.5
     gps_pos_sigma_m: np.ndarray = field(default_factory=lambda: np.array([2.0, 2.0, 4.0]))
@@ -159,6 +171,7 @@ class FilterConfig:
     nhc_correlation_time_s: float = 2.0
     height_constraint_sigma_m: float = 1.0
     zupt_sigma_m_per_s: float = 0.02
+    maneuver_correlation_time_s: float = 10.0
     zaru_sigma_rad_per_s: float = 2.5e-5
     gate_probability: float = 0.9999
     heading_speed_threshold_m_per_s: float = 3.0
@@ -211,6 +224,10 @@ class FilterConfig:
             raise ValueError("nhc_correlation_time_s must be >= 0")
         if self.height_constraint_grade < 0.0:
             raise ValueError("height_constraint_grade must be >= 0")
+        for name in ("gyro_misalignment_sigma_rad", "accel_misalignment_sigma_rad",
+                     "maneuver_correlation_time_s"):
+            if getattr(self, name) < 0.0:
+                raise ValueError(f"{name} must be >= 0")
         if not 0.0 < self.gate_probability < 1.0:
             raise ValueError("gate_probability must be in (0, 1)")
         for name in ("gps_pos_sigma_m", "gps_vel_sigma_m_per_s", "nhc_sigma_m_per_s"):
@@ -259,6 +276,9 @@ class FilterConfig:
         vals["accel_bias_sigma_m_per_s2"] = rms(profile.accel_bias_m_per_s2)
         vals["gyro_scale_sigma_ppm"] = rms(profile.gyro_scale_ppm)
         vals["accel_scale_sigma_ppm"] = rms(profile.accel_scale_ppm)
+        off = ~np.eye(3, dtype=bool)
+        vals["gyro_misalignment_sigma_rad"] = rms(np.asarray(profile.gyro_misalignment_rad)[off])
+        vals["accel_misalignment_sigma_rad"] = rms(np.asarray(profile.accel_misalignment_rad)[off])
         vals.update(overrides)
         return cls(**vals)
 
@@ -463,6 +483,8 @@ SECTIONS: dict[str, tuple[str, ...]] = {
         "accel_bias_sigma_m_per_s2",
         "gyro_scale_sigma_ppm",
         "accel_scale_sigma_ppm",
+        "gyro_misalignment_sigma_rad",
+        "accel_misalignment_sigma_rad",
     ),
     "filter": (
         "kf_period_s",
@@ -472,6 +494,7 @@ SECTIONS: dict[str, tuple[str, ...]] = {
         "nhc_correlation_time_s",
         "height_constraint_sigma_m",
         "zupt_sigma_m_per_s",
+        "maneuver_correlation_time_s",
         "zaru_sigma_rad_per_s",
         "gate_probability",
         "heading_speed_threshold_m_per_s",

@@ -23,7 +23,10 @@ Non-holonomic constraint (vehicle frame ``v``): lateral and vertical velocity ar
 ``z = (C_vb C_bn v_ins)[1:3]``, ``H_vel = (C_vb C_bn)[1:3]``,
 ``H_att = (C_vb C_bn [v_n x])[1:3]``.
 Height constraint: ``z = -(h_ins - h_ref)`` (down position error), ``H_pos_D = 1``, with a
-sigma that grows with the distance travelled (:func:`height_constraint_sigma`).
+sigma that grows with the distance travelled (:func:`height_constraint_sigma`); its error
+is nearly constant from epoch to epoch, so the filters apply it with
+:func:`correlated_constraint_variance` (the vertical variance is held at the constraint's,
+not averaged below it).
 ZUPT: ``z = v_ins``, ``H_vel = I``.
 ZARU (zero angular rate update, [Groves] §15.3.3): at rest the compensated mean rate is the
 residual gyro bias plus the Earth rate in body axes, ``z = omega_c - C_bn_ins omega_ie_n``,
@@ -300,6 +303,40 @@ def height_constraint_sigma(sigma0_m, grade, distance_m):
     """
     gd = grade * distance_m
     return np.sqrt(sigma0_m * sigma0_m + gd * gd)
+
+
+@njit(cache=True)
+def correlated_constraint_variance(prior_var, sigma_c):
+    """Noise variance of a constraint whose error is the same from epoch to epoch.
+
+    The height constraint's error ``h_true - h_ref`` (the GPS height error of the reference
+    fix plus the road's rise since) hardly changes between 2 Hz epochs. Applied every epoch
+    as white noise of variance ``sigma_c^2`` it is averaged like independent measurements:
+    after ``n`` epochs the filter claims ``~sigma_c^2 / n`` (the 1 h outage of the
+    ``table2`` profile: 4.8 m vertical sigma for a 45 m error). A measurement whose error
+    is fully correlated with the previous ones brings no more than the first did: the
+    posterior variance of the constrained quantity is held at ``sigma_c^2`` and never goes
+    below (Gelb 1974 §7.1 on correlated measurement noise, in its fully correlated
+    limit). With prior variance ``p = H P- H^T`` the noise that gives the posterior
+    ``p R / (p + R) = sigma_c^2`` is ``R = p sigma_c^2 / (p - sigma_c^2)``; for
+    ``p <= sigma_c^2`` the constraint carries no information (``inf``: skip it).
+
+    Parameters
+    ----------
+    prior_var : float
+        ``H P- H^T`` of the constrained quantity (m^2).
+    sigma_c : float
+        1-sigma of the constraint's error (m).
+
+    Returns
+    -------
+    float
+        ``R`` (m^2), ``inf`` when the constraint is not to be applied.
+    """
+    s2 = sigma_c * sigma_c
+    if not (prior_var > s2 * (1.0 + 1e-9)):
+        return np.inf
+    return prior_var * s2 / (prior_var - s2)
 
 
 @njit(cache=True)

@@ -322,3 +322,23 @@ def test_no_zupt_when_the_velocity_sigma_is_large():
     m = (run.nav.t_s > 45.0) & (run.nav.t_s < 110.0)
     v_true = np.array([np.interp(run.nav.t_s[m], sim.truth_t_s, sim.truth_vel_n[:, i]) for i in range(3)]).T
     assert np.linalg.norm(run.nav.vel_n[m] - v_true, axis=1).max() < 0.5
+
+
+def test_sensor_error_noise_analytic():
+    """Scale / misalignment noise: a yaw rate w about body z with C_nb = I gives attitude
+    PSDs diag(sm^2 w^2, sm^2 w^2, ss^2 w^2) T; a forward specific force a gives velocity
+    PSDs diag(ss^2 a^2, sm^2 a^2, sm^2 a^2) T; rotated by C_nb, C Q C^T; zero at rest."""
+    from navcore.ekf15 import sensor_error_noise
+
+    ss_g, sm_g, ss_a, sm_a, T = 5e-3, 3e-3, 4e-3, 2e-3, 10.0
+    sig = np.array([ss_g, sm_g, ss_a, sm_a])
+    w, a = 0.2, 1.5
+    Qa, Qv = sensor_error_noise(np.eye(3), np.array([0.0, 0.0, w]), np.array([a, 0.0, 0.0]), sig, T)
+    np.testing.assert_allclose(Qa, np.diag([sm_g**2, sm_g**2, ss_g**2]) * w * w * T, rtol=1e-14)
+    np.testing.assert_allclose(Qv, np.diag([ss_a**2, sm_a**2, sm_a**2]) * a * a * T, rtol=1e-14)
+    C = dcm_from_euler(0.1, -0.2, 0.7)
+    Qa2, Qv2 = sensor_error_noise(C, np.array([0.0, 0.0, w]), np.array([a, 0.0, 0.0]), sig, T)
+    np.testing.assert_allclose(Qa2, C @ Qa @ C.T, atol=1e-18)
+    np.testing.assert_allclose(Qv2, C @ Qv @ C.T, atol=1e-18)
+    Z = sensor_error_noise(C, np.zeros(3), np.zeros(3), sig, T)
+    assert not np.any(Z[0]) and not np.any(Z[1])

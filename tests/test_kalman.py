@@ -324,6 +324,10 @@ def test_config_error_sigmas_from_profile_and_scale_state_switch():
     c = FilterConfig.from_profile("datasheet")
     assert c.gyro_scale_sigma_ppm == pytest.approx(np.sqrt(np.mean(p.gyro_scale_ppm**2)))
     assert c.accel_bias_sigma_m_per_s2 == pytest.approx(np.sqrt(np.mean(p.accel_bias_m_per_s2**2)))
+    # misalignment sigmas: RMS of the six off-diagonal elements
+    off = ~np.eye(3, dtype=bool)
+    assert c.accel_misalignment_sigma_rad == pytest.approx(np.sqrt(np.mean(p.accel_misalignment_rad[off] ** 2)))
+    assert c.gyro_misalignment_sigma_rad == pytest.approx(np.sqrt(np.mean(p.gyro_misalignment_rad[off] ** 2)))
     assert c.scale_factor_states is False
     d = c.to_dict()
     d["filter"]["scale_factor_states"] = True
@@ -333,3 +337,5 @@ def test_config_error_sigmas_from_profile_and_scale_state_switch():
         FilterConfig.from_dict({"filter": {"scale_factor_states": 1.0}})
     with pytest.raises(ValueError, match="height_constraint_grade"):
         FilterConfig.from_dict({"filter": {"height_constraint_grade": -0.1}})
+    with pytest.raises(ValueError, match="maneuver_correlation_time_s"):
+        FilterConfig.from_dict({"filter": {"maneuver_correlation_time_s": -1.0}})

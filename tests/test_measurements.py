@@ -1,6 +1,7 @@
 """navcore.measurements: the zero angular rate update against its nonlinear model."""
 
 import numpy as np
+import pytest
 
 from navcore.earth import OMEGA_IE_RAD_PER_S, omega_ie_n
 from navcore.kalman import LAYOUT_EKF15, LAYOUT_KF2
@@ -58,3 +59,23 @@ def test_zaru_kf2_layout_fills_drift_and_tilt_columns():
     np.testing.assert_allclose(H[:, 0:2], (-C.T @ skew(omega_ie_n(LAT)))[:, 0:2], atol=1e-20)
     assert np.all(H[:, 2:5] == 0.0)
     np.testing.assert_allclose(z, 1e-4, atol=1e-15)
+
+
+def test_correlated_constraint_variance_holds_the_posterior_at_the_constraint():
+    """One scalar update with R = correlated_constraint_variance(p, s) leaves the posterior
+    variance p R / (p + R) = s^2 exactly; repeated updates leave it there; a prior already
+    below s^2 gets no update (inf)."""
+    from navcore.measurements import correlated_constraint_variance
+
+    s = 3.0
+    for p in (9.0001, 10.0, 50.0, 1e4):
+        R = correlated_constraint_variance(p, s)
+        assert p * R / (p + R) == pytest.approx(s * s, rel=1e-9)
+    assert correlated_constraint_variance(s * s, s) == np.inf
+    assert correlated_constraint_variance(4.0, s) == np.inf
+    # a chain: predict (no process noise), update: the variance stays at s^2 after the first
+    p = 100.0
+    for _ in range(5):
+        R = correlated_constraint_variance(p, s)
+        p = p if not np.isfinite(R) else p * R / (p + R)
+    assert p == pytest.approx(s * s, rel=1e-9)
