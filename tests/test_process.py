@@ -21,16 +21,19 @@ FOREIGN_TOPIC = "/misc/notes"  # a channel this project does not know (JSON, no 
 def write_sim_recording(path: Path, *, duration_s: float = SIM_DURATION_S, seed: int = SEED,
                         scenario: str = "long-drive", with_foreign: bool = True,
                         with_imu: bool = True, chunk_size: int | None = None,
-                        imu_order: np.ndarray | None = None) -> Path:
+                        imu_order: np.ndarray | None = None, imu_nan_rows=(), imu_dup_rows=()) -> Path:
     """A recording with the project's input channels, written straight from
     :func:`navcore.sim.simulate` (independent of the ingest parsers), plus a foreign JSON
     channel whose publish times and sequence numbers differ from the defaults.
-    ``imu_order`` writes the IMU messages in that order (log times out of order)."""
+    ``imu_order`` writes the IMU messages in that order (log times out of order);
+    ``imu_nan_rows`` get NaN increments, ``imu_dup_rows`` the log time of the sample before."""
     from navcore.sim import simulate
     from pipeline.mcapio import McapBulkWriter
 
     sim = simulate(scenario, duration_s=duration_s, seed=seed)
     t_imu = sim.t0_ns + np.round(sim.t_s * 1e9).astype(np.int64)
+    for i in imu_dup_rows:
+        t_imu[i] = t_imu[i - 1]
     t_gps = sim.t0_ns + np.round(sim.gps_t_s * 1e9).astype(np.int64)
     ok = (sim.gps_fix_quality > 0) & np.isfinite(sim.gps_lat)
     kw = {} if chunk_size is None else {"chunk_size": chunk_size}
@@ -43,7 +46,8 @@ def write_sim_recording(path: Path, *, duration_s: float = SIM_DURATION_S, seed:
             cuts = [0, *(np.flatnonzero(np.diff(t_imu[o]) < 0) + 1).tolist(), len(o)]
             for a, b in zip(cuts[:-1], cuts[1:]):
                 oo = o[a:b]
-                d, v = sim.dtheta_meas[oo], sim.dv_meas[oo]
+                d, v = sim.dtheta_meas[oo].copy(), sim.dv_meas[oo]
+                d[np.isin(oo, np.asarray(imu_nan_rows, dtype=np.int64))] = np.nan
                 w.write(imu, t_imu[oo], {
                     "dtheta_x_rad": d[:, 0], "dtheta_y_rad": d[:, 1], "dtheta_z_rad": d[:, 2],
                     "dv_x_m_per_s": v[:, 0], "dv_y_m_per_s": v[:, 1], "dv_z_m_per_s": v[:, 2],
@@ -453,3 +457,27 @@ def test_progress_reports_the_fraction_processed(recording, tmp_path):
     process_recording(recording, tmp_path / "p.nav.mcap", on_progress=seen.append)
     assert seen and all(0.0 <= f <= 1.0 for f in seen)
     assert seen == sorted(seen) and seen[-1] == pytest.approx(1.0, abs=1e-6)
+
+
+def test_streamed_bad_samples_become_gaps(tmp_path):
+    """NaN samples and repeated timestamps inside a streamed recording (several chunks, one
+    repeat on a chunk boundary region) are dropped into gaps with imu_gap events; the result
+    equals the engine on the sanitized samples."""
+    from navcore.engine import run_variants
+    from navcore.filter_config import FilterConfig
+    from pipeline.mcapio import read_recording
+    from pipeline.process import engine_inputs, process_recording
+
+    nan_rows, dup_rows = (3000, 3001, 7000), (5000, 8000)
+    rec = write_sim_recording(tmp_path / "bad.mcap", chunk_size=64 << 10, with_foreign=False,
+                              imu_nan_rows=nan_rows, imu_dup_rows=dup_rows)
+    res = process_recording(rec, tmp_path / "bad.nav.mcap", variants="feedback")
+    n = int(round(SIM_DURATION_S * 64))
+    assert res.imu_samples == n - len(nan_rows) - len(dup_rows)
+    inp = engine_inputs(read_recording(rec))  # whole-channel path: sanitize_imu
+    assert inp.imu.t_s.shape[0] == res.imu_samples
+    ref = run_variants(["feedback"], inp.imu, inp.gps, FilterConfig.from_profile("table2"), inp.mounting)["feedback"]
+    fr = _nav_frames(res.output, "feedback")
+    np.testing.assert_array_equal(fr["/nav/feedback/state"]["lat_deg"].to_numpy(), ref.nav.lat_rad * RAD_TO_DEG)
+    gaps = [m for m in fr["/nav/feedback/events"]["message"].to_list() if "IMU gap" in m]
+    assert len(gaps) == 4  # 3000-3001 together, 7000, and the two repeated times
