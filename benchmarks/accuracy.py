@@ -11,7 +11,9 @@ evaluate`` and checks the targets of the project:
 
 Run: ``uv run python benchmarks/accuracy.py [--seeds 0,1,2,3,4] [--profiles table2,datasheet]
 [--scale-factor-states]`` (the last adds the scale-factor states to ``ekf15`` / ``smoother``).
-Figures are evaluated after the initial rest period (the alignment, 60 s).
+Figures are evaluated after the initial rest period (the alignment, 60 s). ``in 3sig`` is
+the horizontal containment of ``insgps evaluate``; ``vert 3sig`` the fraction of 1 Hz
+epochs with the vertical error within 3 sigma.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from navcore.engine import run_variants  # noqa: E402
 from navcore.filter_config import FilterConfig  # noqa: E402
-from navcore.metrics import TruthTrack  # noqa: E402
+from navcore.metrics import TruthTrack, interpolate_truth, position_error_ned  # noqa: E402
 from navcore.nav_types import VARIANTS  # noqa: E402
 from navcore.sim import simulate  # noqa: E402
 from pipeline.evaluate import metrics_for_results  # noqa: E402
@@ -44,7 +46,22 @@ def run_one(profile: str, seed: int, scale_states: bool = False):
     tr = TruthTrack(sim.truth_t_s, sim.truth_lat, sim.truth_lon, sim.truth_h, sim.truth_vel_n,
                     np.column_stack([sim.truth_roll, sim.truth_pitch, sim.truth_yaw]))
     ms = metrics_for_results(res, tr, outages=list(sim.outages), t_start_s=ALIGN_S)
-    return ms, wall
+    vert = {v: vertical_within_3sigma(r.nav, tr) for v, r in res.items()}
+    return ms, wall, vert
+
+
+def vertical_within_3sigma(nav, truth: TruthTrack) -> float:
+    """Fraction of 1 Hz epochs after the alignment with ``|e_D| <= 3 sigma_D`` (NaN when the
+    variant reports no vertical sigma)."""
+    t1 = np.arange(np.ceil(max(ALIGN_S, nav.t_s[0])), nav.t_s[-1], 1.0)
+    rows = np.searchsorted(nav.t_s, t1)
+    s = nav.sigma_pos_ned_m[rows, 2]
+    ok = np.isfinite(s) & (s > 0)
+    if not ok.any():
+        return float("nan")
+    e = position_error_ned(nav.lat_rad[rows], nav.lon_rad[rows], nav.height_m[rows],
+                           interpolate_truth(truth, nav.t_s[rows]))[:, 2]
+    return float(np.mean(np.abs(e[ok]) <= 3.0 * s[ok]))
 
 
 def main() -> int:
@@ -60,7 +77,7 @@ def main() -> int:
         rows = {v: [] for v in VARIANTS}
         walls = []
         for seed in seeds:
-            ms, wall = run_one(prof, seed, args.scale_factor_states)
+            ms, wall, vert = run_one(prof, seed, args.scale_factor_states)
             walls.append(wall)
             for v in VARIANTS:
                 m = ms[v]
@@ -69,19 +86,21 @@ def main() -> int:
                     m.horizontal_rms_m, m.vertical_rms_m, np.rad2deg(m.heading_rms_rad),
                     np.rad2deg(m.roll_rms_rad), np.rad2deg(m.pitch_rms_rad), m.within_3sigma,
                     o.max_horizontal_m if o else np.nan, o.end_horizontal_m if o else np.nan,
+                    vert[v],
                 ])
         print(f"\n== profile {prof}{' (EKF with scale-factor states)' if args.scale_factor_states else ''}, "
               f"seeds {seeds}: median over seeds "
               f"(all variants: median {np.median(walls):.1f} s per run) ==")
         print(f"{'variant':<22}{'horiz RMS m':>12}{'vert RMS m':>11}{'heading deg':>12}"
-              f"{'roll deg':>9}{'pitch deg':>10}{'in 3sig':>8}{'outage max m':>13}{'outage end m':>13}")
+              f"{'roll deg':>9}{'pitch deg':>10}{'in 3sig':>8}{'outage max m':>13}{'outage end m':>13}"
+              f"{'vert 3sig':>10}")
         med = {}
         for v in VARIANTS:
             a = np.array(rows[v], dtype=float)
             med[v] = np.nanmedian(a, axis=0)
             r = med[v]
             print(f"{v:<22}{r[0]:>12.2f}{r[1]:>11.2f}{r[2]:>12.3f}{r[3]:>9.3f}{r[4]:>10.3f}"
-                  f"{r[5]:>8.3f}{r[6]:>13.2f}{r[7]:>13.2f}")
+                  f"{r[5]:>8.3f}{r[6]:>13.2f}{r[7]:>13.2f}{r[8]:>10.3f}")
         # targets, checked on every seed (not only the median)
         per_seed = {v: np.array(rows[v], dtype=float) for v in VARIANTS}
         fb = per_seed["feedback"][:, 6]

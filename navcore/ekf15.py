@@ -135,8 +135,10 @@ from navcore.kalman import (
     mat_mul,
     mat_mul_t,
 )
-from navcore.measurements import (
+from navcore.measurements import (  # noqa: F401 (white-equivalent helpers re-exported)
     ZUPT_INS_SPEED_M_PER_S,
+    nhc_white_equivalent_sigma,
+    white_equivalent_factor,
     correlated_constraint_variance,
     course_over_ground,
     gps_position_meas,
@@ -952,30 +954,6 @@ def _attr(obj, *names, default=None):
         if hasattr(obj, n):
             return getattr(obj, n)
     return default
-
-
-def white_equivalent_factor(interval_s: float, correlation_s: float) -> float:
-    """Sigma factor that turns a first-order Gauss-Markov error sampled every
-    ``interval_s`` into the white sequence with the same low-frequency power,
-    ``sqrt((1 + rho) / (1 - rho))``, ``rho = exp(-interval_s / correlation_s)`` (the
-    variance of the mean of ``n`` samples of a Gauss-Markov sequence is that of ``n``
-    independent samples times ``(1 + rho) / (1 - rho)`` for large ``n``; Gelb 1974 §3.8).
-    1 for ``correlation_s <= 0`` (white errors)."""
-    if correlation_s <= 0.0:
-        return 1.0
-    rho = np.exp(-float(interval_s) / float(correlation_s))
-    return float(np.sqrt((1.0 + rho) / (1.0 - rho)))
-
-
-def nhc_white_equivalent_sigma(config) -> np.ndarray:
-    """Noise of the non-holonomic constraint as the EKF applies it every ``kf_period_s``:
-    ``nhc_sigma_m_per_s`` times :func:`white_equivalent_factor` of
-    ``nhc_correlation_time_s``. Constraint violations (side slip, suspension travel, and
-    the first-order model of the constraint about an INS velocity and attitude in error)
-    are correlated over seconds; applied at 2 Hz as white noise they are averaged and the
-    filter claims an attitude (heading) it cannot observe (2, (2,) m/s)."""
-    f = white_equivalent_factor(config.kf_period_s, config.nhc_correlation_time_s)
-    return np.asarray(config.nhc_sigma_m_per_s, dtype=float) * f
 
 
 def sensor_error_sigmas(config) -> np.ndarray:

@@ -388,6 +388,9 @@ class _PaperRun:
     with its carried state)."""
 
     def __init__(self, name: str, prep: Prepared, t0: float, dt0: float) -> None:
+        # the NHC with the white-equivalent sigma of its correlated violations, as in ekf15
+        from navcore.measurements import nhc_white_equivalent_sigma
+
         c = prep.config
         init = prep.initial
         self.name = name
@@ -400,7 +403,7 @@ class _PaperRun:
         self.gps_arrays = prep._gps_arrays
         self.const = (np.ascontiguousarray(prep.C_vb), np.ascontiguousarray(prep.lever_arm_b), params,
                       c.kf1_accel_psd(), c.kf1_position_psd(), c.gyro_arw_psd(), c.kf2_velocity_psd(),
-                      c.gyro_drift_psd(), np.asarray(c.nhc_sigma_m_per_s, dtype=np.float64), gate)
+                      c.gyro_drift_psd(), nhc_white_equivalent_sigma(c), gate)
         self.state = pk.initial_state(
             self.code, t0, dt0, init["lat"], init["lon"], init["h"], np.asarray(init["v_n"], dtype=np.float64),
             np.asarray(init["q_nb"], dtype=np.float64), init["gyro_bias_rad_per_s"], init["accel_bias_m_per_s2"],

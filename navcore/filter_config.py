@@ -93,9 +93,10 @@ class FilterConfig:
     nhc_sigma_m_per_s : (2,)
         Non-holonomic constraint noise, lateral and vertical (vehicle frame).
     nhc_correlation_time_s : float
-        Correlation time of the constraint's violations (s); the full-state EKF applies
-        the constraint every ``kf_period_s`` with the white-equivalent sigma
-        (:func:`navcore.ekf15.nhc_white_equivalent_sigma`); 0 treats them as white.
+        Correlation time of the constraint's violations (s); the full-state EKF and the
+        paper's filters apply the constraint every ``kf_period_s`` with the white-equivalent
+        sigma
+        (:func:`navcore.measurements.nhc_white_equivalent_sigma`); 0 treats them as white.
     height_constraint_sigma_m, zupt_sigma_m_per_s : float
     maneuver_correlation_time_s : float
         Duration over which a scale-factor or misalignment error acts coherently (a turn, a

@@ -212,3 +212,25 @@ def test_kf2_velocity_states_stay_consistent_over_hours():
     assert inn.nis[k][late].mean() < 5.0
     assert abs(inn.z[k, 2][late].mean()) < 0.05
     assert r.alignment["n_fixes_rejected"] < 0.005 * m.sum()
+
+
+def test_constrained_outage_nhc_white_equivalent():
+    """combined_constrained in a 100 s outage: the NHC is applied with the white-equivalent
+    sigma of its correlated violations (every NHC innovation sigma sqrt(S) >= that sigma;
+    with the raw 0.1 m/s it falls below)."""
+    from navcore.engine import run_variants
+    from navcore.filter_config import FilterConfig
+    from navcore.measurements import nhc_white_equivalent_sigma
+    from navcore.nav_types import MEAS_NHC
+    from navcore.sim import simulate
+
+    a, b = 100.0, 200.0
+    sim = simulate("long-drive", duration_s=260.0, seed=3, outages=[(a, b)])
+    cfg = FilterConfig.from_profile("table2")
+    r = run_variants(["combined_constrained"], sim.imu_data(), sim.gps_data(), cfg)["combined_constrained"]
+    we = nhc_white_equivalent_sigma(cfg)
+    assert np.all(we > 2.5 * np.asarray(cfg.nhc_sigma_m_per_s))  # 2.8x at the defaults
+    inn = r.innovations
+    m = inn.kind == MEAS_NHC
+    assert m.sum() > 100
+    assert np.all(inn.sigma[m, :2] >= we * (1.0 - 1e-9))
