@@ -74,7 +74,11 @@ Processing loop (one numba kernel, :func:`ekf15_kernel`)
    :data:`navcore.measurements.ZUPT_INS_SPEED_M_PER_S`: an IMU cannot tell a cruise at
    constant velocity from rest, the INS velocity can (the test alone has no power once the
    velocity sigma is large: late in a 100 s outage an INS at 8 m/s with a 2.8 m/s
-   along-track sigma passed it, and the ZUPT threw the position 150 m off). GPS positions are updated with the white-equivalent noise
+   along-track sigma passed it, and the ZUPT threw the position 150 m off) *and* with a
+   velocity sigma small enough for the test to tell rest from a cruise at
+   ``heading_speed_threshold_m_per_s`` (largest horizontal velocity sigma times the gate's
+   sigma below it): an INS whose velocity drifted to zero during a cruise (``datasheet``,
+   40 s into a long outage) otherwise took ZUPTs at 12 m/s. GPS positions are updated with the white-equivalent noise
    of their correlated error but gated on their marginal sigma
    (:func:`navcore.kalman.correct_gated_split`), so that single outliers of a few tens of
    metres are rejected. After
@@ -413,6 +417,16 @@ def euler_sigma(P_att, yaw):
     out[1] = np.sqrt(max(s_r, 0.0))
     out[2] = np.sqrt(max(P_att[2, 2], 0.0))
     return out
+
+
+@njit(cache=True)
+def _velocity_sigma_max(P):
+    """Largest 1-sigma of the horizontal velocity (m/s): the square root of the larger
+    eigenvalue of the N, E velocity covariance."""
+    a = P[IV, IV]
+    b = P[IV, IV + 1]
+    d = P[IV + 1, IV + 1]
+    return np.sqrt(max(0.5 * (a + d) + np.sqrt(0.25 * (a - d) * (a - d) + b * b), 0.0))
 
 
 @njit(cache=True)
@@ -843,8 +857,12 @@ def ekf15_kernel(t, dth, dvel, dts,
             # the horizontal INS velocity is consistent with zero
             # and the INS speed is low: with a large velocity sigma (late in an outage) an
             # INS cruising at 8 m/s is "consistent" with rest at 2.4 sigma
+            # and the test can tell rest from a cruise at heading_thr (the slowest speed
+            # taken as moving): v_c / sigma_max above the gate's sigma, else an INS whose
+            # velocity has drifted to zero while the vehicle cruises passes it
             at_rest_now = (rest_all and np.sqrt(v[0] * v[0] + v[1] * v[1]) < rest_speed
-                           and _motion_nis(v, P, zupt_sig) <= motion_gate)
+                           and _motion_nis(v, P, zupt_sig) <= motion_gate
+                           and _velocity_sigma_max(P) * np.sqrt(motion_gate) < heading_thr)
             if at_rest_now:
                 flags |= EPOCH_ZUPT
                 if not in_zupt:

@@ -297,7 +297,9 @@ def test_no_zupt_when_the_velocity_sigma_is_large():
     from navcore.measurements import ZUPT_INS_SPEED_M_PER_S
 
     sim = simulate("straight", duration_s=140.0, seed=2)  # cruise 15 m/s 25-115 s, stop 130 s
-    cfg = FilterConfig.from_profile("table2")
+    # the cruise threshold of the discrimination test out of the way: this case is about
+    # the INS speed bound (see test_no_zupt_when_the_ins_velocity_drifted_to_zero)
+    cfg = FilterConfig.from_profile("table2", heading_speed_threshold_m_per_s=1e6)
     # error-free increments: the INS keeps the true speed, so the final stop shows as one
     i0 = int(np.searchsorted(sim.t_s, 40.0))
     imu = ImuData(sim.t_s[i0:], sim.dtheta_true[i0:], sim.dv_true[i0:], np.full(sim.n_samples - i0, sim.dt))
@@ -342,3 +344,32 @@ def test_sensor_error_noise_analytic():
     np.testing.assert_allclose(Qv2, C @ Qv @ C.T, atol=1e-18)
     Z = sensor_error_noise(C, np.zeros(3), np.zeros(3), sig, T)
     assert not np.any(Z[0]) and not np.any(Z[1])
+
+
+def test_no_zupt_when_the_ins_velocity_drifted_to_zero():
+    """An INS whose velocity has drifted to zero while the vehicle cruises (v_ins = 0, the
+    truth 15 m/s, velocity sigma 10 m/s, a rest detector fooled by the quiet cruise): the
+    INS speed and the NIS both say rest; the test cannot tell rest from a cruise at
+    heading_speed_threshold_m_per_s with that sigma, so no ZUPT is taken. With the cruise
+    threshold out of the way (1e6 m/s) the same run does take ZUPTs."""
+    from navcore.ekf15 import EPOCH_ZUPT
+
+    sim = simulate("straight", duration_s=140.0, seed=2)
+    i0 = int(np.searchsorted(sim.t_s, 40.0))
+    imu = ImuData(sim.t_s[i0:], sim.dtheta_true[i0:], sim.dv_true[i0:], np.full(sim.n_samples - i0, sim.dt))
+    t_init = imu.t_s[0] - imu.dt_s[0]
+    tr = interpolate_truth(_truth(sim), np.array([t_init]))
+    ini = dict(lat=tr.lat_rad[0], lon=tr.lon_rad[0], h=tr.height_m[0], v_n=np.zeros(3),
+               roll=tr.euler_rad[0, 0], pitch=tr.euler_rad[0, 1], yaw=tr.euler_rad[0, 2],
+               heading_known=True, heading_sigma_rad=np.deg2rad(1.0))
+    spd = np.interp(imu.t_s, sim.truth_t_s, sim.truth_speed)
+    quiet = np.abs(np.gradient(spd, imu.t_s)) < 1e-3
+    n_zupt = {}
+    for thr in (FilterConfig.from_profile("table2").heading_speed_threshold_m_per_s, 1e6):
+        cfg = FilterConfig.from_profile("table2", heading_speed_threshold_m_per_s=thr)
+        run = run_ekf15_full(imu, None, cfg, Mounting(), ini, at_rest=quiet,
+                             initial_sigmas={"vel_m_per_s": np.full(3, 10.0)})
+        cruise = (run.epoch_t_s > 41.0) & (run.epoch_t_s < 110.0)
+        n_zupt[thr] = int(np.sum((run.epoch_flags[cruise] & EPOCH_ZUPT) != 0))
+    assert n_zupt[3.0] == 0
+    assert n_zupt[1e6] > 10
