@@ -25,7 +25,9 @@ Breakdown (from the per-file ``worker``, ``started`` and ``seconds`` of ``--json
 start-up = launch to the first file's start; first file = median over workers of each
 worker's first file (it pays the numba cache load); other files = median of the rest, with
 the read / run / write medians of :func:`pipeline.process.process_recording`; busiest worker
-= the largest sum of file times of one worker; tail = last file's end to process exit.
+= the largest sum of file times of one worker; tail = last file's end to process exit. The
+best (smallest) wall of each configuration is printed too: on a machine shared with other
+work it is the run least disturbed.
 
 Target (performance issue): jobs 2 >= 1.7x jobs 1 on a 2-core machine.
 
@@ -137,6 +139,8 @@ def main() -> int:
     res["median"] = {n: {k: statistics.median(r[k] for r in runs) for k in runs[0]} for n, runs in res["runs"].items()}
     m = res["median"]
     res["speedup_jobs2_vs_jobs1"] = m["jobs1"]["wall_s"] / m["jobs2"]["wall_s"]
+    res["speedup_best_jobs2_vs_jobs1"] = (min(r["wall_s"] for r in res["runs"]["jobs1"])
+                                          / min(r["wall_s"] for r in res["runs"]["jobs2"]))
     if args.json:
         print(json.dumps(res, indent=2))
         return 0
@@ -147,14 +151,18 @@ def main() -> int:
     print(f"{'[s]':<26}" + "".join(f"{n:>{W}}" for n in names))
     for key, label in ROWS:
         print(f"{label:<26}" + "".join(f"{m[n][key]:>{W}.2f}" for n in names))
-    walls = {n: " ".join(f"{r['wall_s']:.1f}" for r in res["runs"][n]) for n in names}
-    print(f"{'walls':<26}" + "".join(f"{walls[n]:>{W}}" for n in names))
+    best = {n: min(r["wall_s"] for r in res["runs"][n]) for n in names}
+    print(f"{'best wall':<26}" + "".join(f"{best[n]:>{W}.2f}" for n in names))
+    for n in names:
+        print(f"walls {n:<20}" + " ".join(f"{r['wall_s']:.2f}" for r in res["runs"][n]))
     for n in names:
         if n.startswith("jobs2"):
             line = f"speed-up {n} vs jobs1: {m['jobs1']['wall_s'] / m[n]['wall_s']:.2f}x"
             if "jobs1-inproc" in m:
                 line += f", vs jobs1-inproc: {m['jobs1-inproc']['wall_s'] / m[n]['wall_s']:.2f}x"
             print(line)
+    print(f"best of {args.repeats} (least disturbed by other load): jobs1 {best['jobs1']:.2f} s, jobs2 "
+          f"{best['jobs2']:.2f} s: {best['jobs1'] / best['jobs2']:.2f}x")
     ok = "met" if res["speedup_jobs2_vs_jobs1"] >= TARGET else "NOT MET"
     print(f"jobs1 {m['jobs1']['wall_s']:.2f} s, jobs2 {m['jobs2']['wall_s']:.2f} s: "
           f"{res['speedup_jobs2_vs_jobs1']:.2f}x (target >= {TARGET}x) {ok}")
