@@ -45,7 +45,7 @@ import corpus  # noqa: E402  (the seeded bad-input generator)
 
 HANG_S = 30
 SEED = 9
-PEAK_MEMORY_TARGET_GB = 4.0  # a 24 h recording must process on an ordinary laptop
+PEAK_MEMORY_TARGET_GB = 0.3  # the performance issue: a 24 h recording under 300 MB
 
 
 class Hang(Exception):
@@ -349,13 +349,16 @@ def outliers() -> dict:
 # ------------------------------------------------------------------------- memory
 def peak_memory(duration_s: float, work: Path) -> tuple[float, float, float]:
     """(peak RSS GB of `insgps process`, its wall time s, recording size MB)."""
-    from pipeline.simulate import simulate_capture
 
     rec = work / f"drive_{int(duration_s)}s.mcap"
-    sim = simulate_capture("long-drive", duration_s=duration_s, seed=1)
-    corpus.write_sim_recording(rec, sim)
-    del sim
+    # the recording is built in its own process: a child forked from this one would start
+    # with this process's memory, and Linux keeps that high-water mark in the child's
+    # ru_maxrss across exec (the 24 h simulation holds ~3.4 GB)
     env = dict(os.environ, PYTHONPATH=str(ROOT))
+    build = ("import sys; sys.path.insert(0, sys.argv[1] + '/tests'); import corpus; "
+             "from pipeline.simulate import simulate_capture; "
+             "corpus.write_sim_recording(sys.argv[2], simulate_capture('long-drive', duration_s=float(sys.argv[3]), seed=1))")
+    subprocess.run([sys.executable, "-c", build, str(ROOT), str(rec), str(duration_s)], env=env, check=True)
     t0 = time.perf_counter()
     p = subprocess.Popen([sys.executable, "-c", "import sys; from pipeline.cli import main; sys.exit(main())",
                           "process", str(rec), "-o", str(work / "out.nav.mcap")],
@@ -422,8 +425,9 @@ def main() -> None:
               f"  {verdict(rej == tot)}")
         for dur in ((3600.0,) if args.quick else (3600.0, 86400.0)):
             gb, wall, mb = peak_memory(dur, work)
-            print(f"peak memory, {dur / 3600:.0f} h recording        {gb:.2f} GB  (insgps process {wall:.1f} s, "
-                  f"recording {mb:.0f} MB)  {verdict(gb < PEAK_MEMORY_TARGET_GB)} (target < {PEAK_MEMORY_TARGET_GB:.0f} GB)")
+            print(f"peak memory, {dur / 3600:.0f} h recording        {gb * 1024:.0f} MB  (insgps process {wall:.1f} s, "
+                  f"recording {mb:.0f} MB)  {verdict(gb < PEAK_MEMORY_TARGET_GB)} "
+                  f"(target < {PEAK_MEMORY_TARGET_GB * 1024:.0f} MB at 24 h)")
         print(f"(benchmark wall time {time.perf_counter() - t:.0f} s)")
     finally:
         shutil.rmtree(work, ignore_errors=True)
