@@ -538,16 +538,13 @@ def read_engine_inputs(path: str | Path, doc: dict | None = None):
     ------
     MissingChannelError, RecordingError
     """
-    from schemas.registry import message_class_from_fds
-
     from .mcapio import ChannelMessages, Recording, open_batches, summary_message_counts
-    from .protocodec import CodecError, codec_for
 
     path = Path(path)
     stream = open_batches(path, topics=(IMU_TOPIC, *_GPS_TOPICS))
     counts = summary_message_counts(path) or {}
     imu_cid = None
-    codec = None
+    decode = _ImuDecoder(stream, path)
     cols: _ImuColumns | None = None
     parts: dict[int, list] = {}
     for batch in stream:
@@ -557,25 +554,9 @@ def read_engine_inputs(path: str | Path, doc: dict | None = None):
             if cid != imu_cid:
                 parts.setdefault(cid, []).append(msgs.compact())
                 continue
-            if codec is None:
-                ch = stream.channels[cid]
-                sch = stream.schemas.get(ch.schema_id)
-                if sch is None or sch.encoding != "protobuf" or ch.message_encoding != "protobuf":
-                    raise RecordingError("channel is not protobuf-encoded", path=path, topic=IMU_TOPIC)
-                try:
-                    codec = codec_for(sch.name, message_class_from_fds(sch.data, sch.name))
-                except (KeyError, TypeError, ValueError) as e:
-                    raise RecordingError(f"cannot decode {sch.name}: {e}", path=path, topic=IMU_TOPIC) from e
+            c = decode(cid, msgs)
+            if cols is None:
                 cols = _ImuColumns(counts.get(cid, 1 << 16))
-            try:
-                c = codec.decode(msgs.data, msgs.offsets)
-            except (CodecError, KeyError, TypeError, ValueError) as e:
-                raise RecordingError(f"cannot decode {codec.name}: {e}", path=path, topic=IMU_TOPIC) from e
-            if not isinstance(c, dict):
-                raise RecordingError(f"schema {codec.name} has no bulk codec", path=path, topic=IMU_TOPIC)
-            missing = [n for n in _IMU_FIELDS if n not in c]
-            if missing:
-                raise RecordingError(f"missing fields {', '.join(missing)}", path=path, topic=IMU_TOPIC)
             cols.add(msgs.log_time, c)
     header = Recording(str(path), stream.profile, stream.library, dict(stream.schemas), dict(stream.channels),
                        {name: md for name, md in stream.metadata_records}, list(stream.metadata_records),
