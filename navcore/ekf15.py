@@ -119,6 +119,7 @@ from navcore.earth import (
     transverse_radius,
 )
 from navcore.kalman import (
+    record_innovation,
     EKF15_ACCEL,
     EKF15_ATT,
     EKF15_GYRO,
@@ -454,21 +455,6 @@ def _push_event(ev_code, ev_t, ne, code, t):
 
 
 @njit(cache=True)
-def _record(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc, j, t, kind, y, S, nis,
-            thr, acc):
-    m = y.shape[0]
-    inn_t[j] = t
-    inn_kind[j] = kind
-    for i in range(m):
-        inn_z[j, i] = y[i]
-        inn_sig[j, i] = np.sqrt(S[i, i])
-    inn_nis[j] = nis
-    inn_thr[j] = thr
-    inn_acc[j] = acc
-    return j + 1
-
-
-@njit(cache=True)
 def ekf15_kernel(t, dth, dvel, dts,
                  gps_t, gps_lat, gps_lon, gps_h, gps_vel, gps_sp, gps_sv,
                  lat0, lon0, h0, v0, q0, bg0, ba0, P0,
@@ -763,7 +749,7 @@ def ekf15_kernel(t, dth, dvel, dts,
                         heading_done = True
                         flags |= EPOCH_HEADING_RESET
                         ne = _push_event(ev_code, ev_t, ne, _EV_HEADING_INIT, te)
-                        jn = _record(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc,
+                        jn = record_innovation(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc,
                                      jn, te, MEAS_HEADING, np.array([dyaw]),
                                      np.array([[sig_h * sig_h]]), 0.0, np.inf, True)
                 # the update uses the white-equivalent noise of the correlated GPS error;
@@ -802,7 +788,7 @@ def ekf15_kernel(t, dth, dvel, dts,
                         acc = True
                         n_rej_pos = 0
                         ne = _push_event(ev_code, ev_t, ne, _EV_FILTER_RESET, te)
-                jn = _record(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc, jn,
+                jn = record_innovation(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc, jn,
                              te, MEAS_GPS_POS, y, S, nis, gates[3], acc)
                 if not acc:
                     ne = _push_event(ev_code, ev_t, ne, _EV_FIX_REJECTED, te)
@@ -825,7 +811,7 @@ def ekf15_kernel(t, dth, dvel, dts,
                             acc = True
                             n_rej_vel = 0
                             ne = _push_event(ev_code, ev_t, ne, _EV_FILTER_RESET, te)
-                    jn = _record(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc, jn,
+                    jn = record_innovation(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc, jn,
                                  te, MEAS_GPS_VEL, y, S, nis, gates[m], acc)
             else:
                 if have_fix and not in_outage and te - last_fix_t > outage_thr:
@@ -838,7 +824,7 @@ def ekf15_kernel(t, dth, dvel, dts,
             if in_outage and use_constraints:
                 z, H, R = nhc_meas(layout, v, C_nb, C_vb, nhc_sig)
                 x, P, y, S, nis, acc = correct_gated(x, P, z, H, R, gates[2])
-                jn = _record(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc, jn,
+                jn = record_innovation(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc, jn,
                              te, MEAS_NHC, y, S, nis, gates[2], acc)
                 if np.isfinite(last_fix_h):
                     # the constraint's error (the reference fix's height error plus the
@@ -850,7 +836,7 @@ def ekf15_kernel(t, dth, dvel, dts,
                     if np.isfinite(Rh):
                         z, H, R = height_meas(layout, h, last_fix_h, np.sqrt(Rh))
                         x, P, y, S, nis, acc = correct_gated(x, P, z, H, R, gates[1])
-                        jn = _record(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc, jn,
+                        jn = record_innovation(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc, jn,
                                      te, MEAS_HEIGHT, y, S, nis, gates[1], acc)
             # rest: the detector sees an IMU as quiet in a cruise too (an IMU cannot tell
             # uniform motion from rest); the INS velocity can: rest is offered only when
@@ -870,7 +856,7 @@ def ekf15_kernel(t, dth, dvel, dts,
                     ne = _push_event(ev_code, ev_t, ne, _EV_ZUPT_START, te)
                 z, H, R = zupt_meas(layout, v, zupt_sig)
                 x, P, y, S, nis, acc = correct_gated(x, P, z, H, R, gates[3])
-                jn = _record(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc, jn,
+                jn = record_innovation(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc, jn,
                              te, MEAS_ZUPT, y, S, nis, gates[3], acc)
                 if use_zaru and acc:
                     for i in range(3):

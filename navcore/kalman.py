@@ -254,6 +254,27 @@ def _chol_solve_rows(L, B):
 
 # --- filter steps -------------------------------------------------------------------------
 @njit(cache=True)
+def record_innovation(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc, j, t, kind, y, S, nis,
+                      thr, acc):
+    """Write one innovation into row ``j`` of the innovation log arrays and return the next
+    row: time ``t``, measurement ``kind`` (``MEAS_*``), innovation ``y`` (m,), its sigmas
+    ``sqrt(diag(S))``, NIS, gate threshold and accepted flag. A full log (``j`` at its
+    capacity) is left unchanged."""
+    if j >= inn_t.shape[0]:
+        return j
+    m = y.shape[0]
+    inn_t[j] = t
+    inn_kind[j] = kind
+    for i in range(m):
+        inn_z[j, i] = y[i]
+        inn_sig[j, i] = np.sqrt(S[i, i])
+    inn_nis[j] = nis
+    inn_thr[j] = thr
+    inn_acc[j] = acc
+    return j + 1
+
+
+@njit(cache=True)
 def symmetrize(P):
     """``(P + P^T) / 2``.
 

@@ -86,6 +86,7 @@ from navcore.kalman import (
     correct_gated,
     predict,
     discretize_series,
+    record_innovation,
 )
 from navcore.measurements import (  # noqa: F401 (ZUPT_* re-exported for the engine)
     ZUPT_GPS_SPEED_M_PER_S,
@@ -727,16 +728,8 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
                 else:
                     n_consec_rej += 1
                 # log
-                if n_in < J_cap:
-                    i_t[n_in] = gps_t[jf]
-                    i_kind[n_in] = MEAS_GPS_POS
-                    for i in range(3):
-                        i_z[n_in, i] = y[i]
-                        i_sig[n_in, i] = np.sqrt(S[i, i])
-                    i_nis[n_in] = nis
-                    i_thr[n_in] = gate[3]
-                    i_acc[n_in] = accepted
-                    n_in += 1
+                n_in = record_innovation(i_t, i_kind, i_z, i_sig, i_nis, i_thr, i_acc, n_in, gps_t[jf],
+                                         MEAS_GPS_POS, y, S, nis, gate[3], accepted)
                 if ok_vel and n_in < J_cap:
                     i_t[n_in] = gps_t[jf]
                     i_kind[n_in] = MEAS_GPS_VEL
@@ -765,15 +758,8 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
                             zh, Hh, Rh = cog_heading_meas(LAYOUT_HEADING, C_nb, C_vb, gv,
                                                           params[P_COG_SIGMA])
                             xh, Ph, yh, Sh, nish, acch = correct_gated(xh, Ph, zh, Hh, Rh, gate[1])
-                            if n_in < J_cap:
-                                i_t[n_in] = gps_t[jf]
-                                i_kind[n_in] = MEAS_HEADING
-                                i_z[n_in, 0] = yh[0]
-                                i_sig[n_in, 0] = np.sqrt(Sh[0, 0])
-                                i_nis[n_in] = nish
-                                i_thr[n_in] = gate[1]
-                                i_acc[n_in] = acch
-                                n_in += 1
+                            n_in = record_innovation(i_t, i_kind, i_z, i_sig, i_nis, i_thr, i_acc, n_in, gps_t[jf],
+                                                     MEAS_HEADING, yh, Sh, nish, gate[1], acch)
                 else:
                     n_rejected += 1
                     if n_ev < E_cap:
@@ -802,31 +788,15 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
                 x1, P1, yz, Sz, nisz, accz = correct_gated(x1, P1, zz, Hz1, Rz, gate[3])
                 zz2, Hz2, Rz2 = zupt_meas(LAYOUT_KF2, v, params[P_ZUPT_SIGMA])
                 x2, P2, yz2, Sz2, nisz2, accz2 = correct_gated(x2, P2, zz2, Hz2, Rz2, gate[3])
-                if n_in < J_cap:
-                    i_t[n_in] = te
-                    i_kind[n_in] = MEAS_ZUPT
-                    for i in range(3):
-                        i_z[n_in, i] = yz[i]
-                        i_sig[n_in, i] = np.sqrt(Sz[i, i])
-                    i_nis[n_in] = nisz
-                    i_thr[n_in] = gate[3]
-                    i_acc[n_in] = accz
-                    n_in += 1
+                n_in = record_innovation(i_t, i_kind, i_z, i_sig, i_nis, i_thr, i_acc, n_in, te,
+                                         MEAS_ZUPT, yz, Sz, nisz, gate[3], accz)
                 if accz2:
                     # zero angular rate update: the mean compensated rate over the interval
                     # is the residual gyro drift plus the Earth rate (KF2's Gb states)
                     za, Ha, Ra = zaru_meas(LAYOUT_KF2, omega_m, C_nb, lat, zaru_sig)
                     x2, P2, ya, Sa, nisa, acca = correct_gated(x2, P2, za, Ha, Ra, gate[3])
-                    if n_in < J_cap:
-                        i_t[n_in] = te
-                        i_kind[n_in] = MEAS_ZARU
-                        for i in range(3):
-                            i_z[n_in, i] = ya[i]
-                            i_sig[n_in, i] = np.sqrt(Sa[i, i])
-                        i_nis[n_in] = nisa
-                        i_thr[n_in] = gate[3]
-                        i_acc[n_in] = acca
-                        n_in += 1
+                    n_in = record_innovation(i_t, i_kind, i_z, i_sig, i_nis, i_thr, i_acc, n_in, te,
+                                             MEAS_ZARU, ya, Sa, nisa, gate[3], acca)
 
             # ---- virtual measurements during outages
             if variant == V_COMBINED_CONSTRAINED and in_outage and not at_rest:
@@ -834,29 +804,14 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
                 x1, P1, yn, Sn, nisn, accn = correct_gated(x1, P1, zn, Hn1, Rn, gate[2])
                 zn2, Hn2, Rn2 = nhc_meas(LAYOUT_KF2, v, C_nb, C_vb, nhc_sigma)
                 x2, P2, yn2, Sn2, nisn2, accn2 = correct_gated(x2, P2, zn2, Hn2, Rn2, gate[2])
-                if n_in < J_cap:
-                    i_t[n_in] = te
-                    i_kind[n_in] = MEAS_NHC
-                    for i in range(2):
-                        i_z[n_in, i] = yn[i]
-                        i_sig[n_in, i] = np.sqrt(Sn[i, i])
-                    i_nis[n_in] = nisn
-                    i_thr[n_in] = gate[2]
-                    i_acc[n_in] = accn
-                    n_in += 1
+                n_in = record_innovation(i_t, i_kind, i_z, i_sig, i_nis, i_thr, i_acc, n_in, te,
+                                         MEAS_NHC, yn, Sn, nisn, gate[2], accn)
                 if np.isfinite(h_ref):
                     sig_h = height_constraint_sigma(params[P_HEIGHT_SIGMA], params[P_HEIGHT_GRADE], dist_outage)
                     zh2, Hh1, Rh2 = height_meas(LAYOUT_KF1, h, h_ref, sig_h)
                     x1, P1, yh2, Sh2, nish2, acch2 = correct_gated(x1, P1, zh2, Hh1, Rh2, gate[1])
-                    if n_in < J_cap:
-                        i_t[n_in] = te
-                        i_kind[n_in] = MEAS_HEIGHT
-                        i_z[n_in, 0] = yh2[0]
-                        i_sig[n_in, 0] = np.sqrt(Sh2[0, 0])
-                        i_nis[n_in] = nish2
-                        i_thr[n_in] = gate[1]
-                        i_acc[n_in] = acch2
-                        n_in += 1
+                    n_in = record_innovation(i_t, i_kind, i_z, i_sig, i_nis, i_thr, i_acc, n_in, te,
+                                             MEAS_HEIGHT, yh2, Sh2, nish2, gate[1], acch2)
 
             # ---- log the epoch (estimates before any reset; the resets leave P unchanged)
             s1 = _diag_sqrt(P1)
