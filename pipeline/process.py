@@ -789,14 +789,9 @@ class _BinDecimator:
 
 
 def _decimate(t_ns: np.ndarray, rate_hz: float) -> np.ndarray:
-    """Indices of the first sample in each ``1/rate_hz`` bin of ``t_ns``."""
-    n = t_ns.shape[0]
-    if n < 2:
-        return np.arange(n)
-    bins = (t_ns - t_ns[0]) // int(round(1e9 / rate_hz))
-    keep = np.ones(n, dtype=bool)
-    keep[1:] = bins[1:] != bins[:-1]
-    return np.flatnonzero(keep)
+    """Indices of the first sample in each ``1/rate_hz`` bin of ``t_ns`` (one call of a
+    fresh :class:`_BinDecimator`)."""
+    return _BinDecimator(rate_hz)(np.asarray(t_ns, dtype=np.int64))
 
 
 def _fix_columns(res: VariantResult, idx: np.ndarray) -> dict:
@@ -1054,18 +1049,6 @@ def _innovation_columns(inn, rows=slice(None)) -> dict:
 
 def _stream_counts(writer, streams: Sequence[_Stream]) -> dict[str, int]:
     return {writer.channel_topic(s.cid): len(s) for s in streams}
-
-
-def write_variant(writer, res: VariantResult, t0_ns: int, gps_t_s: np.ndarray, outage_s: float) -> dict[str, int]:
-    """Add the ``/nav/<name>/*`` channels of one variant to an open McapBulkWriter (all
-    messages queued at once; :func:`write_output` writes them window by window instead).
-
-    Returns the number of messages per topic written.
-    """
-    streams = variant_streams(writer, res, t0_ns, gps_t_s, outage_s)
-    for st in streams:
-        st.emit(writer, None)
-    return _stream_counts(writer, streams)
 
 
 def summarize_variant(res: VariantResult, state_rate_hz: float | None = None) -> VariantSummary:
