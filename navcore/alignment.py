@@ -66,17 +66,42 @@ __all__ = [
 ]
 
 
+@njit(cache=True, nogil=True)
 def _window_stats(dtheta, dv, dt, n_w):
+    """Per window of ``n_w`` consecutive samples: mean rate and specific force (sums over
+    the window's duration) and the population standard deviation of the increments (two
+    passes: mean, then mean squared deviation, as ``numpy.std``)."""
     n_win = dtheta.shape[0] // n_w
-    m = n_win * n_w
-    th = dtheta[:m].reshape(n_win, n_w, 3)
-    vv = dv[:m].reshape(n_win, n_w, 3)
-    dts = dt[:m].reshape(n_win, n_w)
-    T = dts.sum(axis=1)
-    w_mean = th.sum(axis=1) / T[:, None]           # rad/s
-    f_mean = vv.sum(axis=1) / T[:, None]           # m/s^2
-    w_sd = th.std(axis=1)                          # per-increment scatter (rad)
-    f_sd = vv.std(axis=1)                          # (m/s)
+    w_mean = np.empty((n_win, 3))
+    f_mean = np.empty((n_win, 3))
+    w_sd = np.empty((n_win, 3))
+    f_sd = np.empty((n_win, 3))
+    T = np.empty(n_win)
+    for w in range(n_win):
+        a = w * n_w
+        Tw = 0.0
+        for k in range(a, a + n_w):
+            Tw += dt[k]
+        T[w] = Tw
+        for i in range(3):
+            st = 0.0
+            sv = 0.0
+            for k in range(a, a + n_w):
+                st += dtheta[k, i]
+                sv += dv[k, i]
+            mt = st / n_w
+            mv = sv / n_w
+            qt = 0.0
+            qv = 0.0
+            for k in range(a, a + n_w):
+                et = dtheta[k, i] - mt
+                ev = dv[k, i] - mv
+                qt += et * et
+                qv += ev * ev
+            w_mean[w, i] = st / Tw
+            f_mean[w, i] = sv / Tw
+            w_sd[w, i] = np.sqrt(qt / n_w)
+            f_sd[w, i] = np.sqrt(qv / n_w)
     return w_mean, f_mean, w_sd, f_sd, T
 
 
@@ -99,7 +124,9 @@ def window_rest_stats(imu: ImuData, config, n_w: int, dt0: float, k_sigma: float
         plus floors of 1e-5 rad/s and 1e-3 m/s^2), ``T`` (W,) window durations (s).
     """
     dt = np.asarray(imu.dt_s, dtype=np.float64)
-    w_mean, f_mean, w_sd, f_sd, T = _window_stats(np.asarray(imu.dtheta_b), np.asarray(imu.dv_b), dt, n_w)
+    w_mean, f_mean, w_sd, f_sd, T = _window_stats(np.ascontiguousarray(imu.dtheta_b, dtype=np.float64),
+                                                  np.ascontiguousarray(imu.dv_b, dtype=np.float64),
+                                                  np.ascontiguousarray(dt), int(n_w))
     sd_w = np.maximum(w_sd, np.sqrt(config.gyro_increment_variance(dt0))) / dt0
     sd_f = np.maximum(f_sd, np.sqrt(config.accel_increment_variance(dt0))) / dt0
     tol_w = k_sigma * sd_w / np.sqrt(n_w) + 1e-5

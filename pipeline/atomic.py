@@ -25,7 +25,6 @@ import errno
 import os
 import re
 import socket
-import sys
 import tempfile
 from pathlib import Path
 from typing import BinaryIO, Iterator
@@ -149,48 +148,72 @@ def _mkstemp(path: Path, suffix: str) -> tuple[int, str]:
     return fd, tmp
 
 
-#: start writing back to disk every this many bytes (0: leave it all to the final fsync)
+#: flush to disk in the background every this many bytes (0: leave it all to the final fsync)
 WRITEBACK_BYTES = 8 << 20
 
-
-def _sync_file_range():
-    """libc ``sync_file_range`` (Linux) or None."""
-    if not sys.platform.startswith("linux"):
-        return None
-    try:
-        import ctypes
-
-        f = ctypes.CDLL(None, use_errno=True).sync_file_range
-        f.argtypes = [ctypes.c_int, ctypes.c_int64, ctypes.c_int64, ctypes.c_uint]
-        return f
-    except (OSError, AttributeError):
-        return None
-
-
-_SFR = _sync_file_range()
-_SFR_WRITE = 2  # SYNC_FILE_RANGE_WRITE: start writeback of dirty pages, do not wait
+_fdatasync = getattr(os, "fdatasync", os.fsync)
 
 
 class _WritebackFile:
-    """A binary file whose dirty pages are handed to the disk every :data:`WRITEBACK_BYTES`
-    (``sync_file_range(2)``, start only, no wait), so that the disk writes while the output
-    is still being produced and the final ``fsync`` has little left to wait for (the page
-    cache alone would hold everything until the fsync, which then writes it all at once)."""
+    """A binary file flushed to disk in the background while it is written: every
+    :data:`WRITEBACK_BYTES`, a thread of its own calls ``fdatasync(2)`` on it, so that the
+    disk writes while the output is still being produced and the final ``fsync`` has only
+    the tail left to wait for. The thread spends its time waiting on the disk, not on the
+    CPU. (Measured on this project's machines, 74 MB written in 4 MB pieces with 16 ms of
+    computing between them: the final fsync waited 0.11 s alone, 0.09 s after starting
+    writeback with ``sync_file_range(2)`` every 16 MB, 0.02 s after background
+    ``fdatasync``; the writing itself took as long in all three.)
+
+    An error of a background flush is kept and raised when the file is closed
+    (:meth:`stop`): after a failed flush, a later ``fsync`` may report success.
+    """
 
     def __init__(self, f) -> None:
+        import threading
+
         self._f = f
         self._done = 0
-        self._synced = 0
+        self._kicked = 0
+        self._cond = threading.Condition()
+        self._pending = False
+        self._stopping = False
+        self._error: OSError | None = None
+        self._thread = threading.Thread(target=self._run, name="insgps-writeback", daemon=True)
+        self._thread.start()
 
     def write(self, b) -> int:
         n = self._f.write(b)
         self._done += len(b)
-        if self._done - self._synced >= WRITEBACK_BYTES:
+        if self._done - self._kicked >= WRITEBACK_BYTES:
             self._f.flush()
-            with contextlib.suppress(OSError):
-                _SFR(self._f.fileno(), self._synced, self._done - self._synced, _SFR_WRITE)
-            self._synced = self._done
+            self._kicked = self._done
+            with self._cond:
+                self._pending = True
+                self._cond.notify()
         return n
+
+    def _run(self) -> None:
+        fd = self._f.fileno()
+        while True:
+            with self._cond:
+                while not (self._pending or self._stopping):
+                    self._cond.wait()
+                if self._stopping:
+                    return
+                self._pending = False
+            try:
+                _fdatasync(fd)
+            except OSError as e:
+                self._error = e
+                return
+
+    def stop(self) -> OSError | None:
+        """End the background flushes (waits for one in progress); the error of one, if any."""
+        with self._cond:
+            self._stopping = True
+            self._cond.notify()
+        self._thread.join()
+        return self._error
 
     def __getattr__(self, name):
         return getattr(self._f, name)
@@ -215,8 +238,14 @@ def atomic_output(path: str | Path, mode: str = "wb") -> Iterator[BinaryIO]:
     try:
         fd, tmp = _mkstemp(path, "")
         with os.fdopen(fd, mode) as f:
-            yield _WritebackFile(f) if (_SFR is not None and WRITEBACK_BYTES and "b" in mode) else f
-            f.flush()
+            wf = _WritebackFile(f) if (WRITEBACK_BYTES and "b" in mode) else None
+            try:
+                yield f if wf is None else wf
+                f.flush()
+            finally:
+                err = wf.stop() if wf is not None else None
+            if err is not None:
+                raise err
             os.fsync(f.fileno())
         os.replace(tmp, path)
         ok = True

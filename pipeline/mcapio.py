@@ -1143,10 +1143,11 @@ class Recording:
 class _Source:
     """Buffered sequential reader over a file with a running CRC of consumed bytes."""
 
-    def __init__(self, f, size: int, block: int = 1 << 22) -> None:
+    def __init__(self, f, size: int, block: int = 1 << 22, hasher=None) -> None:
         self.f = f
         self.size = size
         self.block = block
+        self.hasher = hasher  # hashlib object fed every byte read, in file order
         self.buf = b""
         self.base = 0  # file offset of buf[0]
         self.pos = 0  # index in buf
@@ -1174,6 +1175,8 @@ class _Source:
             if not extra:
                 break
             more += extra
+        if self.hasher is not None:
+            self.hasher.update(more)
         self.buf = self.buf[self.pos :] + more
         self.base += self.pos
         self.pos = 0
@@ -1199,8 +1202,11 @@ def _decompress(compression: str, data, size: int):
 
 
 class _Scanner:
-    def __init__(self, path, topics, start_ns, end_ns, salvage, validate_crcs, raw_chunks=False):
+    def __init__(self, path, topics, start_ns, end_ns, salvage, validate_crcs, raw_chunks=False,
+                 hash_file=False):
         self.raw_chunks = raw_chunks
+        self.hash_file = hash_file
+        self.sha256: str | None = None
         self._chunk_small = False
         self.path = str(path)
         self.topics = None if topics is None else set(topics)
@@ -1323,7 +1329,12 @@ class _Scanner:
                 # (mcap's Writer puts them there) must come from the summary instead
                 self.can_skip = self._read_summary_channels(f, size)
                 f.seek(0)
-            src = _Source(f, size)
+            hasher = None
+            if self.hash_file:
+                import hashlib
+
+                hasher = hashlib.sha256()
+            src = _Source(f, size, hasher=hasher)
             if not src.fill(8) or src.buf[:8] != MAGIC:
                 raise RecordingError("not an MCAP file (bad magic)", path=path, offset=0)
             src.pos = 8
@@ -1332,6 +1343,14 @@ class _Scanner:
             except _Malformed as e:
                 self._damage(e.offset, e.reason)
             self.report.bytes_read = src.offset
+            if hasher is not None:
+                # the bytes after the last record read (none for an intact file)
+                while True:
+                    rest = f.read(1 << 22)
+                    if not rest:
+                        break
+                    hasher.update(rest)
+                self.sha256 = hasher.hexdigest()
 
     def _read_summary_channels(self, f, size: int) -> bool:
         """Load Schema and Channel records from an intact summary; False if there is none."""
@@ -1577,6 +1596,12 @@ class BatchStream:
         return self._sc.schemas
 
     @property
+    def sha256(self) -> str | None:
+        """Hex SHA-256 of the whole file when opened with ``hash_file`` and the pass has
+        ended (None before)."""
+        return self._sc.sha256
+
+    @property
     def channels(self) -> dict[int, ChannelRecord]:
         return self._sc.channels
 
@@ -1606,10 +1631,15 @@ def open_batches(
     salvage: bool = False,
     validate_crcs: bool = True,
     raw_chunks: bool = False,
+    hash_file: bool = False,
 ) -> BatchStream:
     """Like :func:`iter_batches`, and the schemas, channels and metadata records of the file
-    stay readable on the returned :class:`BatchStream` (for a later pass or a copy)."""
-    return BatchStream(_Scanner(path, topics, start_ns, end_ns, salvage, validate_crcs, raw_chunks))
+    stay readable on the returned :class:`BatchStream` (for a later pass or a copy).
+
+    ``hash_file``: the pass also computes the SHA-256 of the whole file from the bytes it
+    reads (:attr:`BatchStream.sha256` once the iteration has ended), so that a caller
+    needing both does not read the file twice."""
+    return BatchStream(_Scanner(path, topics, start_ns, end_ns, salvage, validate_crcs, raw_chunks, hash_file))
 
 
 def read_recording(

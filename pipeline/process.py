@@ -576,12 +576,14 @@ def read_engine_inputs(path: str | Path, doc: dict | None = None):
 @dataclass
 class ImuScan:
     """What the first pass saw of ``/imu/raw``: ``messages`` read, ``ordered`` (log times
-    non-decreasing through the file: the IMU can then be processed as it is read)."""
+    non-decreasing through the file: the IMU can then be processed as it is read) and the
+    file's ``sha256`` (hex), computed from the bytes the pass read."""
 
     messages: int = 0
     ordered: bool = True
     t_first_ns: int | None = None
     t_last_ns: int | None = None
+    sha256: str | None = None
 
 
 class _ImuDecoder:
@@ -641,7 +643,7 @@ def read_stream_inputs(path: str | Path, doc: dict | None = None, head_s: float 
 
     path = Path(path)
     head_ns = int(round((ALIGN_HEAD_S[-1] if head_s is None else head_s) * 1e9))
-    stream = open_batches(path, topics=(IMU_TOPIC, *_GPS_TOPICS))
+    stream = open_batches(path, topics=(IMU_TOPIC, *_GPS_TOPICS), hash_file=True)
     imu_cid = None
     decode = _ImuDecoder(stream, path)
     cols: _ImuColumns | None = None
@@ -672,6 +674,7 @@ def read_stream_inputs(path: str | Path, doc: dict | None = None, head_s: float 
                 if cols is None:
                     cols = _ImuColumns(max(len(lt), 1 << 14))
                 cols.add(lt, c)
+    scan.sha256 = stream.sha256
     # each channel's parts are dropped as soon as they are joined (peak memory)
     header = Recording(str(path), stream.profile, stream.library, dict(stream.schemas), dict(stream.channels),
                        {name: md for name, md in stream.metadata_records}, list(stream.metadata_records),
@@ -1549,8 +1552,8 @@ def process_recording(
     if not input_path.is_file():
         raise RecordingError("no such recording", path=input_path)
     input_bytes = int(input_path.stat().st_size)
-    sha = file_sha256(input_path)
     inputs, recording, scan = read_stream_inputs(input_path, doc)
+    sha = scan.sha256 or file_sha256(input_path)  # the first pass hashed what it read
     # the mounting of the recording's metadata, overridden by [mounting], is in inputs.mounting
     config = _filter_config(doc, config_path)
     t_read = time.perf_counter()
@@ -1603,7 +1606,8 @@ def process_recording(
         "t0_ns": str(inputs.t0_ns),
     }
     prov.update(provenance_extra or {})
-    digests: dict[str, str] = {}
+    # per-topic digests of the copied channels: only to verify an in-place run's output
+    digests: dict[str, str] | None = {} if in_place else None
     sums: dict[str, VariantSummary] = {}
     try:
         counts = write_output(output_path, recording, whole, inputs.t0_ns, inputs.gps.t_s, prov,

@@ -198,3 +198,53 @@ def test_live_writer_temp_survives_another_writers_cleanup(tmp_path):
             live.wait()
     assert final.read_bytes() == expected_content()  # the last rename wins, complete
     assert temps(tmp_path) == []
+
+
+def test_background_flushes_cover_the_file_and_the_final_fsync_still_runs(tmp_path, monkeypatch):
+    import threading
+
+    calls = []
+    flushed = threading.Event()
+
+    def fake(fd):
+        calls.append(os.fstat(fd).st_size)
+        flushed.set()
+
+    monkeypatch.setattr(atomic, "WRITEBACK_BYTES", 10_000)
+    monkeypatch.setattr(atomic, "_fdatasync", fake)
+    fsyncs = []
+    real_fsync = os.fsync
+    monkeypatch.setattr(atomic.os, "fsync", lambda fd: (fsyncs.append(fd), real_fsync(fd))[1])
+    out = tmp_path / "o.bin"
+    blocks = [hashlib.sha256(bytes([k])).digest() * 200 for k in range(20)]  # 6400 B each
+    with atomic_output(out) as f:
+        for k, b in enumerate(blocks):
+            f.write(b)
+            if k == 1:  # 12.8 kB written: a flush is due
+                assert flushed.wait(10.0)
+    assert out.read_bytes() == b"".join(blocks)
+    assert len(fsyncs) == 1
+    # the flush saw (at least) the bytes written before it was asked for
+    assert calls[0] >= 2 * 6400 and calls == sorted(calls)
+
+
+def test_a_failed_background_flush_fails_the_output(tmp_path, monkeypatch):
+    import errno
+    import threading
+
+    failed = threading.Event()
+    monkeypatch.setattr(atomic, "WRITEBACK_BYTES", 1000)
+
+    def broken(fd):
+        failed.set()
+        raise OSError(errno.EIO, "Input/output error")
+
+    monkeypatch.setattr(atomic, "_fdatasync", broken)
+    out = tmp_path / "o.bin"
+    with pytest.raises(atomic.OutputError, match="Input/output error"):
+        with atomic_output(out) as f:
+            f.write(b"x" * 1500)
+            assert failed.wait(10.0)
+            f.write(b"y" * 500)
+    assert not out.exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]

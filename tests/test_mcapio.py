@@ -579,3 +579,25 @@ def test_threaded_chunk_compression_writes_the_same_bytes(sample, tmp_path, comp
         n = sum(1 for _ in make_reader(f, validate_crcs=True).iter_messages())
     assert n == 2 * len(sample["t_imu"]) + len(sample["t_fix"])
     assert read_recording(tmp_path / "t2.mcap").report.chunks > 10
+
+
+def test_a_pass_hashes_the_whole_file(sample, tmp_path):
+    import hashlib
+
+    from pipeline.mcapio import open_batches
+
+    data = Path(sample["path"]).read_bytes()
+    cases = {"intact": data, "trailing bytes": data + b"\0" * 12345}
+    spans = _chunk_spans(sample["path"])
+    cases["truncated (salvage)"] = data[: spans[5][1] + 7]
+    for name, blob in cases.items():
+        p = tmp_path / "h.mcap"
+        p.write_bytes(blob)
+        salvage = name.endswith("(salvage)")
+        for topics in (None, ["/gps/fix"]):
+            stream = open_batches(p, topics=topics, hash_file=True, salvage=salvage)
+            assert stream.sha256 is None
+            n = sum(len(m) for b in stream for m in b.messages.values())
+            assert n > 0
+            assert stream.sha256 == hashlib.sha256(blob).hexdigest(), name
+    assert open_batches(p).sha256 is None
