@@ -208,31 +208,54 @@ def initial_rest_period(imu: ImuData, config, gps: GpsData | None = None, max_st
     n = st["n"]
     dt0 = float(np.median(imu.dt_s))
     max_w0 = min(W, int(max_start_s / (n * dt0)) + 1)
-    best = None
+    b0, b1 = _longest_rest_run(np.ascontiguousarray(st["w_mean"], dtype=np.float64),
+                               np.ascontiguousarray(st["f_mean"], dtype=np.float64),
+                               np.ascontiguousarray(st["tol_w"], dtype=np.float64),
+                               np.ascontiguousarray(st["tol_f"], dtype=np.float64),
+                               np.ascontiguousarray(st["gps_slow"], dtype=np.int8), max_w0)
+    if b0 < 0:
+        return None
+    return int(b0 * n), int(b1 * n)
+
+
+@njit(cache=True)
+def _longest_rest_run(w_mean, f_mean, tol_w, tol_f, gps_slow, max_w0):
+    """Window range ``[b0, b1)`` of the longest run (``(-1, -1)`` if none of two windows or
+    more) starting at a window before ``max_w0`` (see :func:`initial_rest_period`)."""
+    W = w_mean.shape[0]
+    b0 = -1
+    b1 = -1
+    sw = np.empty(3)
+    sf = np.empty(3)
     for w0 in range(max_w0):
-        if st["gps_slow"][w0] == 0:
+        if gps_slow[w0] == 0:
             continue
-        sw = st["w_mean"][w0].copy()
-        sf = st["f_mean"][w0].copy()
+        for i in range(3):
+            sw[i] = w_mean[w0, i]
+            sf[i] = f_mean[w0, i]
         k = 1
         w = w0 + 1
         while w < W:
-            mw, mf = sw / k, sf / k
-            ok_w = np.all(np.abs(st["w_mean"][w] - mw) < st["tol_w"][w] * np.sqrt(1.0 + 1.0 / k))
-            ok_f = np.all(np.abs(st["f_mean"][w] - mf) < st["tol_f"][w] * np.sqrt(1.0 + 1.0 / k))
-            if not (ok_w and ok_f) or st["gps_slow"][w] == 0:
+            grow = gps_slow[w] != 0
+            c = np.sqrt(1.0 + 1.0 / k)
+            for i in range(3):
+                if not (abs(w_mean[w, i] - sw[i] / k) < tol_w[w, i] * c):
+                    grow = False
+                if not (abs(f_mean[w, i] - sf[i] / k) < tol_f[w, i] * c):
+                    grow = False
+            if not grow:
                 break
-            sw += st["w_mean"][w]
-            sf += st["f_mean"][w]
+            for i in range(3):
+                sw[i] += w_mean[w, i]
+                sf[i] += f_mean[w, i]
             k += 1
             w += 1
-        if k >= 2 and (best is None or k > best[1] - best[0]):
-            best = (w0, w0 + k)
-        if best is not None and best[1] >= W:
+        if k >= 2 and (b0 < 0 or k > b1 - b0):
+            b0 = w0
+            b1 = w0 + k
+        if b0 >= 0 and b1 >= W:
             break
-    if best is None:
-        return None
-    return int(best[0] * n), int(best[1] * n)
+    return b0, b1
 
 
 def level(f_mean_b: np.ndarray) -> tuple[float, float]:

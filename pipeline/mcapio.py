@@ -74,7 +74,6 @@ from __future__ import annotations
 
 import contextlib
 import struct
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping, Sequence
@@ -83,6 +82,11 @@ import numba as nb
 import numpy as np
 
 from .errors import InsgpsError, OutputError, RecordingError
+
+try:  # ISA-L's CRC-32 (carry-less multiply): zlib.crc32's checksum at ~3x its speed
+    from isal.isal_zlib import crc32 as _crc32
+except ImportError:  # pragma: no cover - isal is a dependency; zlib gives the same values
+    from zlib import crc32 as _crc32
 from .protocodec import load_u32, load_u64, memcpy_from_address, memcpy_u8, store_u32, store_u64
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -495,7 +499,7 @@ class McapBulkWriter:
     # ---- low level
     def _emit(self, b) -> None:
         self._f.write(b)
-        self._crc = zlib.crc32(b, self._crc)
+        self._crc = _crc32(b, self._crc)
         self._pos += len(b)
 
     # ---- registration
@@ -820,7 +824,7 @@ class McapBulkWriter:
 
     def _pack(self, raw, compress=None):
         compress = compress or self._compress
-        return zlib.crc32(raw), (compress(raw) if compress is not None else raw)
+        return _crc32(raw), (compress(raw) if compress is not None else raw)
 
     def _pack_threaded(self, raw):
         compress = self._compress
@@ -835,7 +839,7 @@ class McapBulkWriter:
 
     def _pack_chunks(self, raws: list):
         """``(crc, compressed)`` of every chunk, on :attr:`_threads` threads when there are
-        several (zlib's CRC and the lz4 / zstd compressors release the GIL)."""
+        several (the lz4 / zstd compressors release the GIL; ISA-L's CRC holds it, briefly)."""
         if self._threads < 2 or len(raws) < 2:
             return [self._pack(r) for r in raws]
         if self._pool is None:
@@ -923,7 +927,7 @@ class McapBulkWriter:
             summary_offset_start = summary_start + len(summary)
             summary += offsets
             footer_head = struct.pack("<BQQQ", OP_FOOTER, 20, summary_start, summary_offset_start)
-            summary_crc = zlib.crc32(footer_head, zlib.crc32(summary))
+            summary_crc = _crc32(footer_head, _crc32(summary))
             self._emit(bytes(summary))
             self._emit(footer_head + struct.pack("<I", summary_crc))
             self._emit(MAGIC)
@@ -1167,7 +1171,7 @@ class _Source:
         if self.avail() >= n:
             return True
         if self.crc_on:
-            self.crc = zlib.crc32(memoryview(self.buf)[self.crc_from : self.pos], self.crc)
+            self.crc = _crc32(memoryview(self.buf)[self.crc_from : self.pos], self.crc)
         want = max(n - self.avail(), self.block)
         more = self.f.read(want)
         while len(more) < n - self.avail() and True:
@@ -1184,7 +1188,7 @@ class _Source:
         return self.avail() >= n
 
     def crc_upto_cursor(self) -> int:
-        return zlib.crc32(memoryview(self.buf)[self.crc_from : self.pos], self.crc)
+        return _crc32(memoryview(self.buf)[self.crc_from : self.pos], self.crc)
 
 
 def _decompress(compression: str, data, size: int):
@@ -1472,7 +1476,7 @@ class _Scanner:
         if len(raw) != usize:
             raise _Malformed(offset, f"chunk decompressed to {len(raw)} bytes, header says {usize}", fatal=False)
         if self.validate and crc != 0:
-            got = zlib.crc32(raw)
+            got = _crc32(raw)
             if got != crc:
                 raise _Malformed(offset, f"chunk CRC mismatch (stored {crc:08x}, computed {got:08x})", fatal=False)
         buf = np.frombuffer(raw, dtype=np.uint8)
@@ -1509,7 +1513,7 @@ def _summary_bytes(f, size: int) -> bytes | None:
         return None
     f.seek(summary_start)
     summary = f.read(size - tail - summary_start)
-    if summary_crc != 0 and zlib.crc32(t[:25], zlib.crc32(summary)) != summary_crc:
+    if summary_crc != 0 and _crc32(t[:25], _crc32(summary)) != summary_crc:
         return None
     return summary
 
