@@ -23,7 +23,9 @@ Every timed run is a fresh child process (``python benchmarks/perf.py --child ..
 figure for ``process`` is the first call of :func:`pipeline.process.process_recording` in that
 process (numba's cache is loaded inside it, as in a CLI run; imports are not counted and
 are shown apart as the CLI wall time), the median over ``--repeats`` children; the warm
-second call is printed beside it. Medians, not means: the machine is shared.
+second call is printed beside it. Medians, not means: the machine is shared. Each timed run
+writes an output that does not exist yet; writing over an existing output (the OS then frees
+the old file inside the rename) is timed apart and printed beside.
 
 Run: ``uv run python benchmarks/perf.py [--workdir DIR] [--repeats 5] [--quick] [--json]``
 (``--quick`` skips 6 h and 24 h).
@@ -192,10 +194,16 @@ def child_main(argv: list[str]) -> int:
 
         import_s = time.perf_counter() - t
         v = None if variants == "default" else variants
+        # every timed run writes an output that does not exist yet (a new recording's); the
+        # replacement of an existing output, which adds the time the OS takes to free the old
+        # file, is timed on its own ("replace")
+        Path(out).unlink(missing_ok=True)
         r1 = process_recording(rec, out, variants=v, compression=compression)
         res = {"import_s": import_s, "first": r1.timing, "rss_mb": _maxrss_mb(),
                "imu_samples": r1.imu_samples, "input_bytes": r1.input_bytes, "output_bytes": r1.output_bytes}
         if warm:
+            res["replace"] = process_recording(rec, out, variants=v, compression=compression).timing
+            Path(out).unlink()
             res["warm"] = process_recording(rec, out, variants=v, compression=compression).timing
         print(json.dumps(res))
         return 0
@@ -292,6 +300,7 @@ def measure_process(rec: Path, tmp: Path, variants: str, repeats: int, compressi
     return {
         "first": {k: med([r["first"][k] for r in runs]) for k in keys},
         "warm": {k: med([r["warm"][k] for r in runs]) for k in keys},
+        "replace": {k: med([r["replace"][k] for r in runs]) for k in keys},
         "import_s": med([r["import_s"] for r in runs]),
         "child_wall_s": med([r["wall_s"] for r in runs]),
         "first_totals_s": [r["first"]["total_s"] for r in runs],
@@ -428,6 +437,9 @@ def report(R: dict) -> None:
           " variants run in turn); with 2 CPUs the variants of each input chunk run on two threads and"
           " the engine runs one chunk ahead of the writer, so run and write overlap (run s = engine"
           " thread time)")
+    print(f"  each timed run writes a new output; writing over an existing one (warm) takes "
+          f"{d1['replace']['total_s']:.3f} s (default, 1 core), {a['replace']['total_s']:.3f} s (all "
+          f"variants): the OS frees the old file when it is replaced")
     print(f"  engine alone: prepare/alignment {e['prepare_s']:.3f} s, mechanization (ins_only) "
           f"{e['ins_only_s']:.3f} s, mechanization + filters (default) {e['default_s']:.3f} s "
           f"-> filters ~{e['default_s'] - e['ins_only_s']:.3f} s")
