@@ -1119,6 +1119,8 @@ class Recording:
     metadata_records: list[tuple[str, dict[str, str]]]
     messages_by_channel: dict[int, ChannelMessages]
     report: ReadReport
+    #: decompressed chunks a first pass kept for the next (:class:`ChunkCache`), or None
+    chunk_cache: "ChunkCache | None" = None
 
     @property
     def topics(self) -> list[str]:
@@ -1207,8 +1209,9 @@ def _decompress(compression: str, data, size: int):
 
 class _Scanner:
     def __init__(self, path, topics, start_ns, end_ns, salvage, validate_crcs, raw_chunks=False,
-                 hash_file=False):
+                 hash_file=False, chunk_cache=None):
         self.raw_chunks = raw_chunks
+        self.chunk_cache = chunk_cache
         self.hash_file = hash_file
         self.sha256: str | None = None
         self._chunk_small = False
@@ -1333,6 +1336,9 @@ class _Scanner:
                 # (mcap's Writer puts them there) must come from the summary instead
                 self.can_skip = self._read_summary_channels(f, size)
                 f.seek(0)
+            cache = self.chunk_cache
+            if cache is not None:
+                cache.begin_pass(f)
             hasher = None
             if self.hash_file:
                 import hashlib
@@ -1469,16 +1475,23 @@ class _Scanner:
                               or (self.end_ns is not None and t0 >= self.end_ns)):
             self.report.chunks_skipped += 1
             return None
-        try:
-            raw = _decompress(compression, comp, usize)
-        except Exception as e:
-            raise _Malformed(offset, f"chunk does not decompress ({compression}): {e}", fatal=False) from e
-        if len(raw) != usize:
-            raise _Malformed(offset, f"chunk decompressed to {len(raw)} bytes, header says {usize}", fatal=False)
-        if self.validate and crc != 0:
-            got = _crc32(raw)
-            if got != crc:
-                raise _Malformed(offset, f"chunk CRC mismatch (stored {crc:08x}, computed {got:08x})", fatal=False)
+        cache = self.chunk_cache
+        raw = cache.take(offset, usize, crc) if cache is not None else None
+        if raw is None:
+            try:
+                raw = _decompress(compression, comp, usize)
+            except Exception as e:
+                raise _Malformed(offset, f"chunk does not decompress ({compression}): {e}", fatal=False) from e
+            if len(raw) != usize:
+                raise _Malformed(offset, f"chunk decompressed to {len(raw)} bytes, header says {usize}",
+                                 fatal=False)
+            if self.validate and crc != 0:
+                got = _crc32(raw)
+                if got != crc:
+                    raise _Malformed(offset, f"chunk CRC mismatch (stored {crc:08x}, computed {got:08x})",
+                                     fatal=False)
+            if cache is not None:
+                cache.put(offset, usize, crc, raw)
         buf = np.frombuffer(raw, dtype=np.uint8)
         self._chunk_small = False
         arrays = self._messages_of(buf, 0, buf.shape[0], offset, in_chunk=True)
@@ -1497,6 +1510,99 @@ class _Malformed(Exception):
         self.reason = reason
         self.fatal = fatal
         super().__init__(reason)
+
+
+#: a recording whose chunks decompress to at most this many bytes is decompressed once by
+#: a two-pass reader (:class:`ChunkCache`); a larger one twice, in bounded memory
+CHUNK_CACHE_BYTES = 32 << 20
+
+
+class ChunkCache:
+    """Decompressed, CRC-checked chunks of one file, kept by a first pass for a second.
+
+    It fills only when the file's summary says that all its chunks decompress to at most
+    ``budget`` bytes (``summary_chunk_bytes``), so that holding them does not grow with the
+    recording; otherwise (or without a summary) it stays empty and both passes decompress.
+    A later pass takes each chunk out (:meth:`take`: the memory is freed as it goes) when
+    the file is still the one it was filled from (size, modification time, inode: checked
+    when the pass starts) and the chunk's record offset, size and CRC agree. Passes
+    started with the same cache run one after the other, not at the same time.
+    """
+
+    def __init__(self, path: str | Path, budget: int | None = None) -> None:
+        import os
+
+        self.path = str(path)
+        budget = CHUNK_CACHE_BYTES if budget is None else budget
+        total = summary_chunk_bytes(path)
+        self.filling = total is not None and total <= budget
+        self._chunks: dict[int, tuple[int, int, bytes]] = {}
+        self._key = None
+        self._passes = 0
+        self._os = os
+
+    def _file_key(self, f) -> tuple:
+        st = self._os.fstat(f.fileno())
+        return (st.st_size, st.st_mtime_ns, st.st_ino, st.st_dev)
+
+    def begin_pass(self, f) -> None:
+        """Called by a pass when it opens the file: the second and later passes stop filling,
+        and drop what was kept if the file has changed."""
+        key = self._file_key(f)
+        if self._passes == 0:
+            self._key = key
+        else:
+            self.filling = False
+            if key != self._key:
+                self._chunks.clear()
+        self._passes += 1
+
+    def put(self, offset: int, usize: int, crc: int, raw: bytes) -> None:
+        if self.filling:
+            self._chunks[offset] = (usize, crc, raw)
+
+    def take(self, offset: int, usize: int, crc: int) -> bytes | None:
+        got = self._chunks.pop(offset, None)
+        if got is None or got[0] != usize or got[1] != crc:
+            return None
+        return got[2]
+
+    @property
+    def bytes_held(self) -> int:
+        return sum(v[0] for v in self._chunks.values())
+
+
+def summary_chunk_bytes(path: str | Path) -> int | None:
+    """Sum of the uncompressed sizes of the chunks listed in the file's summary (Chunk Index
+    records); ``None`` without an intact summary or without chunk indexes. (MCAP
+    specification, "Chunk Index": message_start_time u64, message_end_time u64,
+    chunk_start_offset u64, chunk_length u64, message_index_offsets map<u16, u64>,
+    message_index_length u64, compression string, compressed_size u64, uncompressed_size
+    u64.)"""
+    try:
+        with open(path, "rb") as f:
+            summary = _summary_bytes(f, f.seek(0, 2))
+    except OSError:
+        return None
+    if summary is None:
+        return None
+    total = 0
+    n = 0
+    try:
+        for op, body in _summary_records(summary):
+            if op != OP_CHUNK_INDEX:
+                continue
+            p = 32
+            (map_len,) = struct.unpack_from("<I", body, p)
+            p += 4 + map_len + 8
+            (clen,) = struct.unpack_from("<I", body, p)
+            p += 4 + clen + 8
+            (usize,) = struct.unpack_from("<Q", body, p)
+            total += usize
+            n += 1
+    except (ValueError, struct.error):
+        return None
+    return total if n else None
 
 
 def _summary_bytes(f, size: int) -> bytes | None:
@@ -1636,14 +1742,20 @@ def open_batches(
     validate_crcs: bool = True,
     raw_chunks: bool = False,
     hash_file: bool = False,
+    chunk_cache: "ChunkCache | None" = None,
 ) -> BatchStream:
     """Like :func:`iter_batches`, and the schemas, channels and metadata records of the file
     stay readable on the returned :class:`BatchStream` (for a later pass or a copy).
 
     ``hash_file``: the pass also computes the SHA-256 of the whole file from the bytes it
     reads (:attr:`BatchStream.sha256` once the iteration has ended), so that a caller
-    needing both does not read the file twice."""
-    return BatchStream(_Scanner(path, topics, start_ns, end_ns, salvage, validate_crcs, raw_chunks, hash_file))
+    needing both does not read the file twice.
+
+    ``chunk_cache`` (a :class:`ChunkCache` of this file): the pass takes the decompressed
+    chunks an earlier pass left in it instead of decompressing them again, and leaves in it
+    those it decompresses while the cache is filling."""
+    return BatchStream(_Scanner(path, topics, start_ns, end_ns, salvage, validate_crcs, raw_chunks, hash_file,
+                                chunk_cache))
 
 
 def read_recording(

@@ -639,11 +639,13 @@ def read_stream_inputs(path: str | Path, doc: dict | None = None, head_s: float 
     """
     from navcore.engine import ALIGN_HEAD_S
 
-    from .mcapio import ChannelMessages, Recording, open_batches
+    from .mcapio import ChannelMessages, ChunkCache, Recording, open_batches
 
     path = Path(path)
     head_ns = int(round((ALIGN_HEAD_S[-1] if head_s is None else head_s) * 1e9))
-    stream = open_batches(path, topics=(IMU_TOPIC, *_GPS_TOPICS), hash_file=True)
+    # a short recording's chunks are kept decompressed for the second pass
+    cache = ChunkCache(path)
+    stream = open_batches(path, topics=(IMU_TOPIC, *_GPS_TOPICS), hash_file=True, chunk_cache=cache)
     imu_cid = None
     decode = _ImuDecoder(stream, path)
     cols: _ImuColumns | None = None
@@ -680,7 +682,7 @@ def read_stream_inputs(path: str | Path, doc: dict | None = None, head_s: float 
                        {name: md for name, md in stream.metadata_records}, list(stream.metadata_records),
                        {cid: ChannelMessages.concat(parts.pop(cid, [])) for cid in stream.channels
                         if cid != imu_cid},
-                       stream.report)
+                       stream.report, chunk_cache=cache)
     del parts
     if IMU_TOPIC not in header.topics or FIX_TOPIC not in header.topics:
         return engine_inputs(header, doc), header, scan  # raises MissingChannelError
@@ -1273,7 +1275,8 @@ def write_output(
                 ahead = ThreadPoolExecutor(1, thread_name_prefix="insgps-engine")
             try:
                 prev = None
-                for k, batch in enumerate(open_batches(recording.path, topics=copied)):
+                for k, batch in enumerate(open_batches(recording.path, topics=copied,
+                                                       chunk_cache=recording.chunk_cache)):
                     if k % TRIM_EVERY_CHUNKS == 0:  # the first: what the first pass freed
                         release_free_memory()
                     if not batch.messages:

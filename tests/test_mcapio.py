@@ -601,3 +601,72 @@ def test_a_pass_hashes_the_whole_file(sample, tmp_path):
             assert n > 0
             assert stream.sha256 == hashlib.sha256(blob).hexdigest(), name
     assert open_batches(p).sha256 is None
+
+
+def _batches_flat(stream):
+    out = []
+    for b in stream:
+        for cid, m in sorted(b.messages.items()):
+            out.append((b.offset, cid, m.log_time.tolist(), bytes(m.data[m.offsets[0]:m.offsets[-1]])))
+    return out
+
+
+def test_chunk_cache_second_pass_decompresses_nothing(sample, tmp_path, monkeypatch):
+    import shutil
+
+    from pipeline import mcapio
+    from pipeline.mcapio import ChunkCache, open_batches, summary_chunk_bytes
+
+    p = tmp_path / "c.mcap"
+    shutil.copy(sample["path"], p)
+    with open(p, "rb") as f:
+        idx = make_reader(f).get_summary().chunk_indexes
+    assert summary_chunk_bytes(p) == sum(c.uncompressed_size for c in idx) and len(idx) > 3
+    calls = []
+    real = mcapio._decompress
+    monkeypatch.setattr(mcapio, "_decompress", lambda *a: (calls.append(1), real(*a))[1])
+    plain = _batches_flat(open_batches(p))
+    n_chunks = len(calls)
+    assert n_chunks == len(idx)
+    calls.clear()
+
+    cache = ChunkCache(p)
+    assert cache.filling
+    first = _batches_flat(open_batches(p, topics=["/gps/fix"], chunk_cache=cache))
+    assert len(calls) == n_chunks and cache.bytes_held == summary_chunk_bytes(p)
+    calls.clear()
+    second = _batches_flat(open_batches(p, chunk_cache=cache))
+    assert calls == [] and second == plain and cache.bytes_held == 0
+    assert first == [x for x in plain if x[1] == 2]  # /gps/fix is channel 2
+
+    # too small a budget: nothing kept, both passes decompress
+    calls.clear()
+    small = ChunkCache(p, budget=summary_chunk_bytes(p) - 1)
+    assert not small.filling
+    _batches_flat(open_batches(p, chunk_cache=small))
+    assert _batches_flat(open_batches(p, chunk_cache=small)) == plain
+    assert len(calls) == 2 * n_chunks
+
+
+def test_chunk_cache_dropped_when_the_file_changes(sample, tmp_path, monkeypatch):
+    import os
+    import shutil
+
+    from pipeline import mcapio
+    from pipeline.mcapio import ChunkCache, open_batches
+
+    p = tmp_path / "c.mcap"
+    shutil.copy(sample["path"], p)
+    cache = ChunkCache(p)
+    _batches_flat(open_batches(p, chunk_cache=cache))
+    assert cache.bytes_held > 0
+    # the file replaced between the passes by another recording of the same size
+    other = tmp_path / "other.mcap"
+    data = bytearray(p.read_bytes())
+    other.write_bytes(bytes(data))
+    os.replace(other, p)
+    calls = []
+    real = mcapio._decompress
+    monkeypatch.setattr(mcapio, "_decompress", lambda *a: (calls.append(1), real(*a))[1])
+    _batches_flat(open_batches(p, chunk_cache=cache))
+    assert calls and cache.bytes_held == 0
