@@ -96,6 +96,7 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
+from navcore import chi2 as _chi2
 from navcore.imu_profiles import TERM_NAMES, AllanCoeffs
 
 __all__ = [
@@ -174,79 +175,24 @@ def allan_variance_model(tau, coeffs: AllanCoeffs) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------
-# chi-square quantiles (no scipy in navcore)
+# chi-square quantiles (navcore.chi2: no scipy in navcore)
 # --------------------------------------------------------------------------------------
 
-
-@nb.njit(cache=True)
-def _gammainc_lower(a, x):
-    """Regularized lower incomplete gamma P(a, x) (A&S 6.5.29 series, 6.5.31 fraction)."""
-    if x <= 0.0:
-        return 0.0
-    log_pref = -x + a * math.log(x) - math.lgamma(a)
-    if x < a + 1.0:
-        term = 1.0 / a
-        total = term
-        for n in range(1, 100000):
-            term *= x / (a + n)
-            total += term
-            if abs(term) < abs(total) * 1e-16:
-                break
-        return min(1.0, total * math.exp(log_pref))
-    tiny = 1e-300
-    b = x + 1.0 - a
-    c = 1.0 / tiny
-    d = 1.0 / b
-    h = d
-    for i in range(1, 100000):
-        an = -i * (i - a)
-        b += 2.0
-        d = an * d + b
-        if abs(d) < tiny:
-            d = tiny
-        c = b + an / c
-        if abs(c) < tiny:
-            c = tiny
-        d = 1.0 / d
-        delta = d * c
-        h *= delta
-        if abs(delta - 1.0) < 1e-16:
-            break
-    return max(0.0, 1.0 - math.exp(log_pref) * h)
-
-
-@nb.njit(cache=True)
-def _chi2_ppf_scalar(p, nu):
-    lo = 0.0
-    hi = max(1.0, nu)
-    while _gammainc_lower(0.5 * nu, 0.5 * hi) < p:
-        hi *= 2.0
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if _gammainc_lower(0.5 * nu, 0.5 * mid) < p:
-            lo = mid
-        else:
-            hi = mid
-        if hi - lo <= 1e-14 * hi:
-            break
-    return 0.5 * (lo + hi)
-
-
-@nb.njit(cache=True)
-def _chi2_ppf_array(p, nu):
-    out = np.empty(nu.shape[0])
-    for i in range(nu.shape[0]):
-        out[i] = _chi2_ppf_scalar(p, nu[i])
-    return out
+# the names this module used before the functions moved to navcore.chi2
+_gammainc_lower = _chi2.gammainc_lower
+_chi2_ppf_scalar = _chi2.chi2_ppf
+_chi2_ppf_array = _chi2.chi2_ppf_array
 
 
 def chi2_cdf(x: float, nu: float) -> float:
-    """Chi-square distribution function ``P(nu/2, x/2)`` for real ``nu > 0``."""
-    return float(_gammainc_lower(0.5 * float(nu), 0.5 * float(x)))
+    """Chi-square distribution function ``P(nu/2, x/2)`` for real ``nu > 0``
+    (:func:`navcore.chi2.chi2_cdf`)."""
+    return float(_chi2.chi2_cdf(float(x), float(nu)))
 
 
 def chi2_ppf(p: float, nu) -> np.ndarray:
-    """Chi-square quantile for probability ``p`` and (real) degrees of freedom ``nu``.
+    """Chi-square quantile for probability ``p`` and (real) degrees of freedom ``nu``
+    (:func:`navcore.chi2.chi2_ppf_array`, with the arguments validated).
 
     Parameters
     ----------
@@ -265,7 +211,7 @@ def chi2_ppf(p: float, nu) -> np.ndarray:
     nu = np.atleast_1d(np.asarray(nu, dtype=np.float64))
     if np.any(~(nu > 0.0)):
         raise ValueError("degrees of freedom must be > 0")
-    return _chi2_ppf_array(float(p), nu)
+    return _chi2.chi2_ppf_array(float(p), nu)
 
 
 # --------------------------------------------------------------------------------------

@@ -50,6 +50,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from navcore.chi2 import chi2_ppf
+
 # --- state layouts ------------------------------------------------------------------------
 L_N = 0
 L_POS = 1
@@ -691,9 +693,10 @@ def chi2_threshold(dof: int, probability: float) -> float:
     """Chi-square quantile: the NIS gate for ``dof`` degrees of freedom.
 
     A measurement from a consistent filter passes with ``probability``
-    ([BarShalom] §5.4.2). Computed at setup time with ``scipy.special.chdtri`` (the
-    inverse of the chi-square survival function; ``scipy.stats`` would cost ~0.7-1.6 s of
-    import in every process); pass the number to the kernels.
+    ([BarShalom] §5.4.2). Computed at setup time by :func:`navcore.chi2.chi2_ppf`
+    (bisection on the regularized incomplete gamma function, no SciPy; within 1e-14
+    relative of ``scipy.stats.chi2.ppf`` for ``dof`` 1..16 up to ``probability = 1 -
+    1e-9``); pass the number to the kernels.
 
     Parameters
     ----------
@@ -707,13 +710,11 @@ def chi2_threshold(dof: int, probability: float) -> float:
     float
         ``F^-1_{chi2(dof)}(probability)``.
     """
-    from scipy.special import chdtri
-
     if dof < 1:
         raise ValueError(f"dof must be >= 1, got {dof}")
     if not (0.0 < probability < 1.0):
         raise ValueError(f"probability must be in (0, 1), got {probability}")
-    return float(chdtri(dof, 1.0 - probability))
+    return float(chi2_ppf(float(probability), float(dof)))
 
 
 def chi2_thresholds(probability: float, max_dof: int = 15) -> np.ndarray:

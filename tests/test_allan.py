@@ -3,13 +3,16 @@ confidence-interval coverage, known-truth recovery of the paper's Table II, bad 
 
 from __future__ import annotations
 
+import ast
 import math
+from pathlib import Path
 
 import allantools
 import numpy as np
 import pytest
 from scipy import stats
 
+from navcore import chi2
 from navcore.allan import (
     MIN_SAMPLES,
     AllanInputError,
@@ -44,6 +47,59 @@ def test_chi2_quantiles_match_scipy():
     nu = np.array([0.7, 1.0, 2.0, 3.5, 10.0, 57.3, 1000.0, 2.5e5])
     for p in (0.0015, 0.1585, 0.5, 0.8415, 0.9985):
         np.testing.assert_allclose(chi2_ppf(p, nu), stats.chi2.ppf(p, nu), rtol=1e-8)
+
+
+def test_chi2_quantiles_match_scipy_in_both_tails_dof_1_to_16():
+    # the NIS gates: integer dof, probabilities up to 1 - 1e-9 (upper tail solved on Q)
+    ps = [1e-9, 1e-6, 1e-3, 0.1, 0.5, 0.9, 0.99, 0.9973002039367398, 0.9999, 1 - 1e-6, 1 - 1e-9]
+    for dof in range(1, 17):
+        ours = np.array([chi2.chi2_ppf(p, float(dof)) for p in ps])
+        np.testing.assert_allclose(ours, stats.chi2.ppf(ps, dof), rtol=1e-12)
+        np.testing.assert_allclose(chi2.chi2_ppf_array(ps[-1], np.full(3, float(dof))),
+                                   stats.chi2.isf(1.0 - ps[-1], dof), rtol=1e-12)  # 1 - p exact
+
+
+def test_chi2_cdf_and_sf_match_scipy_with_relative_tail_accuracy():
+    x = np.array([1e-6, 0.01, 0.5, 1.0, 3.0, 9.0, 20.0, 45.0, 90.0, 200.0])
+    for nu in (0.5, 1.0, 2.0, 3.0, 7.5, 15.0):
+        cdf = np.array([chi2.chi2_cdf(v, nu) for v in x])
+        sf = np.array([chi2.chi2_sf(v, nu) for v in x])
+        np.testing.assert_allclose(cdf, stats.chi2.cdf(x, nu), rtol=1e-13)
+        np.testing.assert_allclose(sf, stats.chi2.sf(x, nu), rtol=1e-12)  # down to ~1e-40
+
+
+def test_chi2_edge_cases_and_analytic_values():
+    # dof 2 is the exponential distribution: F(x) = 1 - exp(-x / 2), x_p = -2 ln(1 - p)
+    for p in (1e-12, 0.3, 0.9, 1 - 1e-12):
+        assert chi2.chi2_ppf(p, 2.0) == pytest.approx(-2.0 * math.log1p(-p), rel=1e-13)
+    # dof 1: x_p = (Phi^-1((1 + p) / 2))^2; 3 sigma
+    assert chi2.chi2_ppf(math.erf(3.0 / math.sqrt(2.0)), 1.0) == pytest.approx(9.0, rel=1e-12)
+    assert chi2.chi2_ppf(0.0, 3.0) == 0.0
+    assert chi2.chi2_ppf(1.0, 3.0) == math.inf
+    for p, nu in ((-0.1, 3.0), (1.5, 3.0), (0.5, 0.0), (0.5, -1.0), (math.nan, 2.0)):
+        assert math.isnan(chi2.chi2_ppf(p, nu))
+    P, Q = chi2.gamma_pq(1.0, 2.0)  # exponential: P(1, x) = 1 - e^-x
+    assert Q == pytest.approx(math.exp(-2.0), rel=1e-15)
+    assert P + Q == pytest.approx(1.0, rel=1e-15)
+    with pytest.raises(ValueError):
+        chi2_ppf(1.0, [2.0])
+    with pytest.raises(ValueError):
+        chi2_ppf(0.5, [0.0])
+
+
+def test_navcore_imports_no_scipy():
+    # navcore is numpy + numba only: scipy stays a test oracle
+    root = Path(__file__).resolve().parents[1] / "navcore"
+    for f in sorted(root.glob("*.py")):
+        tree = ast.parse(f.read_text(), str(f))
+        for node in ast.walk(tree):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            for n in names:
+                assert n.split(".")[0] != "scipy", f"{f.name}:{node.lineno} imports {n}"
 
 
 def test_edf_white_fm_short_tau_is_two_thirds_of_n():
