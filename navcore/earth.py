@@ -21,6 +21,8 @@ kernels. Angles in radians, lengths in metres, heights ellipsoidal.
 import numpy as np
 from numba import njit
 
+from navcore.linalg_small import mat_mul, mat_mul_t
+
 # --- defining parameters [TR8350] Table 3.1 ---------------------------------------------
 WGS84_A_M = 6378137.0
 """Semi-major axis a (m)."""
@@ -395,8 +397,8 @@ def lla_to_ned(lat, lon, h, lat0, lon0, h0):
     lon_a = np.asarray(lon).ravel()
     h_a = np.asarray(h).ravel()
     d = lla_to_ecef(lat_a, lon_a, h_a) - lla_to_ecef(lat0, lon0, h0)
-    C_ne = dcm_en(lat0, lon0).T.copy()
-    return d @ C_ne.T
+    # d C_ne^T = d C_en (rows are the ECEF offsets)
+    return mat_mul(d, dcm_en(lat0, lon0))
 
 
 @njit(cache=True)
@@ -419,5 +421,5 @@ def ned_to_lla(ned, lat0, lon0, h0):
         Geodetic positions (rad, rad, m).
     """
     C = dcm_en(lat0, lon0)
-    r = np.ascontiguousarray(ned) @ C.T + lla_to_ecef(lat0, lon0, h0)
+    r = mat_mul_t(np.ascontiguousarray(ned), C) + lla_to_ecef(lat0, lon0, h0)
     return ecef_to_lla(r)

@@ -169,6 +169,7 @@ from navcore.kalman import (
     discretize_series,
     mat_mul,
     mat_mul_t,
+    mat_vec,
 )
 from navcore.measurements import (  # noqa: F401 (white-equivalent helpers re-exported)
     ZUPT_INS_SPEED_M_PER_S,
@@ -326,8 +327,8 @@ def error_model_F(lat, h, v_n, C_nb, f_n, tau_g_s, tau_a_s):
     Sv = skew(v_n)
 
     # velocity rows
-    A_vv = -skew(2.0 * w_ie + w_en) + Sv @ Men_v
-    A_vp = Sv @ (2.0 * Mie_p + Men_p)
+    A_vv = -skew(2.0 * w_ie + w_en) + mat_mul(Sv, Men_v)
+    A_vp = mat_mul(Sv, 2.0 * Mie_p + Men_p)
     A_vpsi = -skew(f_n)
     g = normal_gravity(lat, h)
     A_vp[2, 2] += 2.0 * g / (np.sqrt(meridian_radius(lat) * transverse_radius(lat)) + h)
@@ -402,7 +403,7 @@ def sensor_error_noise(C_nb, omega_b, f_dyn_b, sig, T_c):
         fi = f_dyn_b[i] * f_dyn_b[i]
         dg[i, i] = (sig[0] * sig[0] * wi + sig[1] * sig[1] * (w2 - wi)) * T_c
         da[i, i] = (sig[2] * sig[2] * fi + sig[3] * sig[3] * (f2 - fi)) * T_c
-    return C_nb @ dg @ C_nb.T, C_nb @ da @ C_nb.T
+    return mat_mul_t(mat_mul(C_nb, dg), C_nb), mat_mul_t(mat_mul(C_nb, da), C_nb)
 
 
 @njit(cache=True)
@@ -738,7 +739,7 @@ def ekf15_kernel(t, dth, dvel, dts,
                     w_mean[i] = acc_dth[i] / t_acc
                     f_dyn_n[i] = f_mean[i]
                 f_dyn_n[2] += g_loc
-                f_dyn_b = C_mean.T @ f_dyn_n
+                f_dyn_b = mat_vec(C_mean.T, f_dyn_n)
                 Qa, Qv = sensor_error_noise(C_mean, w_mean, f_dyn_b, sensor_sig, maneuver_T)
                 for i in range(3):
                     for j in range(3):

@@ -51,6 +51,17 @@ import numpy as np
 from numba import njit
 
 from navcore.chi2 import chi2_ppf
+from navcore.linalg_small import (  # noqa: F401 (mat_mul, mat_mul_t, mat_vec, lu_solve re-exported)
+    chol_solve_rows,
+    cholesky,
+    lu_solve,
+    mat_mul,
+    mat_mul_into,
+    mat_mul_t,
+    mat_vec,
+    solve_rows,
+    symmetrize_inplace,
+)
 
 # --- state layouts ------------------------------------------------------------------------
 L_N = 0
@@ -136,122 +147,12 @@ LAYOUT_EKF21 = make_layout(EKF21_N, pos=0, vel=3, att=6, n_att=3, gyro=9, accel=
 GATE_RECOVERY_FIXES = 3
 
 
-# --- small dense kernels (no BLAS call: the filters' matrices are 1x1 to 15x15, where the
-# call overhead of BLAS exceeds the arithmetic; zero entries of the left operand are skipped,
-# which makes the sparse F, H and Phi of the error models cheap) -------------------------------
-@njit(cache=True)
-def mat_mul(A, B):
-    """``A @ B`` by loops, skipping zero entries of ``A``.
-
-    Parameters
-    ----------
-    A : ndarray, shape (n, k)
-    B : ndarray, shape (k, m)
-
-    Returns
-    -------
-    ndarray, shape (n, m)
-    """
-    n, k = A.shape
-    m = B.shape[1]
-    C = np.zeros((n, m))
-    for i in range(n):
-        for l in range(k):
-            a = A[i, l]
-            if a != 0.0:
-                for j in range(m):
-                    C[i, j] += a * B[l, j]
-    return C
-
-
-@njit(cache=True)
-def _mat_mul_into(A, B, out):
-    # out = A @ B (out must not alias A or B)
-    n, k = A.shape
-    m = B.shape[1]
-    out[:, :] = 0.0
-    for i in range(n):
-        for l in range(k):
-            a = A[i, l]
-            if a != 0.0:
-                for j in range(m):
-                    out[i, j] += a * B[l, j]
-
-
-@njit(cache=True)
-def mat_mul_t(A, B):
-    """``A @ B.T`` by loops, skipping zero entries of ``A``.
-
-    Parameters
-    ----------
-    A : ndarray, shape (n, k)
-    B : ndarray, shape (m, k)
-
-    Returns
-    -------
-    ndarray, shape (n, m)
-    """
-    n, k = A.shape
-    m = B.shape[0]
-    C = np.zeros((n, m))
-    for i in range(n):
-        for l in range(k):
-            a = A[i, l]
-            if a != 0.0:
-                for j in range(m):
-                    C[i, j] += a * B[j, l]
-    return C
-
-
-@njit(cache=True)
-def _symmetrize_inplace(P):
-    n = P.shape[0]
-    for i in range(n):
-        for j in range(i + 1, n):
-            a = 0.5 * (P[i, j] + P[j, i])
-            P[i, j] = a
-            P[j, i] = a
-
-
-@njit(cache=True)
-def _cholesky(S):
-    # lower-triangular L with S = L L^T; ok = False if S is not numerically positive definite
-    m = S.shape[0]
-    L = np.zeros((m, m))
-    for j in range(m):
-        d = S[j, j]
-        for k in range(j):
-            d -= L[j, k] * L[j, k]
-        if not d > 0.0:
-            return L, False
-        L[j, j] = np.sqrt(d)
-        for i in range(j + 1, m):
-            a = S[i, j]
-            for k in range(j):
-                a -= L[i, k] * L[j, k]
-            L[i, j] = a / L[j, j]
-    return L, True
-
-
-@njit(cache=True)
-def _chol_solve_rows(L, B):
-    # rows of B (r, m) times S^-1 (S = L L^T symmetric): returns B S^-1, i.e. each row b
-    # replaced by the solution of S u = b
-    r, m = B.shape
-    out = np.empty((r, m))
-    w = np.empty(m)
-    for a in range(r):
-        for i in range(m):
-            s = B[a, i]
-            for k in range(i):
-                s -= L[i, k] * w[k]
-            w[i] = s / L[i, i]
-        for i in range(m - 1, -1, -1):
-            s = w[i]
-            for k in range(i + 1, m):
-                s -= L[k, i] * out[a, k]
-            out[a, i] = s / L[i, i]
-    return out
+# --- small dense kernels: navcore.linalg_small (no BLAS / LAPACK call), under the names the
+# filters use ------------------------------------------------------------------------------
+_mat_mul_into = mat_mul_into
+_symmetrize_inplace = symmetrize_inplace
+_cholesky = cholesky
+_chol_solve_rows = chol_solve_rows
 
 
 # --- filter steps -------------------------------------------------------------------------
@@ -359,10 +260,7 @@ def _innovation(x, P, z, H, R):
 @njit(cache=True)
 def _nis(S, y):
     L, ok = _cholesky(S)
-    if ok:
-        u = _chol_solve_rows(L, y.reshape(1, -1))[0]
-    else:
-        u = np.linalg.solve(S, y)
+    u = solve_rows(S, y.reshape(1, -1), L, ok)[0]
     nis = 0.0
     for i in range(y.shape[0]):
         nis += y[i] * u[i]
@@ -397,10 +295,7 @@ def _joseph_update(x, P, y, S, B, L, ok, H, R):
     # which is the same function of K (first-order insensitive to errors in K) at O(n^2 m)
     n = x.shape[0]
     m = y.shape[0]
-    if ok:
-        K = _chol_solve_rows(L, B)
-    else:
-        K = np.linalg.solve(S, B.T).T.copy()
+    K = solve_rows(S, B, L, ok)
     x_new = x.copy()
     for i in range(n):
         s = 0.0
@@ -420,7 +315,8 @@ def correct(x, P, z, H, R):
 
     ``K = P H^T S^-1``, ``x <- x + K (z - H x)``,
     ``P <- (I - K H) P (I - K H)^T + K R K^T``, then symmetrized. ``S`` is factored by
-    Cholesky (``np.linalg.solve`` if it is not numerically positive definite); the Joseph
+    Cholesky (Gaussian elimination with partial pivoting if it is not numerically positive
+    definite, :func:`navcore.linalg_small.solve_rows`); the Joseph
     product is evaluated as ``A P - (A P H^T) K^T + K R K^T`` with ``A P = P - K (P H^T)^T``
     (the same expression, O(n^2 m) instead of O(n^3)).
 
@@ -560,13 +456,13 @@ def expm(A):
     Dm = I.copy()
     sign = 1.0
     for k in range(1, 7):
-        X = As @ X
+        X = mat_mul(As, X)
         sign = -sign
         Nm = Nm + _PADE6[k] * X
         Dm = Dm + sign * _PADE6[k] * X
-    E = np.linalg.solve(Dm, Nm)
+    E = lu_solve(Dm, Nm)
     for _ in range(s):
-        E = E @ E
+        E = mat_mul(E, E)
     return E
 
 
@@ -599,11 +495,11 @@ def van_loan(F, G, Qc, dt):
     n = F.shape[0]
     M = np.zeros((2 * n, 2 * n))
     M[:n, :n] = -F * dt
-    M[:n, n:] = (G @ Qc @ G.T) * dt
+    M[:n, n:] = mat_mul_t(mat_mul(G, Qc), G) * dt
     M[n:, n:] = F.T * dt
     E = expm(M)
     Phi = E[n:, n:].T.copy()
-    Qd = Phi @ np.ascontiguousarray(E[:n, n:])
+    Qd = mat_mul(Phi, E[:n, n:])
     return Phi, symmetrize(Qd)
 
 

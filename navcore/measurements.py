@@ -56,6 +56,7 @@ from numba import njit
 
 from navcore.earth import OMEGA_IE_RAD_PER_S, meridian_radius, transverse_radius
 from navcore.kalman import L_ATT, L_GYRO, L_N, L_NATT, L_POS, L_VEL, L_YAW
+from navcore.linalg_small import mat_mul, mat_mul_t, mat_vec
 from navcore.rotations import dcm_from_quat, skew
 
 #: A ZUPT is taken over an interval the IMU rest detector calls quiet only when the epoch's
@@ -76,15 +77,6 @@ def wrap_pi(a):
     if w <= -np.pi:
         w += 2.0 * np.pi
     return w
-
-
-@njit(cache=True)
-def _matvec3(C, v):
-    # C (3, 3) @ v (3,) without a BLAS call
-    out = np.empty(3)
-    for i in range(3):
-        out[i] = C[i, 0] * v[0] + C[i, 1] * v[1] + C[i, 2] * v[2]
-    return out
 
 
 @njit(cache=True)
@@ -170,7 +162,7 @@ def gps_position_meas(layout, lat, lon, h, C_nb, lever_arm_b, gps_lat, gps_lon, 
     -------
     z : (3,) m;  H : (3, n);  R : (3, 3) m^2
     """
-    la_n = _matvec3(C_nb, lever_arm_b)
+    la_n = mat_vec(C_nb, lever_arm_b)
     z = ned_difference(lat, lon, h, gps_lat, gps_lon, gps_h)
     for i in range(3):
         z[i] += la_n[i]
@@ -203,7 +195,7 @@ def gps_velocity_meas(layout, v_n, C_nb, omega_ib_b, lever_arm_b, gps_vel_n, sig
     w_x_l[0] = omega_ib_b[1] * lever_arm_b[2] - omega_ib_b[2] * lever_arm_b[1]
     w_x_l[1] = omega_ib_b[2] * lever_arm_b[0] - omega_ib_b[0] * lever_arm_b[2]
     w_x_l[2] = omega_ib_b[0] * lever_arm_b[1] - omega_ib_b[1] * lever_arm_b[0]
-    la_v = _matvec3(C_nb, w_x_l)
+    la_v = mat_vec(C_nb, w_x_l)
     z = np.empty(3)
     for i in range(3):
         z[i] = v_n[i] + la_v[i] - gps_vel_n[i]
@@ -240,8 +232,8 @@ def nhc_meas(layout, v_n, C_nb, C_vb, sigma_lat_vert_m_per_s):
     -------
     z : (2,) m/s;  H : (2, n);  R : (2, 2)
     """
-    C_vn = C_vb @ C_nb.T
-    v_v = C_vn @ v_n
+    C_vn = mat_mul_t(C_vb, C_nb)
+    v_v = mat_vec(C_vn, v_n)
     z = v_v[1:3].copy()
     H = np.zeros((2, layout[L_N]))
     iv = layout[L_VEL]
@@ -249,7 +241,7 @@ def nhc_meas(layout, v_n, C_nb, C_vb, sigma_lat_vert_m_per_s):
         for r in range(2):
             for c in range(3):
                 H[r, iv + c] = C_vn[r + 1, c]
-    A = (C_vn @ skew(v_n))[1:3, :]
+    A = mat_mul(C_vn, skew(v_n))[1:3, :]
     _put_att(H, 0, 2, layout, A)
     R = np.diag(sigma_lat_vert_m_per_s**2)
     return z, H, R
@@ -446,7 +438,7 @@ def zaru_meas(layout, omega_b, C_nb, lat, sigma_rad_per_s):
 @njit(cache=True)
 def vehicle_heading(C_nb, C_vb):
     """Heading of the vehicle's forward axis ``C_nb C_vb^T e_x`` (rad, from north)."""
-    u = C_nb @ C_vb[0, :]
+    u = mat_vec(C_nb, C_vb[0, :])
     return np.arctan2(u[1], u[0])
 
 

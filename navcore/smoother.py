@@ -70,6 +70,7 @@ from navcore.ekf15 import (
     run_ekf15_full,
     uses_gps_error_states,
 )
+from navcore.linalg_small import cholesky, mat_mul, mat_mul_t, mat_vec, solve_rows
 from navcore.nav_types import GpsData, ImuData, Mounting, NavSolution, VariantResult
 from navcore.rotations import euler_from_quat, euler_from_quat_batch
 
@@ -104,11 +105,13 @@ def rts_closed_loop(x_plus, P_minus, P_plus, Phi, flags):
             Ps[k] = P_plus[k]
             continue
         Pm = P_minus[k + 1]
-        # A = P+ Phi^T Pm^-1  computed as solve(Pm, Phi P+)^T (Pm, P+ symmetric)
-        A = np.linalg.solve(Pm, Phi[k + 1] @ P_plus[k]).T
-        s[k] = A @ (x_plus[k + 1] + s[k + 1])
+        # A = P+ Phi^T Pm^-1: the rows of P+ Phi^T times Pm^-1 (Pm symmetric; Cholesky, or
+        # Gaussian elimination if Pm is not numerically positive definite)
+        L, ok = cholesky(Pm)
+        A = solve_rows(Pm, mat_mul_t(P_plus[k], Phi[k + 1]), L, ok)
+        s[k] = mat_vec(A, x_plus[k + 1] + s[k + 1])
         D = Ps[k + 1] - Pm
-        Pk = P_plus[k] + A @ D @ A.T
+        Pk = P_plus[k] + mat_mul_t(mat_mul(A, D), A)
         Ps[k] = 0.5 * (Pk + Pk.T)
     return s, Ps
 
