@@ -44,3 +44,7 @@ Time base
 
 __all__ = ["__version__"]
 __version__ = "0.1.0"
+
+from navcore import _blas_probe
+
+_blas_probe.install()  # numba without SciPy's BLAS import at start-up (see the module)

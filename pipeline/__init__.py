@@ -7,6 +7,8 @@ Public API (documented in the README):
 - :func:`pipeline.process.process_recording` — run strapdown + filters on a recording.
 """
 
+import navcore as _navcore  # noqa: F401  (cheap: installs navcore._blas_probe before numba is set up)
+
 __all__ = ["read_frames", "read_frame"]
 
 
