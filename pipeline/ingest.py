@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence
@@ -287,6 +288,14 @@ def gps_week_of(t_ns: np.ndarray) -> int | None:
     return utc_ns_to_gps_week(int(t_ns[0]))
 
 
+def _cpus() -> int:
+    """CPUs this process may run on (its affinity mask where the platform has one)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return os.cpu_count() or 1
+
+
 def ingest_captures(
     imu,
     gps,
@@ -378,7 +387,8 @@ def ingest_captures(
     cov_type = np.where(known, 2, 0).astype(np.uint32)
     has_pos = np.isfinite(g.lat_deg) & np.isfinite(g.lon_deg) & np.isfinite(g.height_m)
     report["gps_fixes_without_height"] = int(np.count_nonzero(np.isfinite(g.lat_deg) & ~np.isfinite(g.height_m)))
-    with mcapio.McapBulkWriter(output) as w:
+    # chunks compressed on two threads where there are two CPUs (the file is the same)
+    with mcapio.McapBulkWriter(output, threads=2 if _cpus() > 1 else 1) as w:
         ch_imu = w.add_channel("/imu/raw", "insgps.ImuIncrements", metadata={"frame_id": "imu"})
         ch_fix = w.add_channel("/gps/fix", "foxglove.LocationFix", metadata={"frame_id": "gps"})
         ch_vel = w.add_channel("/gps/velocity", "insgps.GpsVelocity")

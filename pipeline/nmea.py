@@ -327,6 +327,35 @@ def parse_nmea(
     cur_rmc_tod: int | None = None
     pending: list[tuple[str, int, int]] = []  # before the first RMC: (kind, row, tod)
     accepted = []
+    # the sentences of one epoch repeat its time and position strings: the last value of
+    # each is kept (parsing them is most of the cost of a sentence)
+    last_ts, last_tod_v = None, None
+    last_lat, last_lat_v = None, None
+    last_lon, last_lon_v = None, None
+
+    def tod_of(raw):
+        nonlocal last_ts, last_tod_v
+        if raw != last_ts:
+            last_tod_v = _tod_ns(raw)  # may raise _OutOfRange: then nothing is kept
+            last_ts = raw
+        return last_tod_v
+
+    def lat_of(v, hemi):
+        nonlocal last_lat, last_lat_v
+        key = (v, hemi)
+        if key != last_lat:
+            last_lat_v = _dm(v, hemi, "NS")
+            last_lat = key
+        return last_lat_v
+
+    def lon_of(v, hemi):
+        nonlocal last_lon, last_lon_v
+        key = (v, hemi)
+        if key != last_lon:
+            last_lon_v = _dm(v, hemi, "EW")
+            last_lon = key
+        return last_lon_v
+
     for off, text in sentences:
         kind = text[3:6] if len(text) >= 6 else ""
         talker = text[1:3]
@@ -343,7 +372,7 @@ def parse_nmea(
             d += [""] * (width[kind] - len(d))
         ix = index[kind]
         try:  # every value first: an impossible one rejects the sentence before any effect
-            tod = _tod_ns(d[ix["timestamp"]]) if kind in ("GGA", "RMC", "GST") else None
+            tod = tod_of(d[ix["timestamp"]]) if kind in ("GGA", "RMC", "GST") else None
             if kind == "RMC":
                 ds = d[ix["datestamp"]]
                 day = dates.get(ds, -1)
@@ -351,12 +380,12 @@ def parse_nmea(
                     day = _date_ns(ds)
                     dates[ds] = day
                 row = [None if tod is None or day is None else day + tod, off, d[ix["status"]] == "A",
-                       _dm(d[ix["lat"]], d[ix["lat_dir"]], "NS"), _dm(d[ix["lon"]], d[ix["lon_dir"]], "EW"),
+                       lat_of(d[ix["lat"]], d[ix["lat_dir"]]), lon_of(d[ix["lon"]], d[ix["lon_dir"]]),
                        _num(d[ix["spd_over_grnd"]]) * KNOT_TO_M_PER_S, _num(d[ix["true_course"]])]
             elif kind == "GGA":
                 alt, sep = _num(d[ix["altitude"]]), _num(d[ix["geo_sep"]])
-                row = [None, off, _dm(d[ix["lat"]], d[ix["lat_dir"]], "NS"),
-                       _dm(d[ix["lon"]], d[ix["lon_dir"]], "EW"), alt, sep, alt + sep,
+                row = [None, off, lat_of(d[ix["lat"]], d[ix["lat_dir"]]),
+                       lon_of(d[ix["lon"]], d[ix["lon_dir"]]), alt, sep, alt + sep,
                        _int(d[ix["gps_qual"]]), _int(d[ix["num_sats"]]), _num(d[ix["horizontal_dil"]])]
             elif kind == "GST":
                 row = [None, off, _num(d[ix["rms"]]), _num(d[ix["std_dev_latitude"]]),
