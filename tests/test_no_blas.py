@@ -76,7 +76,7 @@ def _blas_uses(fn: ast.FunctionDef, np_names: set[str]) -> list[tuple[str, int]]
     return hits
 
 
-def _scan(paths) -> tuple[list[str], int]:
+def _scan(paths, root: Path = ROOT) -> tuple[list[str], int]:
     found = []
     n_jit = 0
     for f in paths:
@@ -90,7 +90,7 @@ def _scan(paths) -> tuple[list[str], int]:
                 continue
             n_jit += 1
             for what, line in _blas_uses(node, np_names):
-                found.append(f"{f.relative_to(ROOT)}:{node.name}:{line}: {what}")
+                found.append(f"{f.relative_to(root)}:{node.name}:{line}: {what}")
     return found, n_jit
 
 
@@ -131,13 +131,7 @@ d_nb = njit(cache=True)(d)
 '''
     f = tmp_path / "mod.py"
     f.write_text(src)
-    global ROOT
-    old = ROOT
-    ROOT = tmp_path
-    try:
-        found, n_jit = _scan([f])
-    finally:
-        ROOT = old
+    found, n_jit = _scan([f], tmp_path)
     assert n_jit == 3
     funcs = sorted({h.split(":")[1] for h in found})
     assert funcs == ["a", "b", "d"]
