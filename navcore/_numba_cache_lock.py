@@ -1,0 +1,99 @@
+"""numba's on-disk cache made safe for processes that compile at the same time.
+
+numba's cache (``cache=True``) keeps, per function, an index file mapping each compiled
+signature to a data file ``<name>.<k>.nbc``; saving a new signature reads the index, picks
+the first unused ``k``, writes the index, then the data (``IndexDataCacheFile.save``, numba
+0.61-0.68). Two processes saving two signatures of one function at the same moment can
+both pick the same ``k``: the index then names one signature and the data file holds the
+other's machine code, which a later process loads and runs on arguments of the other type
+(wrong results or a crash, without an error). A cold cache compiled by ``insgps batch
+--jobs 2`` workers, or by dask workers, is exactly that situation.
+
+:func:`install` adds an import hook that, once ``numba.core.caching`` is imported, wraps
+``IndexDataCacheFile.save`` in an exclusive and ``load`` in a shared ``flock(2)`` on a lock
+file in the cache directory, so that saving a signature (index and data) is atomic with
+respect to every other save and load of the same directory. Where the lock file cannot be
+created (a read-only directory) or ``fcntl`` is missing (Windows), numba's behaviour is
+unchanged.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.abc
+import importlib.machinery
+import os
+import sys
+
+_TARGET = "numba.core.caching"
+LOCK_NAME = ".insgps-numba-cache.lock"
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX
+    fcntl = None
+
+
+@contextlib.contextmanager
+def _flock(directory: str, exclusive: bool):
+    fd = None
+    try:
+        fd = os.open(os.path.join(directory, LOCK_NAME), os.O_RDWR | os.O_CREAT, 0o666)
+    except OSError:
+        fd = None
+    try:
+        if fd is not None:
+            fcntl.flock(fd, fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH)
+        yield
+    finally:
+        if fd is not None:
+            os.close(fd)  # releases the lock
+
+
+def patch(caching) -> bool:
+    """Wrap ``caching.IndexDataCacheFile.save`` / ``load`` (once); False if not possible."""
+    cls = getattr(caching, "IndexDataCacheFile", None)
+    if fcntl is None or cls is None or not hasattr(cls, "save") or not hasattr(cls, "load"):
+        return False
+    if getattr(cls, "_insgps_locked", False):
+        return True
+    save, load = cls.save, cls.load
+
+    def locked_save(self, key, data):
+        with _flock(self._cache_path, True):
+            return save(self, key, data)
+
+    def locked_load(self, key):
+        with _flock(self._cache_path, False):
+            return load(self, key)
+
+    locked_save.__doc__, locked_load.__doc__ = save.__doc__, load.__doc__
+    cls.save, cls.load = locked_save, locked_load
+    cls._insgps_locked = True
+    return True
+
+
+class _LockNumbaCache(importlib.abc.MetaPathFinder):
+    def find_spec(self, fullname, path, target=None):
+        if fullname != _TARGET:
+            return None
+        spec = importlib.machinery.PathFinder.find_spec(fullname, path)
+        if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
+            return None
+        exec_module = spec.loader.exec_module
+
+        def exec_and_patch(module):
+            exec_module(module)
+            patch(module)
+
+        spec.loader.exec_module = exec_and_patch
+        return spec
+
+
+def install() -> None:
+    """Patch now if numba's caching module is loaded, else when it is imported."""
+    if _TARGET in sys.modules:
+        patch(sys.modules[_TARGET])
+        return
+    if not any(isinstance(f, _LockNumbaCache) for f in sys.meta_path):
+        sys.meta_path.insert(0, _LockNumbaCache())
