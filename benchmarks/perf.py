@@ -21,8 +21,9 @@ minutes); the ingest case writes the simulator's BP3010 + NMEA captures.
 
 Every timed run is a fresh child process (``python benchmarks/perf.py --child ...``): the
 figure for ``process`` is the first call of :func:`pipeline.process.process_recording` in that
-process (numba's cache is loaded inside it, as in a CLI run; imports are not counted and
-are shown apart as the CLI wall time), the median over ``--repeats`` children; the warm
+process (numba's set-up and cache loading are inside it, as in a CLI run; imports, those the
+call makes lazily included, are not counted: they are printed apart, and the CLI wall time
+beside), the median over ``--repeats`` children; the warm
 second call is printed beside it. Medians, not means: the machine is shared. Each timed run
 writes an output that does not exist yet; writing over an existing output (the OS then frees
 the old file inside the rename) is timed apart and printed beside.
@@ -191,6 +192,11 @@ def child_main(argv: list[str]) -> int:
             os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[:cores])
         t = time.perf_counter()
         from pipeline.process import process_recording
+
+        # and the modules process_recording imports on its first call (lazily, to keep the
+        # CLI's start fast): numba's import is counted with the imports, its set-up and
+        # cache loading with the first call
+        import navcore.engine, navcore.ekf15, navcore.smoother, pipeline.mcapio, pipeline.protocodec  # noqa: E401,F401
 
         import_s = time.perf_counter() - t
         v = None if variants == "default" else variants
