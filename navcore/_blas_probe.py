@@ -18,42 +18,25 @@ already imported (someone in the process uses it: no time to save) or numba is a
 
 from __future__ import annotations
 
-import importlib.abc
-import importlib.machinery
 import sys
+
+from navcore._import_hooks import install as _install_hook
 
 _TARGET = "numba.np.arraymath"
 _PROBE = "scipy.linalg.cython_blas"
 
 
-class _SkipBlasProbe(importlib.abc.MetaPathFinder):
-    """Finds ``numba.np.arraymath`` with the normal path finder and wraps its loader."""
-
-    def find_spec(self, fullname, path, target=None):
-        if fullname != _TARGET:
-            return None
-        spec = importlib.machinery.PathFinder.find_spec(fullname, path)
-        if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
-            return None
-        loader = spec.loader
-        exec_module = loader.exec_module
-
-        def exec_without_probe(module):
-            if _PROBE in sys.modules:
-                return exec_module(module)
-            sys.modules[_PROBE] = None
-            try:
-                return exec_module(module)
-            finally:
-                if _PROBE in sys.modules and sys.modules[_PROBE] is None:
-                    del sys.modules[_PROBE]
-
-        loader.exec_module = exec_without_probe  # this module's loader instance only
-        return spec
+def _exec_without_probe(exec_module, module):
+    if _PROBE in sys.modules:
+        return exec_module(module)
+    sys.modules[_PROBE] = None
+    try:
+        return exec_module(module)
+    finally:
+        if _PROBE in sys.modules and sys.modules[_PROBE] is None:
+            del sys.modules[_PROBE]
 
 
 def install() -> None:
     """Add the hook (once; nothing when numba's target is already set up)."""
-    if _TARGET in sys.modules or any(isinstance(f, _SkipBlasProbe) for f in sys.meta_path):
-        return
-    sys.meta_path.insert(0, _SkipBlasProbe())
+    _install_hook(_TARGET, _exec_without_probe)

@@ -20,10 +20,10 @@ unchanged.
 from __future__ import annotations
 
 import contextlib
-import importlib.abc
-import importlib.machinery
 import os
 import sys
+
+from navcore._import_hooks import install as _install_hook
 
 _TARGET = "numba.core.caching"
 LOCK_NAME = ".insgps-numba-cache.lock"
@@ -73,27 +73,12 @@ def patch(caching) -> bool:
     return True
 
 
-class _LockNumbaCache(importlib.abc.MetaPathFinder):
-    def find_spec(self, fullname, path, target=None):
-        if fullname != _TARGET:
-            return None
-        spec = importlib.machinery.PathFinder.find_spec(fullname, path)
-        if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
-            return None
-        exec_module = spec.loader.exec_module
-
-        def exec_and_patch(module):
-            exec_module(module)
-            patch(module)
-
-        spec.loader.exec_module = exec_and_patch
-        return spec
+def _exec_and_patch(exec_module, module):
+    exec_module(module)
+    patch(module)
 
 
 def install() -> None:
     """Patch now if numba's caching module is loaded, else when it is imported."""
-    if _TARGET in sys.modules:
+    if not _install_hook(_TARGET, _exec_and_patch):
         patch(sys.modules[_TARGET])
-        return
-    if not any(isinstance(f, _LockNumbaCache) for f in sys.meta_path):
-        sys.meta_path.insert(0, _LockNumbaCache())

@@ -214,12 +214,7 @@ def predict(x, P, Phi, Qd):
         Symmetrized.
     """
     n = x.shape[0]
-    x_new = np.zeros(n)
-    for i in range(n):
-        s = 0.0
-        for j in range(n):
-            s += Phi[i, j] * x[j]
-        x_new[i] = s
+    x_new = mat_vec(Phi, x)
     P_new = mat_mul_t(mat_mul(Phi, P), Phi)
     for i in range(n):
         for j in range(n):

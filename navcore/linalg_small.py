@@ -43,15 +43,8 @@ def mat_mul(A, B):
     -------
     ndarray, shape (n, m)
     """
-    n, k = A.shape
-    m = B.shape[1]
-    C = np.zeros((n, m))
-    for i in range(n):
-        for l in range(k):
-            a = A[i, l]
-            if a != 0.0:
-                for j in range(m):
-                    C[i, j] += a * B[l, j]
+    C = np.empty((A.shape[0], B.shape[1]))
+    mat_mul_into(A, B, C)
     return C
 
 

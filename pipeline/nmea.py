@@ -330,8 +330,7 @@ def parse_nmea(
     # the sentences of one epoch repeat its time and position strings: the last value of
     # each is kept (parsing them is most of the cost of a sentence)
     last_ts, last_tod_v = None, None
-    last_lat, last_lat_v = None, None
-    last_lon, last_lon_v = None, None
+    last_dm = {"NS": (None, None), "EW": (None, None)}  # (field, hemisphere), value
 
     def tod_of(raw):
         nonlocal last_ts, last_tod_v
@@ -340,21 +339,12 @@ def parse_nmea(
             last_ts = raw
         return last_tod_v
 
-    def lat_of(v, hemi):
-        nonlocal last_lat, last_lat_v
-        key = (v, hemi)
-        if key != last_lat:
-            last_lat_v = _dm(v, hemi, "NS")
-            last_lat = key
-        return last_lat_v
-
-    def lon_of(v, hemi):
-        nonlocal last_lon, last_lon_v
-        key = (v, hemi)
-        if key != last_lon:
-            last_lon_v = _dm(v, hemi, "EW")
-            last_lon = key
-        return last_lon_v
+    def dm_of(v, hemi, hemis):
+        key, val = last_dm[hemis]
+        if key != (v, hemi):
+            val = _dm(v, hemi, hemis)
+            last_dm[hemis] = ((v, hemi), val)
+        return val
 
     for off, text in sentences:
         kind = text[3:6] if len(text) >= 6 else ""
@@ -380,12 +370,12 @@ def parse_nmea(
                     day = _date_ns(ds)
                     dates[ds] = day
                 row = [None if tod is None or day is None else day + tod, off, d[ix["status"]] == "A",
-                       lat_of(d[ix["lat"]], d[ix["lat_dir"]]), lon_of(d[ix["lon"]], d[ix["lon_dir"]]),
+                       dm_of(d[ix["lat"]], d[ix["lat_dir"]], "NS"), dm_of(d[ix["lon"]], d[ix["lon_dir"]], "EW"),
                        _num(d[ix["spd_over_grnd"]]) * KNOT_TO_M_PER_S, _num(d[ix["true_course"]])]
             elif kind == "GGA":
                 alt, sep = _num(d[ix["altitude"]]), _num(d[ix["geo_sep"]])
-                row = [None, off, lat_of(d[ix["lat"]], d[ix["lat_dir"]]),
-                       lon_of(d[ix["lon"]], d[ix["lon_dir"]]), alt, sep, alt + sep,
+                row = [None, off, dm_of(d[ix["lat"]], d[ix["lat_dir"]], "NS"),
+                       dm_of(d[ix["lon"]], d[ix["lon_dir"]], "EW"), alt, sep, alt + sep,
                        _int(d[ix["gps_qual"]]), _int(d[ix["num_sats"]]), _num(d[ix["horizontal_dil"]])]
             elif kind == "GST":
                 row = [None, off, _num(d[ix["rms"]]), _num(d[ix["std_dev_latitude"]]),
