@@ -628,7 +628,10 @@ class McapBulkWriter:
                 "use write_messages"
             )
         buf, off = codec.encode(cols, n=n)
-        self.write_encoded(channel_id, t, buf, off, publish_time_ns=publish_time_ns, sequence=sequence)
+        # the codec's buffer is contiguous uint8 with non-decreasing offsets inside it: not
+        # checked again (write_encoded checks what callers pass)
+        self.write_encoded(channel_id, t, buf, off, publish_time_ns=publish_time_ns, sequence=sequence,
+                           _own_buffer=True)
 
     def write_messages(self, channel_id: int, log_time_ns, messages: Sequence[Any], *,
                        publish_time_ns=None, sequence=None) -> None:
@@ -640,7 +643,7 @@ class McapBulkWriter:
         self.write_encoded(channel_id, log_time_ns, buf, off, publish_time_ns=publish_time_ns, sequence=sequence)
 
     def write_encoded(self, channel_id: int, log_time_ns, data, offsets, *,
-                      publish_time_ns=None, sequence=None) -> None:
+                      publish_time_ns=None, sequence=None, _own_buffer: bool = False) -> None:
         """Queue already-serialized messages.
 
         Parameters
@@ -671,10 +674,11 @@ class McapBulkWriter:
             self._next_seq[channel_id] = (s0 + n) & 0xFFFFFFFF
         else:
             seq = _i64(sequence, n, "sequence")
-        data = data if isinstance(data, np.ndarray) else np.frombuffer(data, dtype=np.uint8)
-        data = np.ascontiguousarray(data.reshape(-1).view(np.uint8))
-        if n and (offsets[0] < 0 or offsets[-1] > data.shape[0] or (np.diff(offsets) < 0).any()):
-            raise ValueError("offsets outside the data buffer")
+        if not _own_buffer:
+            data = data if isinstance(data, np.ndarray) else np.frombuffer(data, dtype=np.uint8)
+            data = np.ascontiguousarray(data.reshape(-1).view(np.uint8))
+            if n and (offsets[0] < 0 or offsets[-1] > data.shape[0] or (np.diff(offsets) < 0).any()):
+                raise ValueError("offsets outside the data buffer")
         if n == 0:
             return
         self._pending.append(_Pending(channel_id, t, pub, seq, data, offsets))
