@@ -73,6 +73,7 @@ problems.
 from __future__ import annotations
 
 import contextlib
+import os
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -1332,8 +1333,6 @@ class _Scanner:
         except OSError as e:
             raise RecordingError(f"cannot open recording: {e.strerror or e}", path=path) from e
         with f:
-            import os
-
             size = os.fstat(f.fileno()).st_size
             if self.start_ns is not None or self.end_ns is not None:
                 # chunks outside the window are skipped undecoded; channel records inside them
@@ -1534,8 +1533,6 @@ class ChunkCache:
     """
 
     def __init__(self, path: str | Path, budget: int | None = None) -> None:
-        import os
-
         self.path = str(path)
         budget = CHUNK_CACHE_BYTES if budget is None else budget
         total = summary_chunk_bytes(path)
@@ -1543,10 +1540,9 @@ class ChunkCache:
         self._chunks: dict[int, tuple[int, int, bytes]] = {}
         self._key = None
         self._passes = 0
-        self._os = os
 
     def _file_key(self, f) -> tuple:
-        st = self._os.fstat(f.fileno())
+        st = os.fstat(f.fileno())
         return (st.st_size, st.st_mtime_ns, st.st_ino, st.st_dev)
 
     def begin_pass(self, f) -> None:
