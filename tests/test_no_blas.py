@@ -2,9 +2,10 @@
 (:mod:`navcore.linalg_small`) agree with numpy.
 
 In numba, ``@``, ``np.dot``, ``np.vdot``, ``np.inner``, ``np.matmul`` and ``np.linalg.*``
-call SciPy's BLAS / LAPACK bindings; a process that blocks ``scipy.linalg.cython_blas``
-(the CLI does, to save its import) would crash in such a kernel. The scan below is the
-guard; the oracle for the helpers is numpy itself, outside numba.
+call SciPy's BLAS / LAPACK bindings. :mod:`navcore._blas_probe` lets numba start without
+importing SciPy (0.22 s per process); a kernel using BLAS would bring that import back when
+it is compiled or first run, and its results would depend on the BLAS build. The scan below is
+the guard; the oracle for the helpers is numpy itself, outside numba.
 """
 
 from __future__ import annotations
