@@ -167,6 +167,7 @@ from navcore.kalman import (
     correct_gated_split,
     discretize_series,
     mat_mul,
+    mat_mul_into,
     mat_mul_t,
     mat_vec,
 )
@@ -207,8 +208,11 @@ from navcore.rotations import (
     dcm_from_quat,
     euler_from_quat,
     quat_from_rotvec,
+    quat_from_rotvec_s,
     quat_mult,
+    quat_mult_s,
     quat_normalize,
+    quat_normalize_into,
     quat_rotate_into,
     skew,
 )
@@ -416,14 +420,34 @@ def apply_correction(lat, lon, h, v_n, q_nb, x):
     -------
     lat, lon, h : float;  v_n : (3,);  q_nb : (4,)
     """
+    v2 = np.empty(3)
+    q2 = np.empty(4)
+    lat2, lon2, h2 = apply_correction_into(lat, lon, h, v_n, q_nb, x, v2, q2)
+    return lat2, lon2, h2, v2, q2
+
+
+@njit(cache=True)
+def apply_correction_into(lat, lon, h, v_n, q_nb, x, v_out, q_out):
+    """:func:`apply_correction` writing the velocity and attitude into ``v_out`` (3,) and
+    ``q_out`` (4,) (they may be ``v_n`` / ``q_nb`` themselves). The same operations in the
+    same order: bit-identical results, no allocation.
+
+    Returns
+    -------
+    lat, lon, h : float
+    """
     rn = meridian_radius(lat) + h
     re = transverse_radius(lat) + h
     lat2 = lat - x[IP + 0] / rn
     lon2 = lon - x[IP + 1] / (re * np.cos(lat))
     h2 = h + x[IP + 2]
-    v2 = v_n - x[IV : IV + 3]
-    q2 = quat_normalize(quat_mult(quat_from_rotvec(-x[IA : IA + 3]), q_nb))
-    return lat2, lon2, h2, v2, q2
+    for i in range(3):
+        v_out[i] = v_n[i] - x[IV + i]
+    # q(-psi) ⊗ q_nb, all of q_nb read before q_out (which may be q_nb) is written
+    w, a, b, c = quat_from_rotvec_s(-x[IA], -x[IA + 1], -x[IA + 2])
+    q_out[0], q_out[1], q_out[2], q_out[3] = quat_mult_s(w, a, b, c, q_nb[0], q_nb[1], q_nb[2], q_nb[3])
+    quat_normalize_into(q_out, q_out)
+    return lat2, lon2, h2
 
 
 @njit(cache=True)
@@ -479,6 +503,28 @@ def _push_event(ev_code, ev_t, ne, code, t):
         ev_t[ne] = t
         return ne + 1
     return ne
+
+
+@njit(cache=True)
+def _propagate_cov(Phi, P, Qd, T, PhiT, C):
+    """``0.5 (M + M^T)`` with ``M = (Phi P) Phi^T + Qd``, as a new array (``T``, ``PhiT``,
+    ``C`` (n, n) scratch): ``(Phi P) Phi^T`` is computed as ``(Phi P) (Phi^T)`` with the
+    transpose copied, so both products have a contiguous inner loop; each element is the
+    same sum of the same products as ``mat_mul_t(mat_mul(Phi, P), Phi)``, to the bit."""
+    n = P.shape[0]
+    mat_mul_into(Phi, P, T)
+    for i in range(n):
+        for j in range(n):
+            PhiT[i, j] = Phi[j, i]
+    mat_mul_into(T, PhiT, C)
+    for i in range(n):
+        for j in range(n):
+            C[i, j] += Qd[i, j]
+    out = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = 0.5 * (C[i, j] + C[j, i])
+    return out
 
 
 @njit(cache=True, nogil=True)
@@ -651,6 +697,9 @@ def ekf15_kernel(t, dth, dvel, dts,
     v_buf = np.empty(3)
     q_buf = np.empty(4)
     Qc = np.diag(qc)
+    w_T = np.empty((nx, nx))
+    w_Tt = np.empty((nx, nx))
+    w_C = np.empty((nx, nx))
 
     for k in range(N):
         dt_nom = dts[k]
@@ -742,8 +791,7 @@ def ekf15_kernel(t, dth, dvel, dts,
                     for j in range(3):
                         Qd[IA + i, IA + j] += Qa[i, j] * t_acc
                         Qd[IV + i, IV + j] += Qv[i, j] * t_acc
-            P = mat_mul_t(mat_mul(Phi, P), Phi) + Qd
-            P = 0.5 * (P + P.T)
+            P = _propagate_cov(Phi, P, Qd, w_T, w_Tt, w_C)
             e_Phi[ke] = Phi
             e_Pm[ke] = P
             e_t[ke] = t[k]

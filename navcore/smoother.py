@@ -64,13 +64,13 @@ from navcore.ekf15 import (
     IP,
     IV,
     Ekf15Run,
-    apply_correction,
+    apply_correction_into,
     euler_sigma,
     filter_log_from_run,
     run_ekf15_full,
     uses_gps_error_states,
 )
-from navcore.linalg_small import cholesky, mat_mul, mat_mul_t, mat_vec, solve_rows
+from navcore.linalg_small import cholesky, mat_mul_into, mat_vec, solve_rows
 from navcore.nav_types import GpsData, ImuData, Mounting, NavSolution, VariantResult
 from navcore.rotations import euler_from_quat, euler_from_quat_batch
 
@@ -98,6 +98,15 @@ def rts_closed_loop(x_plus, P_minus, P_plus, Phi, flags):
     if K == 0:
         return s, Ps
     Ps[K - 1] = P_plus[K - 1]
+    # products with a contiguous inner loop (the transposes are copied); each element is
+    # the same sum of the same products as P+ Phi^T and (A D) A^T term by term
+    T = np.empty((n, n))
+    B = np.empty((n, n))
+    At = np.empty((n, n))
+    D = np.empty((n, n))
+    AD = np.empty((n, n))
+    ADA = np.empty((n, n))
+    w = np.empty(n)
     broken = False
     for k in range(K - 2, -1, -1):
         if broken or (flags[k + 1] & EPOCH_HEADING_RESET) != 0:
@@ -105,14 +114,28 @@ def rts_closed_loop(x_plus, P_minus, P_plus, Phi, flags):
             Ps[k] = P_plus[k]
             continue
         Pm = P_minus[k + 1]
+        Pp = P_plus[k]
         # A = P+ Phi^T Pm^-1: the rows of P+ Phi^T times Pm^-1 (Pm symmetric; Cholesky, or
-        # Gaussian elimination if Pm is not numerically positive definite)
+        # Gaussian elimination if Pm is not numerically positive definite). P+ is
+        # symmetric, so P+ Phi^T = (Phi P+)^T, and Phi's zeros are skipped.
         L, ok = cholesky(Pm)
-        A = solve_rows(Pm, mat_mul_t(P_plus[k], Phi[k + 1]), L, ok)
-        s[k] = mat_vec(A, x_plus[k + 1] + s[k + 1])
-        D = Ps[k + 1] - Pm
-        Pk = P_plus[k] + mat_mul_t(mat_mul(A, D), A)
-        Ps[k] = 0.5 * (Pk + Pk.T)
+        mat_mul_into(Phi[k + 1], Pp, T)
+        for i in range(n):
+            for j in range(n):
+                B[i, j] = T[j, i]
+        A = solve_rows(Pm, B, L, ok)
+        for i in range(n):
+            w[i] = x_plus[k + 1, i] + s[k + 1, i]
+        s[k] = mat_vec(A, w)
+        for i in range(n):
+            for j in range(n):
+                D[i, j] = Ps[k + 1, i, j] - Pm[i, j]
+                At[i, j] = A[j, i]
+        mat_mul_into(A, D, AD)
+        mat_mul_into(AD, At, ADA)
+        for i in range(n):
+            for j in range(n):
+                Ps[k, i, j] = 0.5 * ((Pp[i, j] + ADA[i, j]) + (Pp[j, i] + ADA[j, i]))
     return s, Ps
 
 
@@ -152,13 +175,26 @@ def _apply_smoothing(lat, lon, h, v, q, rows, e_t, t_nav, s, x_plus, sig_s, out_
             for i in range(n):
                 corr[i] = (1.0 - a) * s[k - 1, i] + a * (x_plus[k, i] + s[k, i])
             sg = (1.0 - a) * sig_s[k - 1] + a * sig_s[k]
-        la, lo, hh, vv, qq = apply_correction(lat[r], lon[r], h[r], v[r], q[r], corr)
+        la, lo, hh = apply_correction_into(lat[r], lon[r], h[r], v[r], q[r], corr, out_v[r], out_q[r])
         out_lat[r] = la
         out_lon[r] = lo
         out_h[r] = hh
-        out_v[r] = vv
-        out_q[r] = qq
         out_sig[r] = sg
+
+
+@njit(cache=True, nogil=True)
+def _epoch_sigmas(Ps, q_nb, rows):
+    """Per-epoch sigmas ``[pos (3), vel (3), euler (3)]`` (K, 9) from the smoothed
+    covariances ``Ps`` (K, n, n), the yaw of the nav row ``rows[k]`` of each epoch."""
+    K = Ps.shape[0]
+    sig = np.empty((K, 9))
+    for k in range(K):
+        for i in range(3):
+            sig[k, i] = np.sqrt(max(Ps[k, IP + i, IP + i], 0.0))
+            sig[k, 3 + i] = np.sqrt(max(Ps[k, IV + i, IV + i], 0.0))
+        yaw = euler_from_quat(q_nb[rows[k]])[2]
+        sig[k, 6:9] = euler_sigma(Ps[k, IA:IA + 3, IA:IA + 3], yaw)
+    return sig
 
 
 def smooth_run(run: Ekf15Run) -> tuple[NavSolution, np.ndarray, np.ndarray]:
@@ -176,14 +212,8 @@ def smooth_run(run: Ekf15Run) -> tuple[NavSolution, np.ndarray, np.ndarray]:
                             run.epoch_flags.astype(np.int64))
     nav = run.nav
     K = s.shape[0]
-    # per-epoch sigma vectors [pos (3), vel (3), euler (3)]
-    sig = np.empty((K, 9))
-    d = np.sqrt(np.maximum(np.diagonal(Ps, axis1=1, axis2=2), 0.0))
-    sig[:, 0:3] = d[:, IP:IP + 3]
-    sig[:, 3:6] = d[:, IV:IV + 3]
-    for k in range(K):
-        yaw = euler_from_quat(nav.q_nb[run.epoch_row[k]])[2]
-        sig[k, 6:9] = euler_sigma(Ps[k, IA:IA + 3, IA:IA + 3], yaw)
+    rows = run.epoch_row.astype(np.int64)
+    sig = _epoch_sigmas(Ps, np.ascontiguousarray(nav.q_nb), rows)
     n_rows = nav.t_s.shape[0]
     out_lat = np.empty(n_rows)
     out_lon = np.empty(n_rows)
@@ -194,7 +224,7 @@ def smooth_run(run: Ekf15Run) -> tuple[NavSolution, np.ndarray, np.ndarray]:
     if K == 0:
         return nav, s, Ps
     _apply_smoothing(nav.lat_rad, nav.lon_rad, nav.height_m, nav.vel_n, nav.q_nb,
-                     run.epoch_row.astype(np.int64), run.epoch_t_s, nav.t_s, s, run.x_plus, sig,
+                     rows, run.epoch_t_s, nav.t_s, s, run.x_plus, sig,
                      out_lat, out_lon, out_h, out_v, out_q, out_sig)
     nav_s = NavSolution(
         t_s=nav.t_s.copy(), lat_rad=out_lat, lon_rad=out_lon, height_m=out_h, vel_n=out_v,
