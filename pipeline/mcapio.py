@@ -486,6 +486,10 @@ class McapBulkWriter:
         self._n_ids = 1  # 1 + the largest channel id registered
         self._threads = max(int(threads), 1)
         self._pool = None
+        # the chunks of the last flush, compressing on the pool: written by the next flush,
+        # or before any other record (``_emit``), so the file is the same as when written
+        # at once
+        self._inflight: list[tuple] = []
         self._chunk_indexes: list[bytes] = []
         self._metadata_indexes: list[bytes] = []
         self._message_count = 0
@@ -499,6 +503,11 @@ class McapBulkWriter:
 
     # ---- low level
     def _emit(self, b) -> None:
+        if self._inflight:
+            self._drain()
+        self._emit_raw(b)
+
+    def _emit_raw(self, b) -> None:
         self._f.write(b)
         self._crc = _crc32(b, self._crc)
         self._pos += len(b)
@@ -739,6 +748,7 @@ class McapBulkWriter:
                 raise ValueError(f"chunk at offset {ch.offset}: channel id {c} is {src.topic!r} in the source, "
                                  f"{mine.topic!r} (or another schema/encoding/metadata) here")
         self.flush()
+        self._drain()
         self._write_chunk(ch.message_start_time, ch.message_end_time, ch.uncompressed_size, ch.uncompressed_crc,
                           ch.compression, ch.data, ch.channel, ch.log_time, ch.record_offset)
 
@@ -762,6 +772,7 @@ class McapBulkWriter:
         if self._closed:
             raise OutputError("writer is closed", path=self.path)
         rec = _record(OP_METADATA, _str(name) + _map_str({str(k): str(v) for k, v in data.items()}))
+        self._drain()  # (its offset is where the chunks in flight end)
         start = self._pos
         self._emit(rec)
         self._metadata_indexes.append(
@@ -822,7 +833,26 @@ class McapBulkWriter:
             spans.append((a, b, int(rec_off[a]), int(rec_off[b])))
             start_bytes = spans[-1][3]
             a = b
-        packed = self._pack_chunks([out[r0:r1] for _a, _b, r0, r1 in spans])
+        raws = [out[r0:r1] for _a, _b, r0, r1 in spans]
+        if self._threads < 2 or len(raws) < 2:
+            if self._inflight:
+                self._drain()
+            self._write_spans(spans, [self._pack(r) for r in raws], s_chan, s_log, rec_off)
+            return
+        # threaded: the chunks compress on the pool while the caller goes on (queuing the
+        # next messages); the previous flush's chunks are written now, these ones later
+        futures = self._submit_packs(raws)
+        if self._inflight:
+            self._drain()
+        self._inflight.append((spans, futures, s_chan, s_log, rec_off))
+
+    def _drain(self) -> None:
+        """Write the chunks of the flushes still compressing (waits for them), in order."""
+        while self._inflight:
+            spans, futures, s_chan, s_log, rec_off = self._inflight.pop(0)
+            self._write_spans(spans, [f.result() for f in futures], s_chan, s_log, rec_off)
+
+    def _write_spans(self, spans, packed, s_chan, s_log, rec_off) -> None:
         for (a, b, r0, r1), (crc, comp) in zip(spans, packed):
             self._write_chunk(int(s_log[a:b].min()), int(s_log[a:b].max()), r1 - r0, crc,
                               self._compression, comp, s_chan[a:b], s_log[a:b], rec_off[a:b] - r0)
@@ -842,11 +872,9 @@ class McapBulkWriter:
                 compress = local.compress = zstandard.ZstdCompressor(level=self._zstd_level).compress
         return self._pack(raw, compress)
 
-    def _pack_chunks(self, raws: list):
-        """``(crc, compressed)`` of every chunk, on :attr:`_threads` threads when there are
-        several (the lz4 / zstd compressors release the GIL; ISA-L's CRC holds it, briefly)."""
-        if self._threads < 2 or len(raws) < 2:
-            return [self._pack(r) for r in raws]
+    def _submit_packs(self, raws: list) -> list:
+        """Futures of ``(crc, compressed)`` of every chunk, computed on :attr:`_threads`
+        threads (the lz4 / zstd compressors release the GIL; ISA-L's CRC holds it, briefly)."""
         if self._pool is None:
             from concurrent.futures import ThreadPoolExecutor
 
@@ -855,7 +883,7 @@ class McapBulkWriter:
             self._local = threading.local()
             self._pool = ThreadPoolExecutor(self._threads, thread_name_prefix="insgps-chunk")
             self._stack.callback(self._pool.shutdown)
-        return list(self._pool.map(self._pack_threaded, raws))
+        return [self._pool.submit(self._pack_threaded, r) for r in raws]
 
     def _write_chunk(self, t0: int, t1: int, usize: int, crc: int, compression: str, comp,
                      chan: np.ndarray, logt: np.ndarray, rec_off: np.ndarray) -> None:
@@ -867,13 +895,13 @@ class McapBulkWriter:
         comp_len = len(comp) if not isinstance(comp, np.ndarray) else comp.shape[0]
         body_head = struct.pack("<QQQI", t0, t1, usize, crc) + _str(compression) + struct.pack("<Q", comp_len)
         chunk_start = self._pos
-        self._emit(struct.pack("<BQ", OP_CHUNK, len(body_head) + comp_len) + body_head)
-        self._emit(comp)
+        self._emit_raw(struct.pack("<BQ", OP_CHUNK, len(body_head) + comp_len) + body_head)
+        self._emit_raw(comp)
         chunk_len = self._pos - chunk_start
         # message indexes, one per channel in the chunk, entries (log_time, offset in chunk)
         buf, ids, pos, counts = _message_index_records(chan, logt, rec_off, self._n_ids)
         mi_start = self._pos
-        self._emit(buf)
+        self._emit_raw(buf)
         offs = np.empty(ids.shape[0], dtype=_INDEX_OFFSET)
         offs["c"] = ids
         offs["o"] = pos + mi_start
@@ -904,6 +932,7 @@ class McapBulkWriter:
             return
         try:
             self.flush()
+            self._drain()  # (the data section's CRC covers the chunks in flight)
             self._emit(_record(OP_DATA_END, struct.pack("<I", self._crc)))
             summary_start = self._pos
             groups: list[tuple[int, bytes]] = []

@@ -560,8 +560,9 @@ def test_copy_chunk_refuses_what_it_cannot_copy(sample, tmp_path):
 
 @pytest.mark.parametrize("compression", ["lz4", "zstd", ""])
 def test_threaded_chunk_compression_writes_the_same_bytes(sample, tmp_path, compression):
-    # several chunks per flush, compressed on two threads: written in order, the file is the
-    # one-thread file byte for byte (and valid for mcap's reader)
+    # several chunks per flush, compressed on two threads while the caller goes on (written
+    # by the next flush, or before the next other record): the file is the one-thread file
+    # byte for byte (and valid for mcap's reader), offsets and data-section CRC included
     outs = []
     for threads in (1, 2):
         rng = np.random.default_rng(5)
@@ -572,13 +573,20 @@ def test_threaded_chunk_compression_writes_the_same_bytes(sample, tmp_path, comp
             w.write(ci, sample["t_imu"], sample["imu"])
             w.write(cf, sample["t_fix"], sample["fix"])
             w.flush()
+            w.add_metadata("between", {"k": "v"})  # after chunks still compressing
+            w.write(cf, sample["t_fix"] + 10**11, sample["fix"])
+            w.flush()
+            # the last flush (by close) leaves its chunks in flight before DataEnd
             w.write(ci, sample["t_imu"] + 10**11, _imu_columns(len(sample["t_imu"]), rng))
         outs.append(out.read_bytes())
     assert outs[0] == outs[1]
     with open(tmp_path / "t2.mcap", "rb") as f:
         n = sum(1 for _ in make_reader(f, validate_crcs=True).iter_messages())
-    assert n == 2 * len(sample["t_imu"]) + len(sample["t_fix"])
+    assert n == 2 * len(sample["t_imu"]) + 2 * len(sample["t_fix"])
     assert read_recording(tmp_path / "t2.mcap").report.chunks > 10
+    with open(tmp_path / "t2.mcap", "rb") as f:
+        meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
+    assert meta["between"] == {"k": "v"}
 
 
 def test_a_pass_hashes_the_whole_file(sample, tmp_path):
