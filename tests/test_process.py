@@ -245,15 +245,16 @@ def test_streamed_paper_variant_equals_one_pass(tmp_path):
 
 
 def test_threads_write_the_same_file(tmp_path):
-    """With more than one thread the engine runs one input chunk ahead of the writer and the
-    variants side by side; the file must be byte for byte the one-thread file."""
+    """With more than one thread the engine runs one input chunk ahead of the writer, the
+    variants side by side, and the chunks compress while the next messages are queued: the
+    file must be byte for byte the one-thread file."""
     from pipeline.process import process_recording
 
     rec = write_sim_recording(tmp_path / "small_chunks.mcap", chunk_size=64 << 10, with_foreign=False)
     out = {}
     for workers in (1, 2):
         res = process_recording(rec, tmp_path / f"out{workers}.nav.mcap",
-                                variants="feedback,combined_constrained,ekf15", workers=workers)
+                                variants="feedback,combined_constrained,ekf15,smoother", workers=workers)
         out[workers] = Path(res.output).read_bytes()
     assert len(out[1]) > 100_000 and out[1] == out[2]
 
