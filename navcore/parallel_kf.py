@@ -397,6 +397,15 @@ def initial_state(variant, t0, dt0, lat0, lon0, h0, v0, q0, gyro_bias0, accel_bi
                 xh=np.zeros(HDG_N), Ph=Ph)
 
 
+@njit(cache=True, inline="always")
+def _assign(x, P, xP):
+    """``x[:], P[:, :] = xP[0], xP[1]`` (kernels update their filter state in place: an
+    array variable rebound inside the sample loop costs reference counting on every
+    sample, even where the rebinding branch is not taken)."""
+    x[:] = xP[0]
+    P[:, :] = xP[1]
+
+
 @njit(cache=True, nogil=True)
 def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
                gps_t, gps_lat, gps_lon, gps_h, gps_vel, gps_sig_pos, gps_sig_vel,
@@ -592,7 +601,9 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
             for i in range(4):
                 q[i] = q_buf[i]
         else:
-            lat, lon, h, v, q = mech_step_paper(lat, lon, h, v, q, dth_c, dv_c, dtk)
+            lat, lon, h, v_new, q_new = mech_step_paper(lat, lon, h, v, q, dth_c, dv_c, dtk)
+            v[:] = v_new
+            q[:] = q_new
         if run_filters:
             for i in range(4):
                 acc_q[i] += 0.5 * q[i] * dtk
@@ -617,22 +628,22 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
             next_epoch = te + kf_period
         elif run_filters and t[k] >= next_epoch - 0.5 * dtk:
             te = t[k]
-            omega_b = dth_c / dtk
+            for i in range(3):
+                omega_b[i] = dth_c[i] / dtk
             T = te - t_last_epoch
             # ---- prediction
             if abs(T - kf_period) < 1e-9:
-                Phi1 = Phi1n
-                Qd1 = Qd1n
+                _assign(x1, P1, predict(x1, P1, Phi1n, Qd1n))
             else:
                 Phi1, Qd1 = discretize_series(F1, G1, Qc1, T, KF1_SERIES_ORDER)
-            x1, P1 = predict(x1, P1, Phi1, Qd1)
+                _assign(x1, P1, predict(x1, P1, Phi1, Qd1))
             # mean attitude over the interval: the normalized time-weighted mean quaternion
             # (differs from the mean DCM by (omega T)^2 / 24, 1e-3 at 20 deg/s)
             Cm = dcm_from_quat(quat_normalize(acc_q))
-            C_nb = dcm_from_quat(q)
+            C_nb[:, :] = dcm_from_quat(q)
             F2, G2, Qc2 = kf2_model(Cm, acc_dvn[2] / acc_T, beta, kf2_arw_psd, kf2_vel_psd, kf2_drift_psd)
             Phi2, Qd2 = discretize_series(F2, G2, Qc2, T, KF2_SERIES_ORDER)
-            x2, P2 = predict(x2, P2, Phi2, Qd2)
+            _assign(x2, P2, predict(x2, P2, Phi2, Qd2))
             Ph[0, 0] = Ph[0, 0] + params[P_HDG_PSD] * T
             for i in range(3):
                 omega_m[i] = acc_dth[i] / acc_T if acc_T > 0.0 else 0.0
@@ -746,20 +757,21 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
                     i_acc[n_in] = accepted
                     n_in += 1
                 if accepted:
-                    x1 = x1n
-                    P1 = P1n
+                    x1[:] = x1n
+                    P1[:, :] = P1n
                     if ok_vel:
-                        x2 = x2n
-                        P2 = P2n
+                        x2[:] = x2n
+                        P2[:, :] = P2n
                         zv1, Hv1, Rv1 = _rows(gps_velocity_meas(LAYOUT_KF1, v, C_nb, omega_b, lever_arm_b,
                                                                 gv, gps_sig_vel[jf]), vmask)
-                        x1, P1, _y, _S, _n, _a = correct_gated(x1, P1, zv1, Hv1, Rv1, 0.0)
+                        _assign(x1, P1, correct_gated(x1, P1, zv1, Hv1, Rv1, 0.0))
                         # heading from the course over ground
                         cog, sp = course_over_ground(gv)
                         if vmask[0] and vmask[1] and sp >= params[P_HDG_SPEED]:
                             zh, Hh, Rh = cog_heading_meas(LAYOUT_HEADING, C_nb, C_vb, gv,
                                                           params[P_COG_SIGMA])
-                            xh, Ph, yh, Sh, nish, acch = correct_gated(xh, Ph, zh, Hh, Rh, gate[1])
+                            xh_c, Ph_c, yh, Sh, nish, acch = correct_gated(xh, Ph, zh, Hh, Rh, gate[1])
+                            _assign(xh, Ph, (xh_c, Ph_c))
                             n_in = record_innovation(i_t, i_kind, i_z, i_sig, i_nis, i_thr, i_acc, n_in, gps_t[jf],
                                                      MEAS_HEADING, yh, Sh, nish, gate[1], acch)
                 else:
@@ -787,31 +799,37 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
             zupt_on = at_rest
             if at_rest:
                 zz, Hz1, Rz = zupt_meas(LAYOUT_KF1, v, params[P_ZUPT_SIGMA])
-                x1, P1, yz, Sz, nisz, accz = correct_gated(x1, P1, zz, Hz1, Rz, gate[3])
+                x1_c, P1_c, yz, Sz, nisz, accz = correct_gated(x1, P1, zz, Hz1, Rz, gate[3])
+                _assign(x1, P1, (x1_c, P1_c))
                 zz2, Hz2, Rz2 = zupt_meas(LAYOUT_KF2, v, params[P_ZUPT_SIGMA])
-                x2, P2, yz2, Sz2, nisz2, accz2 = correct_gated(x2, P2, zz2, Hz2, Rz2, gate[3])
+                x2_c, P2_c, yz2, Sz2, nisz2, accz2 = correct_gated(x2, P2, zz2, Hz2, Rz2, gate[3])
+                _assign(x2, P2, (x2_c, P2_c))
                 n_in = record_innovation(i_t, i_kind, i_z, i_sig, i_nis, i_thr, i_acc, n_in, te,
                                          MEAS_ZUPT, yz, Sz, nisz, gate[3], accz)
                 if accz2:
                     # zero angular rate update: the mean compensated rate over the interval
                     # is the residual gyro drift plus the Earth rate (KF2's Gb states)
                     za, Ha, Ra = zaru_meas(LAYOUT_KF2, omega_m, C_nb, lat, zaru_sig)
-                    x2, P2, ya, Sa, nisa, acca = correct_gated(x2, P2, za, Ha, Ra, gate[3])
+                    x2_c, P2_c, ya, Sa, nisa, acca = correct_gated(x2, P2, za, Ha, Ra, gate[3])
+                    _assign(x2, P2, (x2_c, P2_c))
                     n_in = record_innovation(i_t, i_kind, i_z, i_sig, i_nis, i_thr, i_acc, n_in, te,
                                              MEAS_ZARU, ya, Sa, nisa, gate[3], acca)
 
             # ---- virtual measurements during outages
             if variant == V_COMBINED_CONSTRAINED and in_outage and not at_rest:
                 zn, Hn1, Rn = nhc_meas(LAYOUT_KF1, v, C_nb, C_vb, nhc_sigma)
-                x1, P1, yn, Sn, nisn, accn = correct_gated(x1, P1, zn, Hn1, Rn, gate[2])
+                x1_c, P1_c, yn, Sn, nisn, accn = correct_gated(x1, P1, zn, Hn1, Rn, gate[2])
+                _assign(x1, P1, (x1_c, P1_c))
                 zn2, Hn2, Rn2 = nhc_meas(LAYOUT_KF2, v, C_nb, C_vb, nhc_sigma)
-                x2, P2, yn2, Sn2, nisn2, accn2 = correct_gated(x2, P2, zn2, Hn2, Rn2, gate[2])
+                x2_c, P2_c, yn2, Sn2, nisn2, accn2 = correct_gated(x2, P2, zn2, Hn2, Rn2, gate[2])
+                _assign(x2, P2, (x2_c, P2_c))
                 n_in = record_innovation(i_t, i_kind, i_z, i_sig, i_nis, i_thr, i_acc, n_in, te,
                                          MEAS_NHC, yn, Sn, nisn, gate[2], accn)
                 if np.isfinite(h_ref):
                     sig_h = height_constraint_sigma(params[P_HEIGHT_SIGMA], params[P_HEIGHT_GRADE], dist_outage)
                     zh2, Hh1, Rh2 = height_meas(LAYOUT_KF1, h, h_ref, sig_h)
-                    x1, P1, yh2, Sh2, nish2, acch2 = correct_gated(x1, P1, zh2, Hh1, Rh2, gate[1])
+                    x1_c, P1_c, yh2, Sh2, nish2, acch2 = correct_gated(x1, P1, zh2, Hh1, Rh2, gate[1])
+                    _assign(x1, P1, (x1_c, P1_c))
                     n_in = record_innovation(i_t, i_kind, i_z, i_sig, i_nis, i_thr, i_acc, n_in, te,
                                              MEAS_HEIGHT, yh2, Sh2, nish2, gate[1], acch2)
 
@@ -852,8 +870,8 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
                 mpsi[0] = x2[0]
                 mpsi[1] = x2[1]
                 mpsi[2] = xh[0]
-                q = _rotate_back(q, mpsi)
-                C_nb = dcm_from_quat(q)
+                q[:] = _rotate_back(q, mpsi)
+                C_nb[:, :] = dcm_from_quat(q)
                 x1[:] = 0.0
                 x2[0] = 0.0
                 x2[1] = 0.0
