@@ -148,6 +148,7 @@ from navcore.earth import (
 )
 from navcore.kalman import (
     record_innovation,
+    assign_state,
     EKF15_ACCEL,
     EKF15_ATT,
     EKF15_GYRO,
@@ -736,8 +737,10 @@ def ekf15_kernel(t, dth, dvel, dts,
             dist_outage += np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) * dt_m
         lat, lon, h = _mech_full_into(lat, lon, h, v, q, dth_prev, dv_prev, dthc, dvc, dt_m,
                                       v_buf, q_buf)
-        v, v_buf = v_buf, v
-        q, q_buf = q_buf, q
+        for _i in range(3):
+            v[_i] = v_buf[_i]
+        for _i in range(4):
+            q[_i] = q_buf[_i]
         for i in range(4):
             acc_q[i] += 0.5 * q[i] * dt_m
         t_acc += dt_m
@@ -791,7 +794,7 @@ def ekf15_kernel(t, dth, dvel, dts,
                     for j in range(3):
                         Qd[IA + i, IA + j] += Qa[i, j] * t_acc
                         Qd[IV + i, IV + j] += Qv[i, j] * t_acc
-            P = _propagate_cov(Phi, P, Qd, w_T, w_Tt, w_C)
+            P[:, :] = _propagate_cov(Phi, P, Qd, w_T, w_Tt, w_C)
             e_Phi[ke] = Phi
             e_Pm[ke] = P
             e_t[ke] = t[k]
@@ -839,7 +842,7 @@ def ekf15_kernel(t, dth, dvel, dts,
                         rv[2] = dyaw
                         # rotate the attitude about down; the velocity is left as the GPS
                         # velocity updates have kept it
-                        q = quat_normalize(quat_mult(quat_from_rotvec(-rv), q))
+                        q[:] = quat_normalize(quat_mult(quat_from_rotvec(-rv), q))
                         C_nb = dcm_from_quat(q)
                         sig_h = max(sv[0], sv[1]) / speed
                         for i in range(nx):
@@ -883,7 +886,8 @@ def ekf15_kernel(t, dth, dvel, dts,
                     z[1] += gv[1] * dtg
                     if np.isfinite(gv[2]):
                         z[2] += gv[2] * dtg
-                x, P, y, S, nis, acc = correct_gated_split(x, P, z, H, R, R_gate, gates[3])
+                x_c, P_c, y, S, nis, acc = correct_gated_split(x, P, z, H, R, R_gate, gates[3])
+                assign_state(x, P, (x_c, P_c))
                 if acc:
                     n_rej_pos = 0
                 else:
@@ -897,7 +901,8 @@ def ekf15_kernel(t, dth, dvel, dts,
                         for i in range(3):
                             P[IP + i, IP + i] += y[i] * y[i]
                             e_Pm[ke, IP + i, IP + i] += y[i] * y[i]
-                        x, P, _y, _S, _n, _a = correct_gated(x, P, z, H, R, 0.0)
+                        x_c, P_c, _y, _S, _n, _a = correct_gated(x, P, z, H, R, 0.0)
+                        assign_state(x, P, (x_c, P_c))
                         acc = True
                         n_rej_pos = 0
                         ne = _push_event(ev_code, ev_t, ne, _EV_FILTER_RESET, te)
@@ -911,7 +916,8 @@ def ekf15_kernel(t, dth, dvel, dts,
                     z = z[:m].copy()
                     H = H[:m].copy()
                     R = R[:m, :m].copy()
-                    x, P, y, S, nis, acc = correct_gated(x, P, z, H, R, gates[m])
+                    x_c, P_c, y, S, nis, acc = correct_gated(x, P, z, H, R, gates[m])
+                    assign_state(x, P, (x_c, P_c))
                     if acc:
                         n_rej_vel = 0
                     else:
@@ -920,7 +926,8 @@ def ekf15_kernel(t, dth, dvel, dts,
                             for i in range(m):
                                 P[IV + i, IV + i] += y[i] * y[i]
                                 e_Pm[ke, IV + i, IV + i] += y[i] * y[i]
-                            x, P, _y, _S, _n, _a = correct_gated(x, P, z, H, R, 0.0)
+                            x_c, P_c, _y, _S, _n, _a = correct_gated(x, P, z, H, R, 0.0)
+                            assign_state(x, P, (x_c, P_c))
                             acc = True
                             n_rej_vel = 0
                             ne = _push_event(ev_code, ev_t, ne, _EV_FILTER_RESET, te)
@@ -936,7 +943,8 @@ def ekf15_kernel(t, dth, dvel, dts,
             C_nb = dcm_from_quat(q)
             if in_outage and use_constraints:
                 z, H, R = nhc_meas(layout, v, C_nb, C_vb, nhc_sig)
-                x, P, y, S, nis, acc = correct_gated(x, P, z, H, R, gates[2])
+                x_c, P_c, y, S, nis, acc = correct_gated(x, P, z, H, R, gates[2])
+                assign_state(x, P, (x_c, P_c))
                 jn = record_innovation(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc, jn,
                              te, MEAS_NHC, y, S, nis, gates[2], acc)
                 if np.isfinite(last_fix_h):
@@ -948,7 +956,8 @@ def ekf15_kernel(t, dth, dvel, dts,
                     Rh = correlated_constraint_variance(P[IP + 2, IP + 2], s_c)
                     if np.isfinite(Rh):
                         z, H, R = height_meas(layout, h, last_fix_h, np.sqrt(Rh))
-                        x, P, y, S, nis, acc = correct_gated(x, P, z, H, R, gates[1])
+                        x_c, P_c, y, S, nis, acc = correct_gated(x, P, z, H, R, gates[1])
+                        assign_state(x, P, (x_c, P_c))
                         jn = record_innovation(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc, jn,
                                      te, MEAS_HEIGHT, y, S, nis, gates[1], acc)
             # rest: the detector sees an IMU as quiet in a cruise too (an IMU cannot tell
@@ -968,7 +977,8 @@ def ekf15_kernel(t, dth, dvel, dts,
                     in_zupt = True
                     ne = _push_event(ev_code, ev_t, ne, _EV_ZUPT_START, te)
                 z, H, R = zupt_meas(layout, v, zupt_sig)
-                x, P, y, S, nis, acc = correct_gated(x, P, z, H, R, gates[3])
+                x_c, P_c, y, S, nis, acc = correct_gated(x, P, z, H, R, gates[3])
+                assign_state(x, P, (x_c, P_c))
                 jn = record_innovation(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc, jn,
                              te, MEAS_ZUPT, y, S, nis, gates[3], acc)
                 if use_zaru and acc:
@@ -976,7 +986,8 @@ def ekf15_kernel(t, dth, dvel, dts,
                         omega_b[i] = acc_dth[i] / t_acc
                     z, H, R = zaru_meas(layout, omega_b, C_nb, lat, zaru_sig)
                     # (not in the innovation log: navcore.nav_types has no ZARU kind)
-                    x, P, _y, _S, _nis, _acc = correct_gated(x, P, z, H, R, gates[3])
+                    x_c, P_c, _y, _S, _nis, _acc = correct_gated(x, P, z, H, R, gates[3])
+                    assign_state(x, P, (x_c, P_c))
             elif in_zupt:
                 in_zupt = False
                 ne = _push_event(ev_code, ev_t, ne, _EV_ZUPT_END, te)
@@ -993,12 +1004,16 @@ def ekf15_kernel(t, dth, dvel, dts,
             e_x[ke] = x
             e_Pp[ke] = P
             e_flags[ke] = flags
-            lat, lon, h, v, q = apply_correction(lat, lon, h, v, q, x)
-            bg = bg + x[IG : IG + 3]
-            ba = ba + x[IB : IB + 3]
+            lat, lon, h = apply_correction_into(lat, lon, h, v, q, x, v, q)
+            for _i in range(3):
+                bg[_i] += x[IG + _i]
+            for _i in range(3):
+                ba[_i] += x[IB + _i]
             if with_scale:
-                sg = sg + x[ISG : ISG + 3]
-                sa = sa + x[ISA : ISA + 3]
+                for _i in range(3):
+                    sg[_i] += x[ISG + _i]
+                for _i in range(3):
+                    sa[_i] += x[ISA + _i]
             e_bias[ke, 0:3] = bg
             e_bias[ke, 3:6] = ba
             e_bias[ke, 6:9] = sg
@@ -1007,9 +1022,9 @@ def ekf15_kernel(t, dth, dvel, dts,
                 for i in range(3):
                     gerr[i] += x[ige + i]
                     e_gerr[ke, i] = gerr[i]
-            sig_p = np.sqrt(np.diag(P)[IP : IP + 3])
-            sig_v = np.sqrt(np.diag(P)[IV : IV + 3])
-            sig_e = euler_sigma(P[IA : IA + 3, IA : IA + 3], euler_from_quat(q)[2])
+            sig_p[:] = np.sqrt(np.diag(P)[IP : IP + 3])
+            sig_v[:] = np.sqrt(np.diag(P)[IV : IV + 3])
+            sig_e[:] = euler_sigma(P[IA : IA + 3, IA : IA + 3], euler_from_quat(q)[2])
             ke += 1
             acc_q[:] = 0.0
             acc_dvn[:] = 0.0

@@ -192,6 +192,15 @@ def symmetrize(P):
     return 0.5 * (P + P.T)
 
 
+@njit(cache=True, inline="always")
+def assign_state(x, P, xP):
+    """``x[:], P[:, :] = xP[0], xP[1]``: kernels update their filter state in place. An
+    array variable rebound inside a numba loop is reference-counted on every iteration,
+    even where the rebinding branch is not taken (measured: 16 ns per array per sample)."""
+    x[:] = xP[0]
+    P[:, :] = xP[1]
+
+
 @njit(cache=True)
 def predict(x, P, Phi, Qd):
     """Time update ``x <- Phi x``, ``P <- Phi P Phi^T + Qd`` ([Groves] eq. 3.14-3.15).

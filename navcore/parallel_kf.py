@@ -77,6 +77,7 @@ from numba import njit
 from navcore.earth import meridian_radius, transverse_radius
 from navcore.kalman import (
     GATE_RECOVERY_FIXES,
+    assign_state,
     HDG_N,
     KF1_N,
     KF2_N,
@@ -397,15 +398,6 @@ def initial_state(variant, t0, dt0, lat0, lon0, h0, v0, q0, gyro_bias0, accel_bi
                 xh=np.zeros(HDG_N), Ph=Ph)
 
 
-@njit(cache=True, inline="always")
-def _assign(x, P, xP):
-    """``x[:], P[:, :] = xP[0], xP[1]`` (kernels update their filter state in place: an
-    array variable rebound inside the sample loop costs reference counting on every
-    sample, even where the rebinding branch is not taken)."""
-    x[:] = xP[0]
-    P[:, :] = xP[1]
-
-
 @njit(cache=True, nogil=True)
 def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
                gps_t, gps_lat, gps_lon, gps_h, gps_vel, gps_sig_pos, gps_sig_vel,
@@ -633,17 +625,17 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
             T = te - t_last_epoch
             # ---- prediction
             if abs(T - kf_period) < 1e-9:
-                _assign(x1, P1, predict(x1, P1, Phi1n, Qd1n))
+                assign_state(x1, P1, predict(x1, P1, Phi1n, Qd1n))
             else:
                 Phi1, Qd1 = discretize_series(F1, G1, Qc1, T, KF1_SERIES_ORDER)
-                _assign(x1, P1, predict(x1, P1, Phi1, Qd1))
+                assign_state(x1, P1, predict(x1, P1, Phi1, Qd1))
             # mean attitude over the interval: the normalized time-weighted mean quaternion
             # (differs from the mean DCM by (omega T)^2 / 24, 1e-3 at 20 deg/s)
             Cm = dcm_from_quat(quat_normalize(acc_q))
             C_nb[:, :] = dcm_from_quat(q)
             F2, G2, Qc2 = kf2_model(Cm, acc_dvn[2] / acc_T, beta, kf2_arw_psd, kf2_vel_psd, kf2_drift_psd)
             Phi2, Qd2 = discretize_series(F2, G2, Qc2, T, KF2_SERIES_ORDER)
-            _assign(x2, P2, predict(x2, P2, Phi2, Qd2))
+            assign_state(x2, P2, predict(x2, P2, Phi2, Qd2))
             Ph[0, 0] = Ph[0, 0] + params[P_HDG_PSD] * T
             for i in range(3):
                 omega_m[i] = acc_dth[i] / acc_T if acc_T > 0.0 else 0.0
@@ -764,14 +756,14 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
                         P2[:, :] = P2n
                         zv1, Hv1, Rv1 = _rows(gps_velocity_meas(LAYOUT_KF1, v, C_nb, omega_b, lever_arm_b,
                                                                 gv, gps_sig_vel[jf]), vmask)
-                        _assign(x1, P1, correct_gated(x1, P1, zv1, Hv1, Rv1, 0.0))
+                        assign_state(x1, P1, correct_gated(x1, P1, zv1, Hv1, Rv1, 0.0))
                         # heading from the course over ground
                         cog, sp = course_over_ground(gv)
                         if vmask[0] and vmask[1] and sp >= params[P_HDG_SPEED]:
                             zh, Hh, Rh = cog_heading_meas(LAYOUT_HEADING, C_nb, C_vb, gv,
                                                           params[P_COG_SIGMA])
                             xh_c, Ph_c, yh, Sh, nish, acch = correct_gated(xh, Ph, zh, Hh, Rh, gate[1])
-                            _assign(xh, Ph, (xh_c, Ph_c))
+                            assign_state(xh, Ph, (xh_c, Ph_c))
                             n_in = record_innovation(i_t, i_kind, i_z, i_sig, i_nis, i_thr, i_acc, n_in, gps_t[jf],
                                                      MEAS_HEADING, yh, Sh, nish, gate[1], acch)
                 else:
@@ -800,10 +792,10 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
             if at_rest:
                 zz, Hz1, Rz = zupt_meas(LAYOUT_KF1, v, params[P_ZUPT_SIGMA])
                 x1_c, P1_c, yz, Sz, nisz, accz = correct_gated(x1, P1, zz, Hz1, Rz, gate[3])
-                _assign(x1, P1, (x1_c, P1_c))
+                assign_state(x1, P1, (x1_c, P1_c))
                 zz2, Hz2, Rz2 = zupt_meas(LAYOUT_KF2, v, params[P_ZUPT_SIGMA])
                 x2_c, P2_c, yz2, Sz2, nisz2, accz2 = correct_gated(x2, P2, zz2, Hz2, Rz2, gate[3])
-                _assign(x2, P2, (x2_c, P2_c))
+                assign_state(x2, P2, (x2_c, P2_c))
                 n_in = record_innovation(i_t, i_kind, i_z, i_sig, i_nis, i_thr, i_acc, n_in, te,
                                          MEAS_ZUPT, yz, Sz, nisz, gate[3], accz)
                 if accz2:
@@ -811,7 +803,7 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
                     # is the residual gyro drift plus the Earth rate (KF2's Gb states)
                     za, Ha, Ra = zaru_meas(LAYOUT_KF2, omega_m, C_nb, lat, zaru_sig)
                     x2_c, P2_c, ya, Sa, nisa, acca = correct_gated(x2, P2, za, Ha, Ra, gate[3])
-                    _assign(x2, P2, (x2_c, P2_c))
+                    assign_state(x2, P2, (x2_c, P2_c))
                     n_in = record_innovation(i_t, i_kind, i_z, i_sig, i_nis, i_thr, i_acc, n_in, te,
                                              MEAS_ZARU, ya, Sa, nisa, gate[3], acca)
 
@@ -819,17 +811,17 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
             if variant == V_COMBINED_CONSTRAINED and in_outage and not at_rest:
                 zn, Hn1, Rn = nhc_meas(LAYOUT_KF1, v, C_nb, C_vb, nhc_sigma)
                 x1_c, P1_c, yn, Sn, nisn, accn = correct_gated(x1, P1, zn, Hn1, Rn, gate[2])
-                _assign(x1, P1, (x1_c, P1_c))
+                assign_state(x1, P1, (x1_c, P1_c))
                 zn2, Hn2, Rn2 = nhc_meas(LAYOUT_KF2, v, C_nb, C_vb, nhc_sigma)
                 x2_c, P2_c, yn2, Sn2, nisn2, accn2 = correct_gated(x2, P2, zn2, Hn2, Rn2, gate[2])
-                _assign(x2, P2, (x2_c, P2_c))
+                assign_state(x2, P2, (x2_c, P2_c))
                 n_in = record_innovation(i_t, i_kind, i_z, i_sig, i_nis, i_thr, i_acc, n_in, te,
                                          MEAS_NHC, yn, Sn, nisn, gate[2], accn)
                 if np.isfinite(h_ref):
                     sig_h = height_constraint_sigma(params[P_HEIGHT_SIGMA], params[P_HEIGHT_GRADE], dist_outage)
                     zh2, Hh1, Rh2 = height_meas(LAYOUT_KF1, h, h_ref, sig_h)
                     x1_c, P1_c, yh2, Sh2, nish2, acch2 = correct_gated(x1, P1, zh2, Hh1, Rh2, gate[1])
-                    _assign(x1, P1, (x1_c, P1_c))
+                    assign_state(x1, P1, (x1_c, P1_c))
                     n_in = record_innovation(i_t, i_kind, i_z, i_sig, i_nis, i_thr, i_acc, n_in, te,
                                              MEAS_HEIGHT, yh2, Sh2, nish2, gate[1], acch2)
 
