@@ -151,6 +151,49 @@ def memcpy_from_address(typingctx, dst, dst_off, src_address, n):
     return sig, codegen
 
 
+@intrinsic
+def load_u64_at(typingctx, addr):
+    """``uint64`` from the 8 bytes at memory address ``addr`` (int64; unaligned)."""
+    sig = types.uint64(types.int64)
+
+    def codegen(context, builder, signature, args):
+        return builder.load(builder.inttoptr(args[0], ir.IntType(64).as_pointer()), align=1)
+
+    return sig, codegen
+
+
+@intrinsic
+def load_u32_at(typingctx, addr):
+    """``uint32`` from the 4 bytes at memory address ``addr`` (int64; unaligned)."""
+    sig = types.uint32(types.int64)
+
+    def codegen(context, builder, signature, args):
+        return builder.load(builder.inttoptr(args[0], ir.IntType(32).as_pointer()), align=1)
+
+    return sig, codegen
+
+
+@nb.njit(cache=True, nogil=True)
+def _fixed_encode(out, n, size, src, stride, width, val_off, tag_pos, tag_val):
+    """Write N fixed-layout messages of ``size`` bytes into ``out`` (uint8, N * size), row
+    by row: the tag bytes ``tag_val`` at ``tag_pos``, then field ``j``'s value (``width[j]``
+    = 4 or 8 bytes) read at address ``src[j] + i * stride[j]`` to ``val_off[j]``. The tag
+    bytes and values cover every byte of a message. The caller keeps the column buffers
+    alive (at least N values each, or stride 0)."""
+    k = src.shape[0]
+    t = tag_pos.shape[0]
+    for i in range(n):
+        base = i * size
+        for b in range(t):
+            out[base + tag_pos[b]] = tag_val[b]
+        for j in range(k):
+            a = src[j] + i * stride[j]
+            if width[j] == 8:
+                store_u64(out, base + val_off[j], load_u64_at(a))
+            else:
+                store_u32(out, base + val_off[j], load_u32_at(a))
+
+
 @nb.njit(cache=True, nogil=True)
 def _fixed_decode(buf, starts, lengths, vals, ok, tag_off, val_off, width, tags, tag_len, size):
     """Read N fixed-layout messages into ``vals (k, N)``; ``ok[i]`` False when message ``i``
@@ -294,6 +337,7 @@ class FixedCodec:
             off = self.wire_dtype.fields[f"_tag_{f.name}"][1]
             pos.extend(range(off, off + self.wire_dtype.fields[f"_tag_{f.name}"][0].itemsize))
         self._tag_pos = np.array(pos, dtype=np.intp)
+        self._tag_pos_i64 = self._tag_pos.astype(np.int64)
         self._tag_val = tmpl_bytes[self._tag_pos].copy()
         # kernel tables: per field tag offset, value offset, width, tag bytes
         k = len(specs)
@@ -305,6 +349,8 @@ class FixedCodec:
         for j, t in enumerate(tags):
             self._k_tags[j, : len(t)] = np.frombuffer(t, np.uint8)
         self._dtypes = tuple(f.dtype for f in specs)
+        if len(pos) + int(self._k_width.sum()) != self.message_size or not set(self._k_width.tolist()) <= {4, 8}:
+            raise TypeError(f"{descriptor.full_name}: unexpected fixed layout")  # (the encoder's premise)
 
     @staticmethod
     def _from_bits(bits: np.ndarray, dt: np.dtype) -> np.ndarray:
@@ -340,20 +386,24 @@ class FixedCodec:
             raise KeyError(f"{self.name}: unknown columns {', '.join(extra)}")
         if n is None:
             n = _column_count(columns)
-        # every message starts as the template (tag bytes, zero values); then each field is
-        # one strided numpy assignment into the packed wire layout (casts as ``astype``).
-        # ~10x faster than a per-message loop, the tags being one broadcast copy.
-        out = np.empty((n, self.message_size), dtype=np.uint8)
-        out[:] = self._template.view(np.uint8)
-        wire = out.reshape(-1).view(self.wire_dtype)
+        # each column cast to its field's dtype (numpy's ``astype``; a scalar stays 0-d and is
+        # read with stride 0), then one kernel writes the messages row by row (tag bytes and
+        # values; ~2x the numpy field-by-field assignment into the packed layout, which
+        # passes over the whole buffer once per field)
+        cols = []
         for name, dt in zip(self.fields, self._dtypes):
             v = np.asarray(columns[name])
             if v.ndim > 1:
                 raise ValueError(f"{self.name}.{name}: expected shape (N,), got {v.shape}")
             if v.ndim == 1 and v.shape[0] != n:
                 raise ValueError(f"{self.name}.{name}: expected {n} values, got {v.shape[0]}")
-            wire[name] = v.astype(dt, copy=False)
-        buffer = out.reshape(-1)
+            cols.append(v.astype(dt, copy=False))
+        src = np.array([c.ctypes.data for c in cols], dtype=np.int64)
+        stride = np.array([c.strides[0] if c.ndim else 0 for c in cols], dtype=np.int64)
+        buffer = np.empty(n * self.message_size, dtype=np.uint8)
+        _fixed_encode(buffer, n, self.message_size, src, stride, self._k_width, self._k_val_off,
+                      self._tag_pos_i64, self._tag_val)
+        del cols  # (alive until here: the kernel read them by address)
         offsets = np.arange(n + 1, dtype=np.int64) * self.message_size
         return buffer, offsets
 
