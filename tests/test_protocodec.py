@@ -266,3 +266,34 @@ def test_memcpy_from_address_gathers_from_separate_buffers():
     out = np.zeros(int(lengths.sum()), np.uint8)
     gather(out, addr, lengths)
     assert out.tobytes() == b"".join(b[s:].tobytes() for b, s in zip(bufs, starts))
+
+
+@pytest.mark.parametrize("name", OWN_SCHEMAS)
+def test_fixed_codec_strided_scalar_and_cast_columns(name):
+    # columns as the writer gets them: strided views of a 2-D array, scalars broadcast to
+    # every message, and values of another dtype (cast as numpy's astype); each message must
+    # parse to exactly the cast values
+    s = get_schema(name)
+    codec = FixedCodec(s.descriptor, s.message_class)
+    n = 33
+    rng = np.random.default_rng(11)
+    block = rng.normal(size=(n, 2 * len(codec.fields) + 1)) * 100.0
+    cols, want = {}, {}
+    for j, f in enumerate(codec.fields):
+        dt = codec.column_dtype[f]
+        if j % 3 == 0:  # a scalar of another type
+            v = 7 if dt.kind == "f" else 3.0
+            cols[f] = v
+            want[f] = np.full(n, v).astype(dt)
+        elif dt.kind == "f":  # a strided view (every other column of the block)
+            cols[f] = block[:, 2 * j]
+            want[f] = block[:, 2 * j].astype(dt)
+        else:  # booleans or small integers for an integer field
+            v = block[:, 2 * j] > 0 if j % 2 else np.abs(block[:, 2 * j]).astype(np.int16)
+            cols[f] = v
+            want[f] = np.asarray(v).astype(dt)
+    buf, off = codec.encode(cols, n=n)
+    assert buf.shape == (n * codec.message_size,)
+    for i in range(n):
+        m = s.message_class.FromString(buf[off[i] : off[i + 1]].tobytes())
+        _assert_message_equals(m, want, i, codec.fields)
