@@ -835,15 +835,13 @@ class McapBulkWriter:
             a = b
         raws = [out[r0:r1] for _a, _b, r0, r1 in spans]
         if self._threads < 2 or len(raws) < 2:
-            if self._inflight:
-                self._drain()
+            self._drain()
             self._write_spans(spans, [self._pack(r) for r in raws], s_chan, s_log, rec_off)
             return
         # threaded: the chunks compress on the pool while the caller goes on (queuing the
         # next messages); the previous flush's chunks are written now, these ones later
         futures = self._submit_packs(raws)
-        if self._inflight:
-            self._drain()
+        self._drain()
         self._inflight.append((spans, futures, s_chan, s_log, rec_off))
 
     def _drain(self) -> None:

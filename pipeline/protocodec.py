@@ -329,7 +329,6 @@ class FixedCodec:
         template = np.zeros(1, dtype=self.wire_dtype)
         for f, t in zip(specs, tags):
             template[f"_tag_{f.name}"] = np.frombuffer(t, np.uint8)
-        self._template = template
         # positions and expected values of every tag byte within a message
         tmpl_bytes = template.view(np.uint8)
         pos = []
