@@ -715,9 +715,13 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
                     for i in range(3):
                         P1[i, i] += y[i] * y[i]
                     if ok_vel:
+                        # yv holds the components the receiver gave (vmask), in order
+                        r = 0
                         for i in range(3):
-                            P1[3 + i, 3 + i] += yv[i] * yv[i]
-                            P2[2 + i, 2 + i] += yv[i] * yv[i]
+                            if vmask[i]:
+                                P1[3 + i, 3 + i] += yv[r] * yv[r]
+                                P2[2 + i, 2 + i] += yv[r] * yv[r]
+                                r += 1
                     x1n, P1n, y, S, nis, acc = correct_gated(x1, P1, z, H, R, 0.0)
                     if ok_vel:
                         x2n, P2n, yv, Sv, nisv, accv = correct_gated(x2, P2, zv, Hv2, Rv, 0.0)
