@@ -147,6 +147,7 @@ from navcore.earth import (
     transverse_radius,
 )
 from navcore.kalman import (
+    propagate_covariance,
     record_innovation,
     assign_state,
     EKF15_ACCEL,
@@ -168,7 +169,6 @@ from navcore.kalman import (
     correct_gated_split,
     discretize_series,
     mat_mul,
-    mat_mul_into,
     mat_mul_t,
     mat_vec,
 )
@@ -506,28 +506,6 @@ def _push_event(ev_code, ev_t, ne, code, t):
     return ne
 
 
-@njit(cache=True)
-def _propagate_cov(Phi, P, Qd, T, PhiT, C):
-    """``0.5 (M + M^T)`` with ``M = (Phi P) Phi^T + Qd``, as a new array (``T``, ``PhiT``,
-    ``C`` (n, n) scratch): ``(Phi P) Phi^T`` is computed as ``(Phi P) (Phi^T)`` with the
-    transpose copied, so both products have a contiguous inner loop; each element is the
-    same sum of the same products as ``mat_mul_t(mat_mul(Phi, P), Phi)``, to the bit."""
-    n = P.shape[0]
-    mat_mul_into(Phi, P, T)
-    for i in range(n):
-        for j in range(n):
-            PhiT[i, j] = Phi[j, i]
-    mat_mul_into(T, PhiT, C)
-    for i in range(n):
-        for j in range(n):
-            C[i, j] += Qd[i, j]
-    out = np.empty((n, n))
-    for i in range(n):
-        for j in range(n):
-            out[i, j] = 0.5 * (C[i, j] + C[j, i])
-    return out
-
-
 @njit(cache=True, nogil=True)
 def ekf15_kernel(t, dth, dvel, dts,
                  gps_t, gps_lat, gps_lon, gps_h, gps_vel, gps_sp, gps_sv,
@@ -794,7 +772,7 @@ def ekf15_kernel(t, dth, dvel, dts,
                     for j in range(3):
                         Qd[IA + i, IA + j] += Qa[i, j] * t_acc
                         Qd[IV + i, IV + j] += Qv[i, j] * t_acc
-            P[:, :] = _propagate_cov(Phi, P, Qd, w_T, w_Tt, w_C)
+            P[:, :] = propagate_covariance(Phi, P, Qd, w_T, w_Tt, w_C)
             e_Phi[ke] = Phi
             e_Pm[ke] = P
             e_t[ke] = t[k]

@@ -224,12 +224,33 @@ def predict(x, P, Phi, Qd):
     """
     n = x.shape[0]
     x_new = mat_vec(Phi, x)
-    P_new = mat_mul_t(mat_mul(Phi, P), Phi)
+    P_new = propagate_covariance(Phi, P, Qd, np.empty((n, n)), np.empty((n, n)), np.empty((n, n)))
+    return x_new, P_new
+
+
+@njit(cache=True)
+def propagate_covariance(Phi, P, Qd, T, PhiT, C):
+    """``Phi P Phi^T + Qd``, symmetrized (``0.5 (M + M^T)``), as a new array; ``T``,
+    ``PhiT``, ``C`` (n, n) are scratch (kernels pass the same ones at every epoch).
+
+    ``(Phi P) Phi^T`` is computed as ``(Phi P) (Phi^T)`` with the transpose copied, so both
+    products have a contiguous inner loop (``Phi``'s zeros skipped in the first); each
+    element is the same sum of the same products as ``mat_mul_t(mat_mul(Phi, P), Phi)``.
+    """
+    n = P.shape[0]
+    mat_mul_into(Phi, P, T)
     for i in range(n):
         for j in range(n):
-            P_new[i, j] += Qd[i, j]
-    _symmetrize_inplace(P_new)
-    return x_new, P_new
+            PhiT[i, j] = Phi[j, i]
+    mat_mul_into(T, PhiT, C)
+    for i in range(n):
+        for j in range(n):
+            C[i, j] += Qd[i, j]
+    out = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = 0.5 * (C[i, j] + C[j, i])
+    return out
 
 
 @njit(cache=True)
