@@ -9,7 +9,8 @@ block. A process so configured must give exactly the results of an ordinary one.
 
 The drive has what once read past an array: after an outage the first fixes are rejected
 until the gate recovery inflates the covariances by the innovations, and the receiver gives
-no down velocity (the velocity innovation has two components, not three).
+no down velocity (the velocity innovation has two components, not three). The second test
+runs the whole of ``process`` (every variant) the same way and compares the output files.
 """
 
 import os
@@ -43,15 +44,35 @@ print(h.hexdigest())
 """
 
 
-def _digest(extra_env: dict) -> str:
+PROCESS = r"""
+import hashlib, sys
+from pathlib import Path
+from pipeline.process import process_recording
+
+res = process_recording(sys.argv[1], sys.argv[2], variants="all")
+print(hashlib.sha256(Path(res.output).read_bytes()).hexdigest())
+"""
+
+PERTURBED = {"MALLOC_PERTURB_": "165", "GLIBC_TUNABLES": "glibc.malloc.tcache_count=0"}
+
+
+def _digest(script: str, extra_env: dict, *args) -> str:
     env = dict(os.environ, **extra_env)
-    out = subprocess.run([sys.executable, "-c", SCRIPT], cwd=ROOT, env=env, capture_output=True, text=True,
-                         timeout=600)
+    out = subprocess.run([sys.executable, "-c", script, *map(str, args)], cwd=ROOT, env=env, capture_output=True,
+                         text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     return out.stdout.strip().splitlines()[-1]
 
 
 def test_results_do_not_depend_on_heap_contents():
-    plain = _digest({})
-    perturbed = _digest({"MALLOC_PERTURB_": "165", "GLIBC_TUNABLES": "glibc.malloc.tcache_count=0"})
-    assert perturbed == plain
+    assert _digest(SCRIPT, PERTURBED) == _digest(SCRIPT, {})
+
+
+def test_processed_file_does_not_depend_on_heap_contents(tmp_path):
+    # the whole pipeline: MCAP reading, every variant, the bulk encoders (which read the
+    # columns by address) and the writer's threads; the output must be the same file
+    from test_process import write_sim_recording
+
+    rec = write_sim_recording(tmp_path / "in.mcap", chunk_size=64 << 10, with_foreign=False)
+    plain = _digest(PROCESS, {}, rec, tmp_path / "a.nav.mcap")
+    assert _digest(PROCESS, PERTURBED, rec, tmp_path / "b.nav.mcap") == plain
