@@ -1,5 +1,6 @@
-"""One import hook used by :mod:`navcore._blas_probe` and :mod:`navcore._numba_cache_lock`:
-run code around the execution of one named module when it is first imported."""
+"""One import hook used by :mod:`navcore._blas_probe`, :mod:`navcore._numba_cache_lock` and
+:mod:`navcore._numba_fast_load`: run code around the execution of one named module when it
+is first imported. Several wrappers of one module nest (the first installed is outermost)."""
 
 from __future__ import annotations
 
@@ -11,11 +12,12 @@ from typing import Callable
 
 class ModuleExecHook(importlib.abc.MetaPathFinder):
     """Finds module ``target`` with the normal path finder and has ``wrap(exec_module,
-    module)`` execute it (``exec_module`` is the loader's own). Other imports are left alone."""
+    module)`` execute it (``exec_module`` is the loader's own; with several wrappers, the
+    next one in). Other imports are left alone."""
 
     def __init__(self, target: str, wrap: Callable) -> None:
         self.target = target
-        self.wrap = wrap
+        self.wraps = [wrap]
 
     def find_spec(self, fullname, path, target=None):
         if fullname != self.target:
@@ -24,9 +26,14 @@ class ModuleExecHook(importlib.abc.MetaPathFinder):
         if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
             return None
         exec_module = spec.loader.exec_module
-        wrap = self.wrap
-        spec.loader.exec_module = lambda module: wrap(exec_module, module)  # this loader only
+        for wrap in reversed(self.wraps):
+            exec_module = _nested(wrap, exec_module)
+        spec.loader.exec_module = exec_module  # this loader only
         return spec
+
+
+def _nested(wrap: Callable, inner: Callable) -> Callable:
+    return lambda module: wrap(inner, module)
 
 
 def install(target: str, wrap: Callable) -> bool:
@@ -34,6 +41,10 @@ def install(target: str, wrap: Callable) -> bool:
     ``target`` is already imported (the caller acts on it directly)."""
     if target in sys.modules:
         return False
-    if not any(isinstance(f, ModuleExecHook) and f.target == target and f.wrap is wrap for f in sys.meta_path):
-        sys.meta_path.insert(0, ModuleExecHook(target, wrap))
+    for finder in sys.meta_path:
+        if isinstance(finder, ModuleExecHook) and finder.target == target:
+            if wrap not in finder.wraps:
+                finder.wraps.append(wrap)
+            return True
+    sys.meta_path.insert(0, ModuleExecHook(target, wrap))
     return True

@@ -1,0 +1,106 @@
+"""navcore._numba_fast_load: cached kernels load without numba's full target set-up, give the
+same results, and compiling afterwards still works. Each check runs in a fresh process (the
+set-up happens once per process)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# A module that numba's full set-up imports (CPUContext.load_additional_registries) and that
+# nothing in a cache load needs.
+REGISTRY_MODULE = "numba.typed.typeddict"
+
+_CHILD = textwrap.dedent(
+    """
+    import json, sys
+    import numpy as np
+    import navcore.rotations as rot
+    from numba.core import caching
+    p = np.array([0.9, 0.1, -0.3, 0.2]); q = np.array([0.5, -0.5, 0.5, 0.5])
+    r = rot.quat_mult(p, q)
+    out = {"quat": r.tolist(),
+           "hits": sum(rot.quat_mult.stats.cache_hits.values()),
+           "registries_loaded": %r in sys.modules,
+           "fast": bool(getattr(caching.Cache, "_insgps_fast_load", False)),
+           "locked": bool(getattr(caching.IndexDataCacheFile, "_insgps_locked", False))}
+    if "compile" in sys.argv:
+        from numba import njit
+        from numba.typed import List
+
+        @njit
+        def fresh(a):  # needs lowering that only the full set-up registers
+            lst = List()
+            for x in a:
+                lst.append(np.sin(x))
+            s = 0.0
+            for x in lst:
+                s += x
+            return s, np.sum(np.cos(a))
+
+        a = np.linspace(0.0, 1.0, 7)
+        out["fresh"] = list(fresh(a))
+        out["fresh_ref"] = [float(np.sin(a).sum()), float(np.cos(a).sum())]
+    print(json.dumps(out))
+    """
+    % REGISTRY_MODULE
+)
+
+
+def _run(*args: str, full_setup: bool = False) -> dict:
+    env = dict(os.environ)
+    env.pop("INSGPS_NUMBA_FULL_SETUP", None)
+    if full_setup:
+        env["INSGPS_NUMBA_FULL_SETUP"] = "1"
+    out = subprocess.run([sys.executable, "-c", _CHILD, *args], cwd=ROOT, env=env,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _hamilton(p, q):
+    w1, x1, y1, z1 = p
+    w2, x2, y2, z2 = q
+    return [w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2]
+
+
+def test_cached_kernel_loads_without_the_registries():
+    _run()  # the kernel is in the cache from here on (compiled now if the cache was cold)
+    r = _run()
+    assert r["fast"] and r["locked"]  # both patches of numba.core.caching are installed
+    assert r["hits"] == 1  # loaded from the cache, not compiled
+    assert not r["registries_loaded"]
+    expect = _hamilton([0.9, 0.1, -0.3, 0.2], [0.5, -0.5, 0.5, 0.5])
+    assert max(abs(a - b) for a, b in zip(r["quat"], expect)) < 1e-15
+    # numba's own behaviour, for comparison: the same machine code, the registries loaded
+    full = _run(full_setup=True)
+    assert full["registries_loaded"] and not full["fast"] and full["hits"] == 1
+    assert full["quat"] == r["quat"]
+
+
+def test_compiling_after_a_fast_load():
+    _run()
+    r = _run("compile")
+    assert r["hits"] == 1  # quat_mult came from the cache before anything was compiled
+    assert abs(r["fresh"][0] - r["fresh_ref"][0]) < 1e-12
+    assert abs(r["fresh"][1] - r["fresh_ref"][1]) < 1e-12
+
+
+def test_processed_file_same_as_with_numbas_full_setup(tmp_path):
+    # every variant of the whole pipeline, kernels loaded either way: the same output file
+    from test_heap_independence import PROCESS, _digest
+    from test_process import write_sim_recording
+
+    rec = write_sim_recording(tmp_path / "in.mcap", chunk_size=64 << 10, with_foreign=False)
+    _digest(PROCESS, {}, rec, tmp_path / "warm.nav.mcap")  # every kernel in the cache
+    fast = _digest(PROCESS, {"INSGPS_NUMBA_FULL_SETUP": ""}, rec, tmp_path / "a.nav.mcap")
+    assert _digest(PROCESS, {"INSGPS_NUMBA_FULL_SETUP": "1"}, rec, tmp_path / "b.nav.mcap") == fast
