@@ -11,6 +11,14 @@ handing its object code to the JIT engine, and fetching the wrapper's address. T
 of set-up that loading does need is numba's runtime (NRT: the allocator and reference counts
 used by the compiled code), and that is initialized here.
 
+Loading a kernel also records the names its module defines (``JitEngine._load_defined_symbols``:
+the engine answers "is this symbol defined?" from that set). numba walks the module's
+functions and globals through llvmlite, three foreign calls per symbol, each taking and
+releasing LLVM's lock and broadcasting two lock events: 0.087 s per process for the ~1,900
+symbols of the default variant's kernels. :func:`defined_names` walks the same lists under one
+acquisition of that lock, calling llvmlite's C functions directly: the same set of names,
+0.01 s.
+
 Everything that compiles still gets the full set-up: ``compile_extra`` (every compilation
 path) refreshes both contexts itself, and the lowering lookup refreshes on its first miss, so
 a cache miss, a new signature or a new function behaves exactly as in numba. Outputs are
@@ -30,8 +38,71 @@ from navcore._import_hooks import install as _install_hook
 _TARGET = "numba.core.caching"
 
 
+def _walker():
+    """The raw C functions of llvmlite that :func:`defined_names` calls, or None."""
+    try:
+        from llvmlite.binding import ffi
+
+        lib = ffi.lib
+        names = ("LLVMPY_ModuleFunctionsIter", "LLVMPY_FunctionsIterNext", "LLVMPY_DisposeFunctionsIter",
+                 "LLVMPY_ModuleGlobalsIter", "LLVMPY_GlobalsIterNext", "LLVMPY_DisposeGlobalsIter",
+                 "LLVMPY_IsDeclaration", "LLVMPY_GetValueName")
+        fns = [getattr(lib, n)._cfn for n in names]
+        lock = lib._lock
+    except (ImportError, AttributeError):
+        return None
+    if not (hasattr(lock, "__enter__") and hasattr(lock, "__exit__")):
+        return None
+    return lock, fns
+
+
+def defined_names(module) -> set[str]:
+    """Names of the functions and global variables ``module`` (an llvmlite ModuleRef)
+    defines, i.e. is not only declaring: the set numba's ``JitEngine._load_defined_symbols``
+    builds, in one hold of LLVM's lock."""
+    walker = _walker()
+    if walker is None:
+        return {v.name for vs in (module.functions, module.global_variables) for v in vs if not v.is_declaration}
+    lock, (f_iter, f_next, f_dispose, g_iter, g_next, g_dispose, is_decl, get_name) = walker
+    out: set[str] = set()
+    with lock:
+        for new, nxt, dispose in ((f_iter, f_next, f_dispose), (g_iter, g_next, g_dispose)):
+            it = new(module)
+            try:
+                while True:
+                    v = nxt(it)
+                    if not v:
+                        break
+                    if not is_decl(v):
+                        out.add(get_name(v).decode("utf-8"))
+            finally:
+                dispose(it)
+    return out
+
+
+def _patch_engine() -> bool:
+    try:
+        from numba.core import codegen
+    except ImportError:  # pragma: no cover
+        return False
+    cls = getattr(codegen, "JitEngine", None)
+    if cls is None or not hasattr(cls, "_load_defined_symbols") or _walker() is None:
+        return False
+    if getattr(cls, "_insgps_fast_symbols", False):
+        return True
+
+    def _load_defined_symbols(self, mod):
+        self._defined_symbols |= defined_names(mod)
+
+    _load_defined_symbols.__doc__ = cls._load_defined_symbols.__doc__
+    cls._load_defined_symbols = _load_defined_symbols
+    cls._insgps_fast_symbols = True
+    return True
+
+
 def patch(caching) -> bool:
-    """Replace ``caching.Cache.load_overload`` (once); False if numba's layout differs."""
+    """Replace ``caching.Cache.load_overload`` and ``codegen.JitEngine._load_defined_symbols``
+    (once); False if numba's layout differs."""
     cls = getattr(caching, "Cache", None)
     if cls is None or not all(hasattr(cls, a) for a in ("load_overload", "_load_overload", "_guard_against_spurious_io_errors")):
         return False
@@ -55,6 +126,7 @@ def patch(caching) -> bool:
     load_overload._insgps_numba = numba_load
     cls.load_overload = load_overload
     cls._insgps_fast_load = True
+    _patch_engine()
     return True
 
 

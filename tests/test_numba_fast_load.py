@@ -22,13 +22,14 @@ _CHILD = textwrap.dedent(
     import json, sys
     import numpy as np
     import navcore.rotations as rot
-    from numba.core import caching
+    from numba.core import caching, codegen
     p = np.array([0.9, 0.1, -0.3, 0.2]); q = np.array([0.5, -0.5, 0.5, 0.5])
     r = rot.quat_mult(p, q)
     out = {"quat": r.tolist(),
            "hits": sum(rot.quat_mult.stats.cache_hits.values()),
            "registries_loaded": %r in sys.modules,
            "fast": bool(getattr(caching.Cache, "_insgps_fast_load", False)),
+           "symbols": bool(getattr(codegen.JitEngine, "_insgps_fast_symbols", False)),
            "locked": bool(getattr(caching.IndexDataCacheFile, "_insgps_locked", False))}
     if "compile" in sys.argv:
         from numba import njit
@@ -76,14 +77,14 @@ def _hamilton(p, q):
 def test_cached_kernel_loads_without_the_registries():
     _run()  # the kernel is in the cache from here on (compiled now if the cache was cold)
     r = _run()
-    assert r["fast"] and r["locked"]  # both patches of numba.core.caching are installed
+    assert r["fast"] and r["locked"] and r["symbols"]  # all patches are installed
     assert r["hits"] == 1  # loaded from the cache, not compiled
     assert not r["registries_loaded"]
     expect = _hamilton([0.9, 0.1, -0.3, 0.2], [0.5, -0.5, 0.5, 0.5])
     assert max(abs(a - b) for a, b in zip(r["quat"], expect)) < 1e-15
     # numba's own behaviour, for comparison: the same machine code, the registries loaded
     full = _run(full_setup=True)
-    assert full["registries_loaded"] and not full["fast"] and full["hits"] == 1
+    assert full["registries_loaded"] and not full["fast"] and not full["symbols"] and full["hits"] == 1
     assert full["quat"] == r["quat"]
 
 
@@ -104,3 +105,28 @@ def test_processed_file_same_as_with_numbas_full_setup(tmp_path):
     _digest(PROCESS, {}, rec, tmp_path / "warm.nav.mcap")  # every kernel in the cache
     fast = _digest(PROCESS, {"INSGPS_NUMBA_FULL_SETUP": ""}, rec, tmp_path / "a.nav.mcap")
     assert _digest(PROCESS, {"INSGPS_NUMBA_FULL_SETUP": "1"}, rec, tmp_path / "b.nav.mcap") == fast
+
+
+def test_defined_names_are_numbas_set():
+    # the walk under one lock gives exactly the set numba's own walk gives, on a module with
+    # definitions, declarations and globals (the library of a kernel that calls others)
+    import numpy as np
+    from numba import njit
+
+    from navcore._numba_fast_load import defined_names
+    from navcore.rotations import quat_mult
+
+    @njit
+    def uses_others(p, q):
+        return quat_mult(p, q) * np.sin(p[0])
+
+    uses_others(np.ones(4), np.ones(4))
+    lib = uses_others.overloads[uses_others.signatures[0]].library
+    checked = 0
+    for mod in (lib._final_module, lib._get_module_for_linking()):
+        ref = {v.name for vs in (mod.functions, mod.global_variables) for v in vs if not v.is_declaration}
+        declared = {v.name for vs in (mod.functions, mod.global_variables) for v in vs if v.is_declaration}
+        assert ref and declared  # both kinds are there to be told apart
+        assert defined_names(mod) == ref
+        checked += 1
+    assert checked == 2
