@@ -293,15 +293,18 @@ def _run(inputs: list[Path], ctx, *, jobs, outdir, variants, config_path, engine
     from . import process
 
     # validate once, in the parent: fail fast with one clear message
-    variant_list = process.resolve_variants(variants)
+    process.resolve_variants(variants)  # raises on an unknown name
     if config_path is not None:
         process.load_config(config_path)
     pairs = [(i, output_name(i, outdir)) for i in inputs]
     _check_outputs_unique(pairs)
     if outdir is not None:
         Path(outdir).mkdir(parents=True, exist_ok=True)
+    # the variants as asked for, not as resolved: resolving adds ``ins_only`` as the heading
+    # reference, which process_recording writes at the reference rate only when it added it
+    spec = variants if variants is None or isinstance(variants, str) else list(variants)
     args = [(str(i), str(o), None if config_path is None else str(config_path),
-             list(variant_list), force, rrd) for i, o in pairs]
+             spec, force, rrd) for i, o in pairs]
     results: dict[int, dict] = {}
 
     def _done(k: int, d: dict) -> None:

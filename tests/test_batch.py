@@ -162,3 +162,24 @@ def test_warm_recording_processes(tmp_path):
     assert (res.imu_samples, res.gps_fixes) == (40 * 64, 40)
     assert res.to_dict()["variants"][VARIANTS]["states"] >= 40 * 64
     assert warm(VARIANTS) and warm(None)
+
+
+def _topic_counts(path) -> dict[str, int]:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        s = make_reader(f).get_summary()
+    return {s.channels[c].topic: n for c, n in s.statistics.channel_message_counts.items()}
+
+
+def test_batch_output_is_process_output(local_run, folder, tmp_path):
+    # a batch writes what `insgps process` writes for the same variants: the same channels
+    # with the same message counts (ins_only, the heading reference, at its reference rate)
+    from pipeline.process import REFERENCE_RATE_HZ, process_recording
+
+    _rc, _d, _err, pool_out = local_run
+    res = process_recording(folder / "run1.mcap", tmp_path / "run1.nav.mcap", variants=VARIANTS)
+    got, ref = _topic_counts(pool_out / "run1.nav.mcap"), _topic_counts(res.output)
+    assert got == ref
+    imu = ref["/imu/raw"]
+    assert abs(got["/nav/ins_only/state"] - imu * REFERENCE_RATE_HZ / 64.0) <= 2  # decimated
