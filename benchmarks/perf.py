@@ -8,7 +8,9 @@ Targets (issue "an hour of recording in under a second"):
 * the floor: read and rewrite the same messages with the fastest reader/writer installed
   (this project's ``pipeline.mcapio``); ``process`` / floor.
 * ``ingest`` of a 1 h BP3010 capture + NMEA: < 1.0 s.
-* linear cost: time per hour at 10 min, 1 h and 6 h.
+* linear cost: time per hour at 10 min, 1 h and 6 h; the marginal cost per hour of the two
+  steps (10 min -> 1 h, 1 h -> 6 h) within 25 % of each other, judged on warm runs (a first
+  call adds a constant, numba's set-up, whose spread is large beside the 10 min step).
 * peak memory (``ru_maxrss`` of a child process) at 24 h: < 300 MB, and <= 1.5x the 1 h figure
   plus the result arrays.
 * ``batch`` of 8 one-hour files: ``--jobs 2`` >= 1.7x faster than ``--jobs 1``.
@@ -467,19 +469,28 @@ def report(R: dict) -> None:
           f"{R['cli_ingest_s']:.2f} s")
     sc = R["scaling"]
     per_h = {k: sc[k]["first"]["total_s"] * 3600.0 / (sc[k]["imu_samples"] / 64.0) for k in sc}
-    print("linear cost, process default, s per hour of data (each run one process, start-up included): "
-          + ", ".join(f"{k} {per_h[k]:.3f}" for k in ("10min", "1h", "6h") if k in per_h))
+    per_h_warm = {k: sc[k]["warm"]["total_s"] * 3600.0 / (sc[k]["imu_samples"] / 64.0) for k in sc}
+    print("linear cost, process default, s per hour of data (each run one process): first call "
+          + ", ".join(f"{k} {per_h[k]:.3f}" for k in ("10min", "1h", "6h") if k in per_h)
+          + "; warm " + ", ".join(f"{k} {per_h_warm[k]:.3f}" for k in ("10min", "1h", "6h") if k in per_h_warm))
     hours = {k: sc[k]["imu_samples"] / 64.0 / 3600.0 for k in sc}
-    tot = {k: sc[k]["first"]["total_s"] for k in sc}
     if "6h" in per_h and "10min" in per_h:
-        # cost = start-up + slope x hours: the slopes of the two steps must agree
-        s1 = (tot["1h"] - tot["10min"]) / (hours["1h"] - hours["10min"])
-        s2 = (tot["6h"] - tot["1h"]) / (hours["6h"] - hours["1h"])
-        a = tot["1h"] - s2 * hours["1h"]
+        # cost = fixed + slope x hours: the slopes of the two steps must agree. The verdict is
+        # on the warm runs: a first call adds numba's set-up and cache loading, a constant
+        # whose run-to-run spread (~0.05 s) is a large part of the 10 min -> 1 h difference
+        slopes = {}
+        for label, key in (("first call", "first"), ("warm", "warm")):
+            tot = {k: sc[k][key]["total_s"] for k in sc}
+            s1 = (tot["1h"] - tot["10min"]) / (hours["1h"] - hours["10min"])
+            s2 = (tot["6h"] - tot["1h"]) / (hours["6h"] - hours["1h"])
+            slopes[key] = (s1, s2, tot["1h"] - s2 * hours["1h"])
+        s1, s2, a = slopes["warm"]
+        f1, f2, fa = slopes["first"]
         ratio = s2 / s1
-        print(f"  marginal cost per hour: 10min->1h {s1:.3f} s, 1h->6h {s2:.3f} s (ratio {ratio:.2f}; "
-              f"linear within 25 %: {ok(0.75 < ratio < 1.25)}); fixed cost per run ~{a:.2f} s "
-              f"(numba cache loading, alignment)")
+        print(f"  marginal cost per hour, warm: 10min->1h {s1:.3f} s, 1h->6h {s2:.3f} s (ratio {ratio:.2f}; "
+              f"linear within 25 %: {ok(0.75 < ratio < 1.25)}); fixed cost per run ~{a:.2f} s")
+        print(f"  first call: 10min->1h {f1:.3f} s, 1h->6h {f2:.3f} s (ratio {f2 / f1:.2f}); fixed cost per "
+              f"run ~{fa:.2f} s (numba set-up and cache loading, alignment)")
     if "mem_24h" in R:
         m = R["mem_24h"]
         bound = 1.5 * d["rss_mb"]
