@@ -19,6 +19,15 @@ symbols of the default variant's kernels. :func:`defined_names` walks the same l
 acquisition of that lock, calling llvmlite's C functions directly: the same set of names,
 0.01 s.
 
+A loaded kernel also carries the LLVM bitcode of its module "for linking": numba parses it
+on every load (``CPUCodeLibrary._unserialize``, 1.2 MB and 0.09 s per process for the
+default variant's kernels), although it is only read when a new compilation links the kernel
+in. :func:`_unserialize` keeps the bitcode and parses it on the first such request
+(``_get_module_for_linking``); the names the module defines are then read from the symbol
+table of the kernel's object code (ELF, :func:`elf_defined_names`), which names the same
+definitions (``tests/test_numba_fast_load.py`` compares the two sets). An object code that is
+not 64-bit little-endian ELF (another platform) is loaded as numba loads it.
+
 Everything that compiles still gets the full set-up: ``compile_extra`` (every compilation
 path) refreshes both contexts itself, and the lowering lookup refreshes on its first miss, so
 a cache miss, a new signature or a new function behaves exactly as in numba. Outputs are
@@ -80,6 +89,98 @@ def defined_names(module) -> set[str]:
     return out
 
 
+_ELF_SHDR = None
+_ELF_SYM = None
+
+
+def elf_defined_names(obj: bytes) -> set[str] | None:
+    """Names of the symbols an ELF64 little-endian relocatable object defines (symbol table
+    entries of type NOTYPE, OBJECT or FUNC with a section index other than ``SHN_UNDEF``;
+    ELF specification, "Symbol Table"), or None if ``obj`` is not such an object."""
+    global _ELF_SHDR, _ELF_SYM
+    import numpy as np
+
+    if len(obj) < 64 or obj[:4] != b"\x7fELF" or obj[4] != 2 or obj[5] != 1:
+        return None
+    if _ELF_SHDR is None:
+        _ELF_SHDR = np.dtype([("name", "<u4"), ("type", "<u4"), ("flags", "<u8"), ("addr", "<u8"),
+                              ("offset", "<u8"), ("size", "<u8"), ("link", "<u4"), ("info", "<u4"),
+                              ("addralign", "<u8"), ("entsize", "<u8")])
+        _ELF_SYM = np.dtype([("name", "<u4"), ("info", "u1"), ("other", "u1"), ("shndx", "<u2"),
+                             ("value", "<u8"), ("size", "<u8")])
+    shoff = int.from_bytes(obj[0x28:0x30], "little")
+    shentsize = int.from_bytes(obj[0x3A:0x3C], "little")
+    shnum = int.from_bytes(obj[0x3C:0x3E], "little")
+    if shentsize != _ELF_SHDR.itemsize or shnum == 0 or shoff + shnum * shentsize > len(obj):
+        return None
+    sh = np.frombuffer(obj, _ELF_SHDR, shnum, shoff)
+    tables = np.flatnonzero(sh["type"] == 2)  # SHT_SYMTAB
+    if tables.size != 1:
+        return None
+    st = sh[int(tables[0])]
+    if int(st["entsize"]) != _ELF_SYM.itemsize or int(st["link"]) >= shnum:
+        return None
+    off, size = int(st["offset"]), int(st["size"])
+    if off + size > len(obj):
+        return None
+    syms = np.frombuffer(obj, _ELF_SYM, size // _ELF_SYM.itemsize, off)
+    strs = sh[int(st["link"])]
+    s0, s1 = int(strs["offset"]), int(strs["offset"]) + int(strs["size"])
+    if s1 > len(obj):
+        return None
+    strtab = bytes(obj[s0:s1])
+    keep = syms["name"][(syms["shndx"] != 0) & ((syms["info"] & 0xF) <= 2) & (syms["name"] != 0)]
+    out = set()
+    for k in keep.tolist():
+        end = strtab.find(b"\0", k)
+        if end < 0:
+            return None
+        out.add(strtab[k:end].decode("utf-8"))
+    return out
+
+
+def _patch_library(codegen) -> bool:
+    """Load cached kernels with their linking module parsed on first use (module doc)."""
+    cls = getattr(codegen, "CPUCodeLibrary", None)
+    if cls is None or not all(hasattr(cls, a) for a in ("_unserialize", "_get_module_for_linking",
+                                                         "enable_object_caching", "_set_compiled_object",
+                                                         "_finalize_final_module")):
+        return False
+    if getattr(cls, "_insgps_lazy_linking", False):
+        return True
+    import llvmlite.binding as ll
+
+    numba_unserialize = cls.__dict__["_unserialize"].__func__
+    numba_for_linking = cls._get_module_for_linking
+
+    def _unserialize(klass, cg, state):
+        name, kind, data = state
+        names = elf_defined_names(data[0]) if kind == "object" else None
+        if not names:
+            return numba_unserialize(klass, cg, state)
+        object_code, shared_bitcode = data
+        self = cg.create_library(name)
+        assert isinstance(self, klass)
+        self.enable_object_caching()
+        self._set_compiled_object(object_code)
+        self._insgps_shared_bitcode = shared_bitcode  # parsed by _get_module_for_linking
+        self._finalize_final_module()
+        self._codegen._engine._defined_symbols |= names  # numba: the parsed module's names
+        return self
+
+    def _get_module_for_linking(self):
+        bitcode = self.__dict__.pop("_insgps_shared_bitcode", None)
+        if bitcode is not None:
+            self._shared_module = ll.parse_bitcode(bitcode)
+        return numba_for_linking(self)
+
+    _get_module_for_linking.__doc__ = numba_for_linking.__doc__
+    cls._unserialize = classmethod(_unserialize)
+    cls._get_module_for_linking = _get_module_for_linking
+    cls._insgps_lazy_linking = True
+    return True
+
+
 def _patch_engine() -> bool:
     try:
         from numba.core import codegen
@@ -101,8 +202,9 @@ def _patch_engine() -> bool:
 
 
 def patch(caching) -> bool:
-    """Replace ``caching.Cache.load_overload`` and ``codegen.JitEngine._load_defined_symbols``
-    (once); False if numba's layout differs."""
+    """Replace ``caching.Cache.load_overload``, ``codegen.JitEngine._load_defined_symbols`` and
+    ``codegen.CPUCodeLibrary._unserialize`` / ``_get_module_for_linking`` (once, each where
+    numba's layout is the one expected); False if the first is not possible."""
     cls = getattr(caching, "Cache", None)
     if cls is None or not all(hasattr(cls, a) for a in ("load_overload", "_load_overload", "_guard_against_spurious_io_errors")):
         return False
@@ -127,6 +229,11 @@ def patch(caching) -> bool:
     cls.load_overload = load_overload
     cls._insgps_fast_load = True
     _patch_engine()
+    try:
+        from numba.core import codegen
+    except ImportError:  # pragma: no cover
+        return True
+    _patch_library(codegen)
     return True
 
 

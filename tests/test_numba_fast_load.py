@@ -30,24 +30,30 @@ _CHILD = textwrap.dedent(
            "registries_loaded": %r in sys.modules,
            "fast": bool(getattr(caching.Cache, "_insgps_fast_load", False)),
            "symbols": bool(getattr(codegen.JitEngine, "_insgps_fast_symbols", False)),
+           "lazy": bool(getattr(codegen.CPUCodeLibrary, "_insgps_lazy_linking", False)),
            "locked": bool(getattr(caching.IndexDataCacheFile, "_insgps_locked", False))}
+    lib = rot.quat_mult.overloads[rot.quat_mult.signatures[0]].library
+    out["pending_bitcode"] = "_insgps_shared_bitcode" in lib.__dict__
     if "compile" in sys.argv:
         from numba import njit
         from numba.typed import List
 
         @njit
-        def fresh(a):  # needs lowering that only the full set-up registers
+        def fresh(a, p, q):  # lowering only the full set-up registers; links quat_mult in
             lst = List()
             for x in a:
                 lst.append(np.sin(x))
             s = 0.0
             for x in lst:
                 s += x
-            return s, np.sum(np.cos(a))
+            return s, np.sum(np.cos(a)), rot.quat_mult(p, q)
 
         a = np.linspace(0.0, 1.0, 7)
-        out["fresh"] = list(fresh(a))
+        s, c, pq = fresh(a, p, q)
+        out["fresh"] = [s, c]
+        out["fresh_quat"] = pq.tolist()
         out["fresh_ref"] = [float(np.sin(a).sum()), float(np.cos(a).sum())]
+        out["pending_after"] = "_insgps_shared_bitcode" in lib.__dict__
     print(json.dumps(out))
     """
     % REGISTRY_MODULE
@@ -77,7 +83,8 @@ def _hamilton(p, q):
 def test_cached_kernel_loads_without_the_registries():
     _run()  # the kernel is in the cache from here on (compiled now if the cache was cold)
     r = _run()
-    assert r["fast"] and r["locked"] and r["symbols"]  # all patches are installed
+    assert r["fast"] and r["locked"] and r["symbols"] and r["lazy"]  # all patches are installed
+    assert r["pending_bitcode"]  # the linking module was not parsed: nothing needed it
     assert r["hits"] == 1  # loaded from the cache, not compiled
     assert not r["registries_loaded"]
     expect = _hamilton([0.9, 0.1, -0.3, 0.2], [0.5, -0.5, 0.5, 0.5])
@@ -85,6 +92,7 @@ def test_cached_kernel_loads_without_the_registries():
     # numba's own behaviour, for comparison: the same machine code, the registries loaded
     full = _run(full_setup=True)
     assert full["registries_loaded"] and not full["fast"] and not full["symbols"] and full["hits"] == 1
+    assert not full["pending_bitcode"]
     assert full["quat"] == r["quat"]
 
 
@@ -92,6 +100,8 @@ def test_compiling_after_a_fast_load():
     _run()
     r = _run("compile")
     assert r["hits"] == 1  # quat_mult came from the cache before anything was compiled
+    assert r["pending_bitcode"] and not r["pending_after"]  # linking fresh parsed it
+    assert r["fresh_quat"] == r["quat"]
     assert abs(r["fresh"][0] - r["fresh_ref"][0]) < 1e-12
     assert abs(r["fresh"][1] - r["fresh_ref"][1]) < 1e-12
 
@@ -130,3 +140,38 @@ def test_defined_names_are_numbas_set():
         assert defined_names(mod) == ref
         checked += 1
     assert checked == 2
+
+
+def _cached_libdata(dispatcher):
+    """The serialized libraries of a dispatcher's entries in numba's on-disk cache: the
+    ``(name, kind, data)`` that a cache load hands to ``CPUCodeLibrary._unserialize``."""
+    cache_file = dispatcher._cache._cache_file
+    return [cache_file._load_data(name)[0] for name in cache_file._load_index().values()]
+
+
+def test_object_code_names_are_the_linking_modules():
+    # what the lazy load reads from the object code's symbol table is the set numba reads
+    # from the parsed linking module, for a small kernel and one that links ~240 functions in
+    import llvmlite.binding as ll
+    import numpy as np
+
+    from navcore._numba_fast_load import defined_names, elf_defined_names
+    from navcore.rotations import quat_mult
+    from navcore.smoother import rts_closed_loop
+
+    quat_mult(np.ones(4), np.ones(4))  # in the cache from here on
+    K, n = 3, 15
+    eye = np.broadcast_to(np.eye(n), (K, n, n)).copy()
+    rts_closed_loop(np.zeros((K, n)), eye.copy(), eye.copy(), eye.copy(), np.zeros(K, np.int64))
+    sizes = []
+    for disp in (quat_mult, rts_closed_loop):
+        entries = _cached_libdata(disp)
+        assert entries
+        for _name, kind, (obj, bitcode) in entries:
+            assert kind == "object"
+            names = elf_defined_names(obj)
+            assert names and names == defined_names(ll.parse_bitcode(bitcode))
+            sizes.append(len(names))
+    assert max(sizes) > 100
+    assert elf_defined_names(b"not an object") is None
+    assert elf_defined_names(b"\x7fELF\x02\x01" + bytes(58)) is None  # no section headers
