@@ -33,12 +33,13 @@ path) refreshes both contexts itself, and the lowering lookup refreshes on its f
 a cache miss, a new signature or a new function behaves exactly as in numba. Outputs are
 unchanged: the loaded machine code is the same bytes either way.
 
-:func:`install` patches ``numba.core.caching.Cache.load_overload`` once that module is
+:func:`install` applies the three changes (:func:`patch`) once ``numba.core.caching`` is
 imported (or at once when it is). ``INSGPS_NUMBA_FULL_SETUP=1`` keeps numba's behaviour.
 """
 
 from __future__ import annotations
 
+import functools
 import os
 import sys
 
@@ -47,6 +48,7 @@ from navcore._import_hooks import install as _install_hook
 _TARGET = "numba.core.caching"
 
 
+@functools.cache
 def _walker():
     """The raw C functions of llvmlite that :func:`defined_names` calls, or None."""
     try:
@@ -89,41 +91,43 @@ def defined_names(module) -> set[str]:
     return out
 
 
-_ELF_SHDR = None
-_ELF_SYM = None
+@functools.cache
+def _elf_dtypes():
+    """numpy layouts of an ELF64 section header and symbol table entry (ELF specification)."""
+    import numpy as np
+
+    shdr = np.dtype([("name", "<u4"), ("type", "<u4"), ("flags", "<u8"), ("addr", "<u8"), ("offset", "<u8"),
+                     ("size", "<u8"), ("link", "<u4"), ("info", "<u4"), ("addralign", "<u8"), ("entsize", "<u8")])
+    sym = np.dtype([("name", "<u4"), ("info", "u1"), ("other", "u1"), ("shndx", "<u2"), ("value", "<u8"),
+                    ("size", "<u8")])
+    return shdr, sym
 
 
 def elf_defined_names(obj: bytes) -> set[str] | None:
     """Names of the symbols an ELF64 little-endian relocatable object defines (symbol table
     entries of type NOTYPE, OBJECT or FUNC with a section index other than ``SHN_UNDEF``;
     ELF specification, "Symbol Table"), or None if ``obj`` is not such an object."""
-    global _ELF_SHDR, _ELF_SYM
     import numpy as np
 
     if len(obj) < 64 or obj[:4] != b"\x7fELF" or obj[4] != 2 or obj[5] != 1:
         return None
-    if _ELF_SHDR is None:
-        _ELF_SHDR = np.dtype([("name", "<u4"), ("type", "<u4"), ("flags", "<u8"), ("addr", "<u8"),
-                              ("offset", "<u8"), ("size", "<u8"), ("link", "<u4"), ("info", "<u4"),
-                              ("addralign", "<u8"), ("entsize", "<u8")])
-        _ELF_SYM = np.dtype([("name", "<u4"), ("info", "u1"), ("other", "u1"), ("shndx", "<u2"),
-                             ("value", "<u8"), ("size", "<u8")])
+    shdr_t, sym_t = _elf_dtypes()
     shoff = int.from_bytes(obj[0x28:0x30], "little")
     shentsize = int.from_bytes(obj[0x3A:0x3C], "little")
     shnum = int.from_bytes(obj[0x3C:0x3E], "little")
-    if shentsize != _ELF_SHDR.itemsize or shnum == 0 or shoff + shnum * shentsize > len(obj):
+    if shentsize != shdr_t.itemsize or shnum == 0 or shoff + shnum * shentsize > len(obj):
         return None
-    sh = np.frombuffer(obj, _ELF_SHDR, shnum, shoff)
+    sh = np.frombuffer(obj, shdr_t, shnum, shoff)
     tables = np.flatnonzero(sh["type"] == 2)  # SHT_SYMTAB
     if tables.size != 1:
         return None
     st = sh[int(tables[0])]
-    if int(st["entsize"]) != _ELF_SYM.itemsize or int(st["link"]) >= shnum:
+    if int(st["entsize"]) != sym_t.itemsize or int(st["link"]) >= shnum:
         return None
     off, size = int(st["offset"]), int(st["size"])
     if off + size > len(obj):
         return None
-    syms = np.frombuffer(obj, _ELF_SYM, size // _ELF_SYM.itemsize, off)
+    syms = np.frombuffer(obj, sym_t, size // sym_t.itemsize, off)
     strs = sh[int(st["link"])]
     s0, s1 = int(strs["offset"]), int(strs["offset"]) + int(strs["size"])
     if s1 > len(obj):
@@ -181,11 +185,8 @@ def _patch_library(codegen) -> bool:
     return True
 
 
-def _patch_engine() -> bool:
-    try:
-        from numba.core import codegen
-    except ImportError:  # pragma: no cover
-        return False
+def _patch_engine(codegen) -> bool:
+    """Collect a module's defined names in one hold of LLVM's lock (module doc)."""
     cls = getattr(codegen, "JitEngine", None)
     if cls is None or not hasattr(cls, "_load_defined_symbols") or _walker() is None:
         return False
@@ -228,11 +229,9 @@ def patch(caching) -> bool:
     load_overload._insgps_numba = numba_load
     cls.load_overload = load_overload
     cls._insgps_fast_load = True
-    _patch_engine()
-    try:
-        from numba.core import codegen
-    except ImportError:  # pragma: no cover
-        return True
+    from numba.core import codegen
+
+    _patch_engine(codegen)
     _patch_library(codegen)
     return True
 
