@@ -7,9 +7,13 @@ first call in a process imports and registers every lowering implementation numb
 and refreshes the typing context: about 0.23 s per process on this project's machines
 (0.39 s without :mod:`navcore._blas_probe`), paid by every ``insgps`` run although a cached
 function never needs them: rebuilding one is unpickling its descriptor and environment,
-handing its object code to the JIT engine, and fetching the wrapper's address. The one piece
-of set-up that loading does need is numba's runtime (NRT: the allocator and reference counts
-used by the compiled code), and that is initialized here.
+handing its object code to the JIT engine, and fetching the wrapper's address. What loading
+does need is set up here: numba's runtime (NRT: the allocator and reference counts used by
+the compiled code) and the symbols that compiled code may reference and that a registry adds
+to LLVM's symbol table when it is imported. In numba's sources that is one module,
+``numba.cpython.hashing`` (the interpreter's hash secret, ``_numba_hashsecret_*``, for
+``hash()`` of strings and bytes); the C helpers and math functions are added when the
+target context is created, which still happens.
 
 Loading a kernel also records the names its module defines (``JitEngine._load_defined_symbols``:
 the engine answers "is this symbol defined?" from that set). numba walks the module's
@@ -221,6 +225,8 @@ def patch(caching) -> bool:
 
     def load_overload(self, sig, target_context):
         rtsys.initialize(target_context)  # once per process; what loaded code needs
+        import numba.cpython.hashing  # noqa: F401  (adds the hash-secret symbols; module doc)
+
         with self._guard_against_spurious_io_errors():
             return self._load_overload(sig, target_context)
         # None when the guard swallows an I/O error: the caller compiles (as numba does)

@@ -175,3 +175,41 @@ def test_object_code_names_are_the_linking_modules():
     assert max(sizes) > 100
     assert elf_defined_names(b"not an object") is None
     assert elf_defined_names(b"\x7fELF\x02\x01" + bytes(58)) is None  # no section headers
+
+
+_HASH_MODULE = '''
+from numba import njit
+
+
+@njit(cache=True)
+def str_hash(s):
+    return hash(s)
+'''
+
+_HASH_CHILD = """
+import json, sys
+sys.path.insert(0, sys.argv[1])
+import navcore  # installs the patches
+import hashmod
+s = "heading drift"
+print(json.dumps({"numba": hashmod.str_hash(s), "python": hash(s),
+                  "hits": sum(hashmod.str_hash.stats.cache_hits.values())}))
+"""
+
+
+def test_cached_kernel_with_string_hash(tmp_path):
+    # hash() of a string reads the interpreter's hash secret through symbols a registry adds
+    # to LLVM's table when it is imported: a cache load must find them
+    (tmp_path / "hashmod.py").write_text(_HASH_MODULE)
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    env.pop("INSGPS_NUMBA_FULL_SETUP", None)
+    runs = []
+    for _ in range(2):  # compile and save, then load
+        out = subprocess.run([sys.executable, "-c", _HASH_CHILD, str(tmp_path)], cwd=ROOT, env=env,
+                             capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, out.stderr[-3000:]
+        runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    assert runs[0]["hits"] == 0 and runs[1]["hits"] == 1
+    # the interpreter's hash secret differs from process to process: the loaded code reads
+    # this process's
+    assert runs[0]["numba"] == runs[0]["python"] and runs[1]["numba"] == runs[1]["python"]
