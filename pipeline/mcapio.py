@@ -73,6 +73,7 @@ problems.
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import struct
 from dataclasses import dataclass, field
@@ -112,6 +113,8 @@ OP_DATA_END = 0x0F
 
 MESSAGE_HEADER = 1 + 8 + 2 + 4 + 8 + 8  # opcode, length, channel, sequence, log, publish
 DEFAULT_CHUNK_SIZE = 1 << 20
+_WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})
+"""Errors of a write that a writer's ``with`` block reports as an OutputError of the file."""
 DEFAULT_ZSTD_LEVEL = 1
 
 
@@ -710,7 +713,7 @@ class McapBulkWriter:
         return self.add_channel(channel.topic, schema_id=sid, message_encoding=channel.message_encoding,
                                 metadata=channel.metadata, channel_id=channel.id if same_id else None)
 
-    def copy_chunk(self, batch: "RecordBatch") -> None:
+    def copy_chunk(self, batch: "RecordBatch", *, after_queued: bool = True) -> None:
         """Write the chunk ``batch`` was read from unchanged (its compressed bytes, compression,
         uncompressed size and CRC, time range), with new message indexes and chunk index.
 
@@ -719,36 +722,54 @@ class McapBulkWriter:
         the same id with the same topic, encoding, metadata and schema (see
         ``copy_channel_record(..., same_id=True)``), and the chunk must hold only message
         records; otherwise ``ValueError`` (copy ``batch.messages`` with :meth:`copy_messages`
-        instead). Queued messages are written first, so the file holds the chunks in call
-        order; the chunk's messages keep their sequence numbers (the channel's automatic
-        counter does not advance).
+        instead; :meth:`chunk_copy_problem` tells beforehand). The chunk's messages keep their
+        sequence numbers (the channel's automatic counter does not advance).
+
+        ``after_queued``: queued messages are written first, so the file holds the chunks in
+        call order. With ``False`` they stay queued (they go into the chunks of a later
+        :meth:`flush`): the copy goes after the chunks already flushed, without waiting for
+        those still compressing on the threads.
         """
         if self._closed:
             raise OutputError("writer is closed", path=self.path)
+        problem = self.chunk_copy_problem(batch)
+        if problem is not None:
+            raise ValueError(problem)
         ch = batch.chunk
-        if ch is None:
-            raise ValueError("the batch carries no raw chunk (read it with raw_chunks=True; "
-                             "unchunked messages have none)")
-        if not ch.messages_only:
-            raise ValueError(f"chunk at offset {ch.offset} holds records other than messages")
         if ch.channel.shape[0] == 0:
             return
-        for c in np.unique(ch.channel).tolist():
+        if after_queued:
+            self.flush()
+        if self._inflight:
+            self._inflight.append((None, ch, None, None, None))
+            return
+        self._write_raw_chunk(ch)
+
+    def chunk_copy_problem(self, batch: "RecordBatch") -> str | None:
+        """Why :meth:`copy_chunk` cannot copy ``batch``'s chunk (a one-line reason), or None."""
+        ch = batch.chunk
+        if ch is None:
+            return ("the batch carries no raw chunk (read it with raw_chunks=True; unchunked messages "
+                    "have none)")
+        if not ch.messages_only:
+            return f"chunk at offset {ch.offset} holds records other than messages"
+        for c in ch.channel_ids():
             src = batch.channels.get(c)
             mine = self._channels.get(c)
             if src is None or mine is None:
-                raise ValueError(f"chunk at offset {ch.offset}: channel id {c} is not registered "
-                                 f"{'in the source' if src is None else 'in this writer'}")
+                return (f"chunk at offset {ch.offset}: channel id {c} is not registered "
+                        f"{'in the source' if src is None else 'in this writer'}")
             s_sch, m_sch = batch.schemas.get(src.schema_id), self._schemas.get(mine.schema_id)
             same_schema = ((s_sch is None and m_sch is None) or
                            (s_sch is not None and m_sch is not None and (s_sch.name, s_sch.encoding, s_sch.data)
                             == (m_sch.name, m_sch.encoding, m_sch.data)))
             if ((src.topic, src.message_encoding, src.metadata) != (mine.topic, mine.message_encoding, mine.metadata)
                     or not same_schema):
-                raise ValueError(f"chunk at offset {ch.offset}: channel id {c} is {src.topic!r} in the source, "
-                                 f"{mine.topic!r} (or another schema/encoding/metadata) here")
-        self.flush()
-        self._drain()
+                return (f"chunk at offset {ch.offset}: channel id {c} is {src.topic!r} in the source, "
+                        f"{mine.topic!r} (or another schema/encoding/metadata) here")
+        return None
+
+    def _write_raw_chunk(self, ch: "RawChunk") -> None:
         self._write_chunk(ch.message_start_time, ch.message_end_time, ch.uncompressed_size, ch.uncompressed_crc,
                           ch.compression, ch.data, ch.channel, ch.log_time, ch.record_offset)
 
@@ -848,6 +869,9 @@ class McapBulkWriter:
         """Write the chunks of the flushes still compressing (waits for them), in order."""
         while self._inflight:
             spans, futures, s_chan, s_log, rec_off = self._inflight.pop(0)
+            if spans is None:  # a chunk copied verbatim (copy_chunk) after these chunks
+                self._write_raw_chunk(futures)
+                continue
             self._write_spans(spans, [f.result() for f in futures], s_chan, s_log, rec_off)
 
     def _write_spans(self, spans, packed, s_chan, s_log, rec_off) -> None:
@@ -985,6 +1009,11 @@ class McapBulkWriter:
     def __exit__(self, et, ev, tb) -> None:
         if et is None:
             self.close()
+        elif isinstance(ev, OSError) and ev.errno in _WRITE_ERRNOS and not self._closed:
+            # a write failed (e.g. disk full): discarded like an abort, and the output's
+            # context raises it as an OutputError naming the file
+            self._closed = True
+            self._stack.__exit__(et, ev, tb)
         else:
             self.abort()
 
@@ -1121,6 +1150,12 @@ class RawChunk:
     log_time: np.ndarray = field(repr=False)
     record_offset: np.ndarray = field(repr=False)
     messages_only: bool = True
+
+    def channel_ids(self) -> list[int]:
+        """The ids of the channels the chunk's messages are on, ascending."""
+        if self.channel.shape[0] == 0:
+            return []
+        return np.flatnonzero(np.bincount(self.channel)).tolist()
 
 
 @dataclass

@@ -1199,6 +1199,10 @@ def write_output(
     Input channels (except those under ``replace_prefixes``) are copied record for record,
     then every variant's channels, then whatever ``extra(writer)`` adds (e.g. the truth);
     the input's metadata records (except an old provenance) and ``provenance`` last.
+    Streamed (``stream_input``), an input chunk that holds only copied channels' messages
+    is copied as it is in the input (compressed bytes, compression, CRC; not when it is
+    uncompressed and the output is compressed), its messages under the input's channel
+    ids; the others are rewritten message by message.
 
     With ``stream_input`` the messages of ``recording`` (a header from
     :func:`read_engine_inputs`) are not in memory: the input file is read again chunk by
@@ -1233,7 +1237,8 @@ def write_output(
             ch = recording.channels[cid]
             if _replaced(ch.topic, replace_prefixes):
                 continue
-            new_ids[cid] = w.copy_channel_record(recording.schemas.get(ch.schema_id), ch)
+            # under the input's ids: the input's chunks can then be copied verbatim
+            new_ids[cid] = w.copy_channel_record(recording.schemas.get(ch.schema_id), ch, same_id=True)
             counts[ch.topic] = 0
         streams: list[_Stream] = []
         for res in results:
@@ -1246,14 +1251,29 @@ def write_output(
 
         t_ends: list[int] = []  # the log-time boundaries of the copied input chunks
 
-        def copy(messages: dict, t_end: int | None, results: dict | None = None) -> None:
+        def verbatim(batch) -> bool:
+            """The input chunk of ``batch`` holds only copied channels' messages, compressed
+            (or the output is not): it is copied as it is in the input."""
+            ch = batch.chunk
+            if ch is None or (not ch.compression and compression):
+                return False
+            if not set(ch.channel_ids()) <= new_ids.keys():
+                return False
+            return w.chunk_copy_problem(batch) is None
+
+        def copy(messages: dict, t_end: int | None, results: dict | None = None, batch=None) -> None:
             if t_end is not None:
                 t_ends.append(t_end)
+            whole = batch is not None and verbatim(batch)
+            if whole:
+                # the queued navigation messages stay queued (chunks of FLUSH_BYTES)
+                w.copy_chunk(batch, after_queued=False)
             for cid, msgs in messages.items():
                 new = new_ids.get(cid)
                 if new is None or not len(msgs):
                     continue
-                w.copy_messages(new, msgs)
+                if not whole:
+                    w.copy_messages(new, msgs)
                 counts[recording.channels[cid].topic] += len(msgs)
                 if hashers is not None:
                     hashers.update(cid, msgs)
@@ -1275,7 +1295,7 @@ def write_output(
                 ahead = ThreadPoolExecutor(1, thread_name_prefix="insgps-engine")
             try:
                 prev = None
-                for k, batch in enumerate(open_batches(recording.path, topics=copied,
+                for k, batch in enumerate(open_batches(recording.path, topics=copied, raw_chunks=True,
                                                        chunk_cache=recording.chunk_cache)):
                     if k % TRIM_EVERY_CHUNKS == 0:  # the first: what the first pass freed
                         release_free_memory()
@@ -1284,14 +1304,14 @@ def write_output(
                     t_max = max(int(m.log_time.max()) for m in batch.messages.values() if len(m))
                     t_end = t_max + 1 if t_end is None else max(t_end, t_max + 1)
                     if ahead is None:
-                        copy(batch.messages, t_end)
+                        copy(batch.messages, t_end, batch=batch)
                         continue
-                    job = (batch.messages, t_end, ahead.submit(feed, batch.messages))
+                    job = (batch, t_end, ahead.submit(feed, batch.messages))
                     if prev is not None:
-                        copy(prev[0], prev[1], prev[2].result())
+                        copy(prev[0].messages, prev[1], prev[2].result(), prev[0])
                     prev = job
                 if prev is not None:
-                    copy(prev[0], prev[1], prev[2].result())
+                    copy(prev[0].messages, prev[1], prev[2].result(), prev[0])
             finally:
                 if ahead is not None:
                     ahead.shutdown(wait=True, cancel_futures=True)

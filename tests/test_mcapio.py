@@ -524,6 +524,46 @@ def test_copy_chunk_beside_new_messages(sample, tmp_path):
     assert rs.complete and rs.chunks == 2 * src.report.chunks
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_copy_chunk_after_flushed_chunks_keeps_the_queue(sample, tmp_path, threads):
+    """``after_queued=False``: queued messages stay queued (their chunks come with the next
+    flush); a chunk copied while flushed chunks still compress on the threads goes after
+    them. One file whatever the threads."""
+    from pipeline.mcapio import open_batches
+
+    def write(out, threads):
+        stream = open_batches(sample["path"], raw_chunks=True)
+        t_new = []
+        with McapBulkWriter(out, compression="lz4", threads=threads, chunk_size=200) as w:
+            head = read_recording(sample["path"], topics=[])
+            for cid in sorted(head.channels):
+                ch = head.channels[cid]
+                w.copy_channel_record(head.schemas.get(ch.schema_id), ch, same_id=True)
+            nav = w.add_channel("/nav/mode", "insgps.Mode")
+            for k, batch in enumerate(stream):
+                t = np.arange(batch.chunk.message_start_time, batch.chunk.message_end_time, 10**8, dtype=np.int64)
+                w.write(nav, t, {"mode": k % 3, "gps_available": 1})
+                t_new.extend(t.tolist())
+                if k % 2 == 0:
+                    w.flush()  # these chunks compress (threads) while the copy is queued
+                pending = w.pending_bytes
+                w.copy_chunk(batch, after_queued=False)
+                assert w.pending_bytes == pending
+        return t_new
+
+    out = tmp_path / f"t{threads}.mcap"
+    t_new = write(out, threads)
+    src, back = read_recording(sample["path"]), read_recording(out)
+    got = _ours(back)
+    assert {k: got[k] for k in _ours(src)} == _ours(src)
+    assert [x[0] for x in got["/nav/mode"]] == t_new
+    assert _mcap_reference(out) == got
+    assert _check_indexes(out) == 3000 + 47 + 3 + len(t_new)
+    if threads == 2:
+        write(tmp_path / "t1.mcap", 1)
+        assert out.read_bytes() == (tmp_path / "t1.mcap").read_bytes()
+
+
 def test_copy_chunk_refuses_what_it_cannot_copy(sample, tmp_path):
     from mcap.writer import Writer
 

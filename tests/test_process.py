@@ -309,6 +309,89 @@ def test_provenance(recording, processed):
     assert prov["version"] == navcore.__version__
 
 
+def _chunks(path: Path) -> list[tuple[str, bytes, int, int, int, frozenset]]:
+    """Every chunk of ``path`` from its bytes, located by mcap's chunk index: (compression,
+    compressed bytes, uncompressed CRC, start, end time, topics of its message indexes)."""
+    import struct
+
+    from mcap.reader import make_reader
+
+    data = path.read_bytes()
+    with open(path, "rb") as f:
+        s = make_reader(f, validate_crcs=True).get_summary()
+    out = []
+    for ci in s.chunk_indexes:
+        p = ci.chunk_start_offset + 9
+        t0, t1, _usize, crc, n = struct.unpack("<QQQII", data[p : p + 32])
+        comp = data[p + 32 : p + 32 + n].decode()
+        (clen,) = struct.unpack("<Q", data[p + 32 + n : p + 40 + n])
+        body = data[p + 40 + n : p + 40 + n + clen]
+        out.append((comp, body, crc, t0, t1, frozenset(s.channels[c].topic for c in ci.message_index_offsets)))
+    return out
+
+
+def test_input_chunks_copied_verbatim(recording, processed):
+    """The input's chunks (zstd) are in the output as they are in the input, compressed
+    bytes, CRC and time range; the navigation channels are in chunks of their own (lz4)."""
+    _res, out = processed
+    src, got = _chunks(recording), _chunks(out)
+    assert len(src) >= 2 and {c[0] for c in src} == {"zstd"}
+    assert [c for c in got if c[0] == "zstd"] == src  # in the input's order
+    inputs = set().union(*(c[5] for c in src))
+    for comp, *_rest, topics in got:
+        if comp != "zstd":
+            assert comp == "lz4" and topics and all(t.startswith("/nav/") for t in topics), topics
+    assert not inputs & set().union(*(c[5] for c in got if c[0] == "lz4"))
+
+
+def _rewrite(src: Path, out: Path, compression: str, extra_topic: str | None = None) -> Path:
+    """``src``'s channels and messages in new chunks (queued together, so each chunk mixes
+    the channels), plus ``extra_topic`` (insgps.Mode, one message per 0.5 s) mixed in."""
+    from pipeline.mcapio import McapBulkWriter, read_recording
+
+    rec = read_recording(src)
+    with McapBulkWriter(out, compression=compression) as w:
+        for cid in sorted(rec.channels):
+            ch = rec.channels[cid]
+            new = w.copy_channel_record(rec.schemas.get(ch.schema_id), ch)
+            w.copy_messages(new, rec.messages_by_channel[cid])
+        if extra_topic is not None:
+            imu = rec.messages(IMU)
+            t = imu.log_time[::32]
+            w.write(w.add_channel(extra_topic, "insgps.Mode"), t, {"mode": 1, "gps_available": 1})
+        for name, md in rec.metadata_records:
+            w.add_metadata(name, md)
+    return out
+
+
+IMU = "/imu/raw"
+
+
+@pytest.mark.parametrize("case", ["uncompressed", "mixed_with_nav"])
+def test_chunks_that_cannot_be_copied_are_rewritten(recording, tmp_path, case):
+    """An uncompressed input chunk is compressed in the output (not copied as it is), and a
+    chunk that also holds /nav/ messages of an earlier run is rewritten without them: the
+    input channels' messages are the same either way."""
+    from pipeline.process import process_recording
+
+    if case == "uncompressed":
+        src = _rewrite(recording, tmp_path / "plain.mcap", "")
+    else:
+        src = _rewrite(recording, tmp_path / "mixed.mcap", "zstd", extra_topic="/nav/old/mode")
+    src_chunks = _chunks(src)
+    assert {c[0] for c in src_chunks} == ({""} if case == "uncompressed" else {"zstd"})
+    if case == "mixed_with_nav":
+        assert all(IMU in c[5] and "/nav/old/mode" in c[5] for c in src_chunks[:-1])
+    out = tmp_path / "out.nav.mcap"
+    process_recording(src, out, variants="feedback")
+    got = _chunks(out)
+    assert {c[0] for c in got} == {"lz4"}
+    a, b = _mcap_messages(src), _mcap_messages(out)
+    assert "/nav/old/mode" not in b
+    for topic in (IMU, "/gps/fix", "/gps/quality", FOREIGN_TOPIC):
+        assert b[topic] == a[topic], topic
+
+
 def test_reprocessing_replaces_nav_channels(processed, tmp_path):
     from pipeline.process import process_recording
 
