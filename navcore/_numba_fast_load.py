@@ -32,12 +32,23 @@ table of the kernel's object code (ELF, :func:`elf_defined_names`), which names 
 definitions (``tests/test_numba_fast_load.py`` compares the two sets). An object code that is
 not 64-bit little-endian ELF (another platform) is loaded as numba loads it.
 
+Environments. Each function in a loaded kernel has an environment (``numba.core.environment``:
+the constants its code boxes, and the globals of the module it was defined in), rebuilt on
+load by importing that module for its ``__dict__``. For numba's own functions inlined into a
+kernel (``np.empty`` from ``numba.np.arrayobj``, ``numba.np.npyimpl``, ``numba.np.arraymath``,
+...) that imports modules the full set-up would have imported: 0.08 s per process for the
+default variant. Compiled nopython code reads an environment's constants, never its globals
+(only object-mode lowering does, ``PyLower.get_env_body().globals``), so the environment of a
+function of a ``numba.*`` module not yet imported gets a stand-in dict holding its
+``__name__`` (what pickling the environment again needs); the module's globals are copied in
+once it is imported (checked at the next load and before a compilation links a kernel).
+
 Everything that compiles still gets the full set-up: ``compile_extra`` (every compilation
 path) refreshes both contexts itself, and the lowering lookup refreshes on its first miss, so
 a cache miss, a new signature or a new function behaves exactly as in numba. Outputs are
 unchanged: the loaded machine code is the same bytes either way.
 
-:func:`install` applies the three changes (:func:`patch`) once ``numba.core.caching`` is
+:func:`install` applies the four changes (:func:`patch`) once ``numba.core.caching`` is
 imported (or at once when it is). ``INSGPS_NUMBA_FULL_SETUP=1`` keeps numba's behaviour.
 """
 
@@ -177,6 +188,8 @@ def _patch_library(codegen) -> bool:
         return self
 
     def _get_module_for_linking(self):
+        if _PENDING:
+            _fill_pending()
         bitcode = self.__dict__.pop("_insgps_shared_bitcode", None)
         if bitcode is not None:
             self._shared_module = ll.parse_bitcode(bitcode)
@@ -206,10 +219,59 @@ def _patch_engine(codegen) -> bool:
     return True
 
 
+_PENDING: dict[str, list[dict]] = {}
+"""Environments' globals stood in for (module doc, "Environments"), by module name."""
+
+
+def _fill_pending() -> None:
+    """Give the stand-ins of the modules imported since their globals (a copy)."""
+    for name in [n for n in _PENDING if n in sys.modules]:
+        mod_globals = vars(sys.modules[name])
+        for g in _PENDING.pop(name):
+            g.update(mod_globals)
+
+
+def _patch_environment() -> bool:
+    """Rebuild the environments of numba's own functions without importing their modules
+    (module doc, "Environments")."""
+    try:
+        from numba.core import environment
+    except ImportError:  # pragma: no cover
+        return False
+    if getattr(environment, "_insgps_lazy_env", False):
+        return True
+    env_cls = getattr(environment, "Environment", None)
+    numba_rebuild = getattr(environment, "_rebuild_env", None)
+    lookup = getattr(environment, "lookup_environment", None)
+    if env_cls is None or numba_rebuild is None or lookup is None or not hasattr(env_cls, "_memo"):
+        return False
+
+    def _rebuild_env(modname, consts, env_name):
+        if not (isinstance(modname, str) and modname.startswith("numba.") and modname not in sys.modules):
+            return numba_rebuild(modname, consts, env_name)
+        env = lookup(env_name)
+        if env is not None:
+            return env
+        g = {"__name__": modname}
+        _PENDING.setdefault(modname, []).append(g)
+        env = env_cls(g)
+        env.consts[:] = consts
+        env.env_name = env_name
+        env_cls._memo[env_name] = env
+        return env
+
+    _rebuild_env.__doc__ = numba_rebuild.__doc__
+    _rebuild_env._insgps_numba = numba_rebuild
+    environment._rebuild_env = _rebuild_env
+    environment._insgps_lazy_env = True
+    return True
+
+
 def patch(caching) -> bool:
-    """Replace ``caching.Cache.load_overload``, ``codegen.JitEngine._load_defined_symbols`` and
-    ``codegen.CPUCodeLibrary._unserialize`` / ``_get_module_for_linking`` (once, each where
-    numba's layout is the one expected); False if the first is not possible."""
+    """Replace ``caching.Cache.load_overload``, ``codegen.JitEngine._load_defined_symbols``,
+    ``codegen.CPUCodeLibrary._unserialize`` / ``_get_module_for_linking`` and
+    ``environment._rebuild_env`` (once, each where numba's layout is the one expected); False
+    if the first is not possible."""
     cls = getattr(caching, "Cache", None)
     if cls is None or not all(hasattr(cls, a) for a in ("load_overload", "_load_overload", "_guard_against_spurious_io_errors")):
         return False
@@ -227,6 +289,9 @@ def patch(caching) -> bool:
         rtsys.initialize(target_context)  # once per process; what loaded code needs
         import numba.cpython.hashing  # noqa: F401  (adds the hash-secret symbols; module doc)
 
+        if _PENDING:
+            _fill_pending()
+
         with self._guard_against_spurious_io_errors():
             return self._load_overload(sig, target_context)
         # None when the guard swallows an I/O error: the caller compiles (as numba does)
@@ -239,6 +304,7 @@ def patch(caching) -> bool:
 
     _patch_engine(codegen)
     _patch_library(codegen)
+    _patch_environment()
     return True
 
 

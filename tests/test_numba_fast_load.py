@@ -16,6 +16,8 @@ ROOT = Path(__file__).resolve().parents[1]
 # A module that numba's full set-up imports (CPUContext.load_additional_registries) and that
 # nothing in a cache load needs.
 REGISTRY_MODULE = "numba.typed.typeddict"
+# The module of numba's array allocation (np.empty, ...) that quat_mult's environments name.
+ENV_MODULE = "numba.np.arrayobj"
 
 _CHILD = textwrap.dedent(
     """
@@ -34,6 +36,15 @@ _CHILD = textwrap.dedent(
            "locked": bool(getattr(caching.IndexDataCacheFile, "_insgps_locked", False))}
     lib = rot.quat_mult.overloads[rot.quat_mult.signatures[0]].library
     out["pending_bitcode"] = "_insgps_shared_bitcode" in lib.__dict__
+    from numba.core.environment import Environment
+    from navcore import _numba_fast_load as fl
+
+    def envs(mod):  # the loaded environments of numba's functions in ``mod``
+        return [e for e in list(Environment._memo.values()) if e.globals.get("__name__") == mod]
+
+    out["arrayobj_imported"] = %r in sys.modules
+    out["arrayobj_envs"] = len(envs(%r))
+    out["arrayobj_env_filled"] = all("np" in e.globals for e in envs(%r))
     if "compile" in sys.argv:
         from numba import njit
         from numba.typed import List
@@ -54,9 +65,12 @@ _CHILD = textwrap.dedent(
         out["fresh_quat"] = pq.tolist()
         out["fresh_ref"] = [float(np.sin(a).sum()), float(np.cos(a).sum())]
         out["pending_after"] = "_insgps_shared_bitcode" in lib.__dict__
+        out["arrayobj_env_filled_after"] = all(e.globals is not None and "np" in e.globals
+                                               for e in envs(%r))
+        out["pending_envs_after"] = sorted(fl._PENDING)
     print(json.dumps(out))
     """
-    % REGISTRY_MODULE
+    % ((REGISTRY_MODULE,) + (ENV_MODULE,) * 4)
 )
 
 
@@ -104,6 +118,22 @@ def test_compiling_after_a_fast_load():
     assert r["fresh_quat"] == r["quat"]
     assert abs(r["fresh"][0] - r["fresh_ref"][0]) < 1e-12
     assert abs(r["fresh"][1] - r["fresh_ref"][1]) < 1e-12
+
+
+def test_environments_of_numbas_functions_without_their_modules():
+    """A loaded kernel's environments of numba's own functions (np.empty's, from
+    numba.np.arrayobj) are rebuilt without importing that module; once something compiles
+    (and imports it), they get its globals."""
+    _run()
+    r = _run()
+    assert r["hits"] == 1 and not r["arrayobj_imported"]
+    assert r["arrayobj_envs"] >= 1 and not r["arrayobj_env_filled"]
+    full = _run(full_setup=True)
+    assert full["arrayobj_imported"] and full["arrayobj_envs"] >= 1 and full["arrayobj_env_filled"]
+    assert full["quat"] == r["quat"]
+    c = _run("compile")
+    assert c["arrayobj_envs"] >= 1 and c["arrayobj_env_filled_after"] and c["pending_envs_after"] == []
+    assert c["fresh_quat"] == c["quat"]
 
 
 def test_processed_file_same_as_with_numbas_full_setup(tmp_path):
