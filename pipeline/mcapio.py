@@ -1359,8 +1359,11 @@ class _Scanner:
         chan, seq, logt, pubt, doff, dlen = arrays
         keep = None
         wanted = self._wanted_channels()
-        if wanted is not None:
-            keep = np.isin(chan, wanted)
+        if wanted is not None and chan.shape[0]:
+            # a table by channel id (ids are uint16): one gather instead of np.isin's sort
+            table = np.zeros(max(int(chan.max()), int(wanted.max()) if wanted.shape[0] else 0) + 1, np.bool_)
+            table[wanted] = True
+            keep = table[chan]
         if self.start_ns is not None:
             k = logt >= self.start_ns
             keep = k if keep is None else keep & k

@@ -358,7 +358,9 @@ def sanitize_imu(t_ns, dtheta, dv, dt):
     if (np.diff(t_ns) < 0).any():
         order = np.argsort(t_ns, kind="stable")
         t_ns, dtheta, dv, dt = t_ns[order], dtheta[order], dv[order], dt[order]
-    ok = np.isfinite(dtheta).all(axis=1) & np.isfinite(dv).all(axis=1) & np.isfinite(dt) & (dt > 0)
+    # a row sum is finite when every term is; one that overflows (terms ~1e308, no physical
+    # increment) drops its sample too
+    ok = np.isfinite(dtheta.sum(axis=1) + dv.sum(axis=1) + dt) & (dt > 0)
     ok[1:] &= t_ns[1:] != t_ns[:-1]
     n_bad = int(ok.size - np.count_nonzero(ok))
     if n_bad:
