@@ -7,7 +7,8 @@ inputs (:class:`navcore.nav_types.ImuData`, :class:`~navcore.nav_types.GpsData`,
 (:func:`navcore.engine.run_variants`) and writes a NEW recording holding
 
 * every input channel unchanged, copied record for record (same data bytes, log time,
-  publish time and sequence), except channels under a replaced prefix (``/nav/`` by
+  publish time and sequence; an input chunk holding only such channels is copied as it is,
+  see :func:`write_output`), except channels under a replaced prefix (``/nav/`` by
   default): processing an output again replaces its ``/nav`` channels, never duplicates them;
 * per variant ``v``:
 
