@@ -75,10 +75,11 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
+import functools
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Iterator, Mapping, Sequence
+from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
 import numba as nb
 import numpy as np
@@ -459,8 +460,6 @@ class McapBulkWriter:
             # a ZstdCompressor must not be used by two threads at once: one per thread
             self._zstd_level = zstd_level
         elif compression == "lz4":
-            import functools
-
             import lz4.frame
 
             self._compress = functools.partial(lz4.frame.compress, compression_level=int(lz4_level))
@@ -489,10 +488,10 @@ class McapBulkWriter:
         self._n_ids = 1  # 1 + the largest channel id registered
         self._threads = max(int(threads), 1)
         self._pool = None
-        # the chunks of the last flush, compressing on the pool: written by the next flush,
-        # or before any other record (``_emit``), so the file is the same as when written
-        # at once
-        self._inflight: list[tuple] = []
+        # the chunks of the last flush, compressing on the pool (and chunks copied after
+        # them), as calls that write them: made by the next flush, or before any other
+        # record (``_emit``), so the file is the same as when written at once
+        self._inflight: list[Callable[[], None]] = []
         self._chunk_indexes: list[bytes] = []
         self._metadata_indexes: list[bytes] = []
         self._message_count = 0
@@ -741,7 +740,7 @@ class McapBulkWriter:
         if after_queued:
             self.flush()
         if self._inflight:
-            self._inflight.append((None, ch, None, None, None))
+            self._inflight.append(functools.partial(self._write_raw_chunk, ch))
             return
         self._write_raw_chunk(ch)
 
@@ -863,16 +862,13 @@ class McapBulkWriter:
         # next messages); the previous flush's chunks are written now, these ones later
         futures = self._submit_packs(raws)
         self._drain()
-        self._inflight.append((spans, futures, s_chan, s_log, rec_off))
+        self._inflight.append(lambda: self._write_spans(spans, [f.result() for f in futures], s_chan, s_log,
+                                                        rec_off))
 
     def _drain(self) -> None:
         """Write the chunks of the flushes still compressing (waits for them), in order."""
         while self._inflight:
-            spans, futures, s_chan, s_log, rec_off = self._inflight.pop(0)
-            if spans is None:  # a chunk copied verbatim (copy_chunk) after these chunks
-                self._write_raw_chunk(futures)
-                continue
-            self._write_spans(spans, [f.result() for f in futures], s_chan, s_log, rec_off)
+            self._inflight.pop(0)()
 
     def _write_spans(self, spans, packed, s_chan, s_log, rec_off) -> None:
         for (a, b, r0, r1), (crc, comp) in zip(spans, packed):
