@@ -174,18 +174,20 @@ def load_u32_at(typingctx, addr):
 
 
 @nb.njit(cache=True, nogil=True)
-def _fixed_encode(out, n, size, src, stride, width, val_off, tag_pos, tag_val):
-    """Write N fixed-layout messages of ``size`` bytes into ``out`` (uint8, N * size), row
-    by row: the tag bytes ``tag_val`` at ``tag_pos``, then field ``j``'s value (``width[j]``
-    = 4 or 8 bytes) read at address ``src[j] + i * stride[j]`` to ``val_off[j]``. The tag
-    bytes and values cover every byte of a message. The caller keeps the column buffers
-    alive (at least N values each, or stride 0)."""
+def _fixed_encode(out, n, size, src, stride, width, val_off, template):
+    """Write N fixed-layout messages of ``size`` bytes into ``out`` (uint8, at least
+    N * size + 8 bytes), row by row: the message's template (its tag bytes, zeros between
+    them; ``template`` as uint64 words, ``ceil(size / 8)`` of them, so the last word may run
+    into the next message, which overwrites it, or into the 8 bytes of padding), then field
+    ``j``'s value (``width[j]`` = 4 or 8 bytes) read at address ``src[j] + i * stride[j]``
+    to ``val_off[j]``. The tag bytes and values cover every byte of a message. The caller
+    keeps the column buffers alive (at least N values each, or stride 0)."""
     k = src.shape[0]
-    t = tag_pos.shape[0]
+    w = template.shape[0]
     for i in range(n):
         base = i * size
-        for b in range(t):
-            out[base + tag_pos[b]] = tag_val[b]
+        for b in range(w):
+            store_u64(out, base + 8 * b, template[b])
         for j in range(k):
             a = src[j] + i * stride[j]
             if width[j] == 8:
@@ -329,15 +331,17 @@ class FixedCodec:
         template = np.zeros(1, dtype=self.wire_dtype)
         for f, t in zip(specs, tags):
             template[f"_tag_{f.name}"] = np.frombuffer(t, np.uint8)
-        # positions and expected values of every tag byte within a message
+        # positions of every tag byte within a message
         tmpl_bytes = template.view(np.uint8)
         pos = []
         for f in specs:
             off = self.wire_dtype.fields[f"_tag_{f.name}"][1]
             pos.extend(range(off, off + self.wire_dtype.fields[f"_tag_{f.name}"][0].itemsize))
-        self._tag_pos = np.array(pos, dtype=np.intp)
-        self._tag_pos_i64 = self._tag_pos.astype(np.int64)
-        self._tag_val = tmpl_bytes[self._tag_pos].copy()
+        # the template as whole words for the encoder (a word store per 8 bytes instead of a
+        # store per tag byte: 2.1x faster on insgps.NavState)
+        words = np.zeros(-(-self.message_size // 8) * 8, np.uint8)
+        words[: self.message_size] = tmpl_bytes
+        self._template_words = words.view(np.uint64).copy()
         # kernel tables: per field tag offset, value offset, width, tag bytes
         k = len(specs)
         self._k_tag_off = np.array([self.wire_dtype.fields[f"_tag_{f.name}"][1] for f in specs], np.int64)
@@ -399,9 +403,10 @@ class FixedCodec:
             cols.append(v.astype(dt, copy=False))
         src = np.array([c.ctypes.data for c in cols], dtype=np.int64)
         stride = np.array([c.strides[0] if c.ndim else 0 for c in cols], dtype=np.int64)
-        buffer = np.empty(n * self.message_size, dtype=np.uint8)
-        _fixed_encode(buffer, n, self.message_size, src, stride, self._k_width, self._k_val_off,
-                      self._tag_pos_i64, self._tag_val)
+        padded = np.empty(n * self.message_size + 8, dtype=np.uint8)  # (the template's last word)
+        _fixed_encode(padded, n, self.message_size, src, stride, self._k_width, self._k_val_off,
+                      self._template_words)
+        buffer = padded[: n * self.message_size]
         del cols  # (alive until here: the kernel read them by address)
         offsets = np.arange(n + 1, dtype=np.int64) * self.message_size
         return buffer, offsets

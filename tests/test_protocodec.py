@@ -66,7 +66,7 @@ def test_fixed_codec_bytes_parse_with_protobuf(name):
     cols = _random_columns(codec, n, rng, special=True)
     buf, off = codec.encode(cols)
     assert buf.dtype == np.uint8 and off.dtype == np.int64 and off.shape == (n + 1,)
-    assert (np.diff(off) == codec.message_size).all()
+    assert buf.shape == (n * codec.message_size,) and (np.diff(off) == codec.message_size).all()
     for i in range(n):
         m = s.message_class.FromString(buf[off[i] : off[i + 1]].tobytes())
         _assert_message_equals(m, cols, i, codec.fields)
