@@ -262,6 +262,11 @@ def _patch_environment() -> bool:
 
     _rebuild_env.__doc__ = numba_rebuild.__doc__
     _rebuild_env._insgps_numba = numba_rebuild
+    # an environment pickled into a cache entry names its rebuild function: this one must be
+    # pickled by reference as numba's (loaded by name, whichever is installed then), never
+    # by value with this closure (what cloudpickle does with a local function)
+    _rebuild_env.__module__ = numba_rebuild.__module__
+    _rebuild_env.__qualname__ = numba_rebuild.__qualname__
     environment._rebuild_env = _rebuild_env
     environment._insgps_lazy_env = True
     return True

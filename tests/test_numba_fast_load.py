@@ -136,6 +136,40 @@ def test_environments_of_numbas_functions_without_their_modules():
     assert c["fresh_quat"] == c["quat"]
 
 
+def _child(code: str, *, full_setup: bool = False) -> str:
+    env = dict(os.environ)
+    env.pop("INSGPS_NUMBA_FULL_SETUP", None)
+    if full_setup:
+        env["INSGPS_NUMBA_FULL_SETUP"] = "1"
+    out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], cwd=ROOT, env=env,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return out.stdout.strip().splitlines()[-1]
+
+
+def test_stand_in_environment_pickles_as_numbas():
+    """A cache entry written in a process with the stand-ins names numba's rebuild function
+    (by reference), not a copy of this project's: numba's own loading reads it."""
+    data = _child("""
+        import navcore  # installs the patches
+        import numba.core.environment as E
+        from numba.core import serialize
+        env = E._rebuild_env(%r, [], "insgps_test_env")
+        assert env.globals == {"__name__": %r}, env.globals  # a stand-in: not imported
+        print(serialize.dumps(env).hex())
+        """ % (ENV_MODULE, ENV_MODULE))
+    raw = bytes.fromhex(data)
+    assert b"numba.core.environment" in raw and b"_rebuild_env" in raw
+    assert b"navcore" not in raw and b"_PENDING" not in raw
+    got = _child("""
+        import json, sys
+        from numba.core import serialize
+        env = serialize.loads(bytes.fromhex(%r))
+        print(json.dumps([type(env).__name__, "np" in env.globals, %r in sys.modules]))
+        """ % (data, ENV_MODULE), full_setup=True)
+    assert json.loads(got) == ["Environment", True, True]
+
+
 def test_processed_file_same_as_with_numbas_full_setup(tmp_path):
     # every variant of the whole pipeline, kernels loaded either way: the same output file
     from test_heap_independence import PROCESS, _digest
