@@ -1628,9 +1628,36 @@ class ChunkCache:
             return None
         return got[2]
 
+    def peeking(self) -> "_PeekingChunkCache":
+        """A view for a pass beside the one that takes the chunks (e.g. on another thread): it
+        reads the chunks still held without taking them out, and keeps none of its own."""
+        return _PeekingChunkCache(self)
+
     @property
     def bytes_held(self) -> int:
         return sum(v[0] for v in self._chunks.values())
+
+
+class _PeekingChunkCache:
+    """:meth:`ChunkCache.peeking`: the pass interface of a cache (``begin_pass``, ``take``,
+    ``put``) that only reads it."""
+
+    def __init__(self, cache: ChunkCache) -> None:
+        self._cache = cache
+        self._same_file = False
+
+    def begin_pass(self, f) -> None:
+        c = self._cache
+        self._same_file = c._key is not None and c._file_key(f) == c._key
+
+    def put(self, offset: int, usize: int, crc: int, raw: bytes) -> None:
+        pass
+
+    def take(self, offset: int, usize: int, crc: int) -> bytes | None:
+        got = self._cache._chunks.get(offset) if self._same_file else None
+        if got is None or got[0] != usize or got[1] != crc:
+            return None
+        return got[2]
 
 
 def summary_chunk_bytes(path: str | Path) -> int | None:

@@ -779,7 +779,9 @@ class _SideRun:
 
         run = StreamRun(names, head, gps, config, mounting, workers=workers)
         feed = _ImuFeed(run, t0_ns, _ImuDecoder(recording, path), imu_cid)
-        for batch in open_batches(path, topics=(IMU_TOPIC,)):
+        cache = getattr(recording, "chunk_cache", None)
+        # the chunks the first pass kept, read beside the streaming pass that takes them
+        for batch in open_batches(path, topics=(IMU_TOPIC,), chunk_cache=None if cache is None else cache.peeking()):
             if self._stop:
                 return {}
             feed(batch.messages)

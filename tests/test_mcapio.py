@@ -687,6 +687,18 @@ def test_chunk_cache_second_pass_decompresses_nothing(sample, tmp_path, monkeypa
     assert calls == [] and second == plain and cache.bytes_held == 0
     assert first == [x for x in plain if x[1] == 2]  # /gps/fix is channel 2
 
+    # a peeking pass beside the one that takes: reads the kept chunks, takes none out
+    calls.clear()
+    cache = ChunkCache(p)
+    _batches_flat(open_batches(p, topics=["/gps/fix"], chunk_cache=cache))
+    calls.clear()
+    peeked = _batches_flat(open_batches(p, topics=["/imu/raw"], chunk_cache=cache.peeking()))
+    assert calls == [] and cache.bytes_held == summary_chunk_bytes(p)
+    assert peeked == [x for x in plain if x[1] == 1]
+    assert _batches_flat(open_batches(p, chunk_cache=cache)) == plain and calls == [] and cache.bytes_held == 0
+    # once taken, a peeking pass decompresses for itself
+    assert _batches_flat(open_batches(p, chunk_cache=cache.peeking())) == plain and len(calls) == n_chunks
+
     # too small a budget: nothing kept, both passes decompress
     calls.clear()
     small = ChunkCache(p, budget=summary_chunk_bytes(p) - 1)
@@ -716,5 +728,9 @@ def test_chunk_cache_dropped_when_the_file_changes(sample, tmp_path, monkeypatch
     calls = []
     real = mcapio._decompress
     monkeypatch.setattr(mcapio, "_decompress", lambda *a: (calls.append(1), real(*a))[1])
+    held = cache.bytes_held
+    _batches_flat(open_batches(p, chunk_cache=cache.peeking()))  # reads none of the old file's
+    assert calls and cache.bytes_held == held
+    calls.clear()
     _batches_flat(open_batches(p, chunk_cache=cache))
     assert calls and cache.bytes_held == 0
