@@ -1590,7 +1590,8 @@ class ChunkCache:
     A later pass takes each chunk out (:meth:`take`: the memory is freed as it goes) when
     the file is still the one it was filled from (size, modification time, inode: checked
     when the pass starts) and the chunk's record offset, size and CRC agree. Passes
-    started with the same cache run one after the other, not at the same time.
+    started with the same cache run one after the other, not at the same time; a pass with a
+    :meth:`peeking` view of it may run beside one of them (it only reads what is held).
     """
 
     def __init__(self, path: str | Path, budget: int | None = None) -> None:
