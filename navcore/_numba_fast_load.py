@@ -43,12 +43,31 @@ function of a ``numba.*`` module not yet imported gets a stand-in dict holding i
 ``__name__`` (what pickling the environment again needs); the module's globals are copied in
 once it is imported (checked at the next load and before a compilation links a kernel).
 
+Runtime. numba compiles its runtime module (NRT's atomic reference counts, ``NRT_incref`` /
+``NRT_decref``, ``nrt_unresolved_abort``: LLVM IR built in Python) in every process that
+loads or compiles a kernel: 0.02-0.03 s (``nrtdynmod.compile_nrt_functions``). The module is
+now compiled with object caching on, as numba compiles a cached kernel, and its object code
+and linking bitcode are kept in a file (``nrt-<key>.nbo`` beside the kernels' cache, in
+``navcore/__pycache__`` or ``NUMBA_CACHE_DIR``); the next processes load it as numba loads a
+cached kernel (``unserialize_library``). The key covers the module's IR text, numba's and
+llvmlite's versions, LLVM's, the target (triple, CPU, features) and the optimization level;
+the file carries a SHA-256 of its contents, and one that is missing, short or does not match
+is never handed to LLVM: the module is compiled as numba compiles it, and the file rewritten
+(written to a temporary name and renamed).
+
+Typing. A kernel's first call in a process types its arguments in Python
+(``typeof``); numba's rule for ``np.ndarray`` first asks whether the array is a
+``numpy.ma.MaskedArray``, which imports ``numpy.ma``: 0.03 s. The rule installed here answers
+for an argument whose type is exactly ``np.ndarray`` (a masked array is a subclass) with
+numba's own helpers (``from_dtype``, ``map_layout``, ``types.Array``), and hands every other
+argument, and every dtype numba does not support, to numba's rule.
+
 Everything that compiles still gets the full set-up: ``compile_extra`` (every compilation
 path) refreshes both contexts itself, and the lowering lookup refreshes on its first miss, so
 a cache miss, a new signature or a new function behaves exactly as in numba. Outputs are
 unchanged: the loaded machine code is the same bytes either way.
 
-:func:`install` applies the four changes (:func:`patch`) once ``numba.core.caching`` is
+:func:`install` applies the six changes (:func:`patch`) once ``numba.core.caching`` is
 imported (or at once when it is). ``INSGPS_NUMBA_FULL_SETUP=1`` keeps numba's behaviour.
 """
 
@@ -272,6 +291,138 @@ def _patch_environment() -> bool:
     return True
 
 
+def _patch_typeof() -> bool:
+    """Type a plain ``np.ndarray`` argument without importing ``numpy.ma`` (module doc,
+    "Typing")."""
+    try:
+        import numpy as np
+        from numba.core import errors, types
+        from numba.core.typing import typeof as typeof_mod
+        from numba.np import numpy_support
+    except ImportError:  # pragma: no cover
+        return False
+    numba_typeof = getattr(typeof_mod, "_typeof_ndarray", None)
+    registry = getattr(getattr(typeof_mod, "typeof_impl", None), "registry", None)
+    if numba_typeof is None or registry is None or registry.get(np.ndarray) is not numba_typeof:
+        return registry is not None and getattr(registry.get(np.ndarray), "_insgps_numba", None) is not None
+
+    def _typeof_ndarray(val, c):
+        if type(val) is not np.ndarray:  # a subclass: maybe a masked array, numba decides
+            return numba_typeof(val, c)
+        try:
+            dtype = numpy_support.from_dtype(val.dtype)
+        except errors.NumbaNotImplementedError:  # an unsupported dtype: numba's error
+            return numba_typeof(val, c)
+        return types.Array(dtype, val.ndim, numpy_support.map_layout(val), readonly=not val.flags.writeable)
+
+    _typeof_ndarray.__doc__ = numba_typeof.__doc__
+    _typeof_ndarray._insgps_numba = numba_typeof
+    typeof_mod.typeof_impl.register(np.ndarray)(_typeof_ndarray)
+    return True
+
+
+_NRT_MAGIC = b"insgps-nrt-object-1\n"
+
+
+def _nrt_cache_path(codegen, ir_text: str):
+    """Where the runtime module compiled for this IR and target is kept, or None."""
+    import hashlib
+    from pathlib import Path
+
+    try:
+        import llvmlite
+        import llvmlite.binding as ll
+        import numba
+        from numba.core import config
+
+        key = repr((numba.__version__, llvmlite.__version__, ll.llvm_version_info, codegen.magic_tuple(),
+                    config.OPT, sys.version_info[:2], ir_text))
+        root = Path(config.CACHE_DIR) if config.CACHE_DIR else Path(__file__).resolve().parent / "__pycache__"
+    except Exception:  # pragma: no cover - a numba without this layout
+        return None
+    return root / f"nrt-{hashlib.sha256(key.encode()).hexdigest()[:24]}.nbo"
+
+
+def _read_nrt(path):
+    """``(object code, bitcode)`` of a runtime module file, or None (missing, short, or a
+    checksum that does not match: never handed to LLVM)."""
+    import hashlib
+    import struct
+
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return None
+    head = len(_NRT_MAGIC) + 32 + 16
+    if len(data) < head or not data.startswith(_NRT_MAGIC):
+        return None
+    digest = data[len(_NRT_MAGIC):len(_NRT_MAGIC) + 32]
+    n_obj, n_bc = struct.unpack_from("<QQ", data, len(_NRT_MAGIC) + 32)
+    body = data[head:]
+    if len(body) != n_obj + n_bc or hashlib.sha256(body).digest() != digest:
+        return None
+    return body[:n_obj], body[n_obj:]
+
+
+def _write_nrt(path, object_code: bytes, bitcode: bytes) -> None:
+    """Keep the runtime module's object code for the next processes (written to a temporary
+    file and renamed: a reader sees a whole file or none; failures are ignored)."""
+    import hashlib
+    import secrets
+    import struct
+
+    body = bytes(object_code) + bytes(bitcode)
+    data = _NRT_MAGIC + hashlib.sha256(body).digest() + struct.pack("<QQ", len(object_code), len(bitcode)) + body
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # the umask's mode, as numba's files
+        try:
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
+    except OSError:
+        pass
+
+
+def _patch_nrt() -> bool:
+    """Load numba's runtime module from object code kept on disk (module doc, "Runtime")."""
+    try:
+        from numba.core.runtime import nrtdynmod
+    except ImportError:  # pragma: no cover
+        return False
+    if getattr(nrtdynmod, "_insgps_nrt_cache", False):
+        return True
+    numba_compile = getattr(nrtdynmod, "compile_nrt_functions", None)
+    create = getattr(nrtdynmod, "create_nrt_module", None)
+    if numba_compile is None or create is None:  # pragma: no cover
+        return False
+
+    def compile_nrt_functions(ctx):
+        ir_mod, library = create(ctx)
+        codegen = ctx.codegen()
+        path = _nrt_cache_path(codegen, str(ir_mod))
+        kept = _read_nrt(path) if path is not None else None
+        if kept is not None:
+            return codegen.unserialize_library((library.name, "object", kept))
+        library.enable_object_caching()
+        library.add_ir_module(ir_mod)
+        library.finalize()
+        if path is not None:
+            _name, _kind, (object_code, bitcode) = library.serialize_using_object_code()
+            _write_nrt(path, object_code, bitcode)
+        return library
+
+    compile_nrt_functions.__doc__ = numba_compile.__doc__
+    compile_nrt_functions._insgps_numba = numba_compile
+    nrtdynmod.compile_nrt_functions = compile_nrt_functions
+    nrtdynmod._insgps_nrt_cache = True
+    return True
+
+
 def patch(caching) -> bool:
     """Replace ``caching.Cache.load_overload``, ``codegen.JitEngine._load_defined_symbols``,
     ``codegen.CPUCodeLibrary._unserialize`` / ``_get_module_for_linking`` and
@@ -310,6 +461,8 @@ def patch(caching) -> bool:
     _patch_engine(codegen)
     _patch_library(codegen)
     _patch_environment()
+    _patch_typeof()
+    _patch_nrt()
     return True
 
 

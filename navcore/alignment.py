@@ -42,6 +42,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from navcore.arrays import median
 from navcore.earth import normal_gravity, omega_ie_n
 from navcore.measurements import wrap_pi
 from navcore.nav_types import Event, GpsData, ImuData, Mounting
@@ -179,7 +180,7 @@ def rest_windows(imu: ImuData, config, gps: GpsData | None = None, k_sigma: floa
         ``tol_f`` (W, 3) m/s^2 (agreement tolerance of a window mean), ``gps_slow`` (W,)
         int8: 1 slow fix, 0 moving fix, -1 no fix in the window.
     """
-    dt0 = float(np.median(np.asarray(imu.dt_s, dtype=np.float64)))
+    dt0 = median(np.asarray(imu.dt_s, dtype=np.float64))
     n_w = rest_window_samples(config, dt0)
     st = window_rest_stats(imu, config, n_w, dt0, k_sigma)
     W = st["w_mean"].shape[0]
@@ -206,7 +207,7 @@ def initial_rest_period(imu: ImuData, config, gps: GpsData | None = None, max_st
     st = rest_windows(imu, config, gps, k_sigma)
     W = len(st["start_idx"])
     n = st["n"]
-    dt0 = float(np.median(imu.dt_s))
+    dt0 = median(imu.dt_s)
     max_w0 = min(W, int(max_start_s / (n * dt0)) + 1)
     b0, b1 = _longest_rest_run(np.ascontiguousarray(st["w_mean"], dtype=np.float64),
                                np.ascontiguousarray(st["f_mean"], dtype=np.float64),

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from navcore.arrays import median
 from navcore.alignment import align, rest_window_samples, window_gps_slow, window_rest_stats
 from navcore.kalman import chi2_thresholds
 from navcore.nav_types import (
@@ -162,7 +163,7 @@ class Prepared:
         self.events = events
         self.rest_flag = rest_flag
         self.initial = initial
-        self.dt0 = float(np.median(imu.dt_s)) if dt0 is None else float(dt0)
+        self.dt0 = median(imu.dt_s) if dt0 is None else float(dt0)
         self._gps_arrays = None
 
     @property
@@ -190,7 +191,7 @@ def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, ini
              else np.asarray(mounting.lever_arm_b, dtype=np.float64))
     mnt = Mounting(C_vb=C_vb, lever_arm_b=lever)
     n0 = head_length(head_c, ALIGN_HEAD_S[0])
-    dt0 = float(np.median(head_c.dt_s[:n0]))
+    dt0 = median(head_c.dt_s[:n0])
     for i, seconds in enumerate(ALIGN_HEAD_S):
         n = head_length(head_c, seconds)
         head = slice_imu(head_c, 0, n)

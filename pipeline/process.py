@@ -78,6 +78,7 @@ from navcore.nav_types import (
     Mounting,
     VariantResult,
 )
+from navcore.arrays import count_distinct, isin
 from navcore.units import DEG_TO_RAD, RAD_TO_DEG
 
 from .errors import ConfigError, MissingChannelError, RecordingError
@@ -439,8 +440,8 @@ def engine_inputs(recording, doc: dict | None = None, *, imu: tuple[int, ImuData
     if QUALITY_TOPIC in topics:
         t_q, q = _decode(recording, QUALITY_TOPIC)
         if "fix_type" in q and t_q.shape[0]:
-            bad_t = t_q[np.isin(np.asarray(q["fix_type"]), (0, 5))]
-            keep &= ~np.isin(t_fix, bad_t)
+            bad_t = t_q[isin(np.asarray(q["fix_type"]), (0, 5))]
+            keep &= ~isin(t_fix, bad_t)
     vel = np.full((m, 3), np.nan)
     sig_vel = np.full((m, 3), np.nan)
     if VEL_TOPIC in topics:
@@ -1120,14 +1121,14 @@ def summarize_variant(res: VariantResult, state_rate_hz: float | None = None) ->
     state channel was decimated."""
     inn = res.innovations
     kind = np.asarray(inn.kind)
-    rej = ~np.asarray(inn.accepted, dtype=bool) & np.isin(kind, (MEAS_GPS_POS, MEAS_GPS_VEL))
+    rej = ~np.asarray(inn.accepted, dtype=bool) & isin(kind, (MEAS_GPS_POS, MEAS_GPS_VEL))
     kinds = [e.kind for e in res.events]
     return VariantSummary(
         name=res.name,
         states=int(np.asarray(res.nav.t_s).shape[0]) if state_rate_hz is None
         else int(_decimate(_t_ns(0, res.nav.t_s), state_rate_hz).shape[0]),
         epochs=int(np.asarray(res.filt.t_s).shape[0]),
-        fixes_rejected=int(np.unique(np.asarray(inn.t_s)[rej]).shape[0]),
+        fixes_rejected=count_distinct(np.asarray(inn.t_s)[rej]),
         outages=kinds.count("outage_start"),
         mode_switches=kinds.count("mode_switch"),
         events=len(kinds),

@@ -11,6 +11,8 @@ import sys
 import textwrap
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 # A module that numba's full set-up imports (CPUContext.load_additional_registries) and that
@@ -277,3 +279,137 @@ def test_cached_kernel_with_string_hash(tmp_path):
     # the interpreter's hash secret differs from process to process: the loaded code reads
     # this process's
     assert runs[0]["numba"] == runs[0]["python"] and runs[1]["numba"] == runs[1]["python"]
+
+
+# ---- the runtime module kept as object code (module doc, "Runtime")
+
+_NRT_CHILD = textwrap.dedent(
+    """
+    import json, sys
+    from pathlib import Path
+    import numpy as np
+    import navcore.rotations as rot
+    from numba import njit
+    from numba.core.runtime import nrtdynmod, rtsys
+    p = np.array([0.9, 0.1, -0.3, 0.2]); q = np.array([0.5, -0.5, 0.5, 0.5])
+    r = rot.quat_mult(p, q)  # initializes the runtime (loading or compiling quat_mult)
+    lib = rtsys.library
+    out = {"quat": r.tolist(), "patched": bool(getattr(nrtdynmod, "_insgps_nrt_cache", False)),
+           "from_file": "_insgps_shared_bitcode" in lib.__dict__,  # unserialized, not compiled
+           "abort": lib.get_pointer_to_function("nrt_unresolved_abort") != 0}
+
+    @njit
+    def fresh(n):  # compiled now: allocates and frees arrays (the runtime's reference counts)
+        a = np.arange(n)
+        b = a * 2
+        return (a + b).sum()
+
+    out["fresh"] = int(fresh(5))
+    out["files"] = sorted(x.name for x in Path(sys.argv[1]).glob("nrt-*.nbo"))
+    print(json.dumps(out))
+    """
+)
+
+
+def _nrt_run(cache_dir: Path) -> dict:
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(cache_dir))
+    env.pop("INSGPS_NUMBA_FULL_SETUP", None)
+    out = subprocess.run([sys.executable, "-c", _NRT_CHILD, str(cache_dir)], cwd=ROOT, env=env,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_runtime_module_loads_from_kept_object_code(tmp_path):
+    from navcore._numba_fast_load import _read_nrt
+
+    first = _nrt_run(tmp_path)  # compiles the runtime module and keeps it
+    assert first["patched"] and not first["from_file"] and len(first["files"]) == 1
+    second = _nrt_run(tmp_path)
+    assert second["from_file"] and second["files"] == first["files"]
+    assert second["abort"]  # the module's functions are found by name, as after compiling
+    assert second["fresh"] == 30 == first["fresh"]  # code compiled afterwards links it and runs
+    expect = _hamilton([0.9, 0.1, -0.3, 0.2], [0.5, -0.5, 0.5, 0.5])
+    assert max(abs(a - b) for a, b in zip(second["quat"], expect)) < 1e-15
+    assert _read_nrt(tmp_path / first["files"][0]) is not None
+
+
+@pytest.mark.parametrize("damage", ["flipped", "truncated", "empty", "foreign"])
+def test_damaged_runtime_file_is_compiled_again(tmp_path, damage):
+    from navcore._numba_fast_load import _read_nrt
+
+    first = _nrt_run(tmp_path)
+    path = tmp_path / first["files"][0]
+    good = path.read_bytes()
+    bad = {"flipped": good[:-40] + bytes([good[-40] ^ 0x55]) + good[-39:], "truncated": good[: len(good) // 2],
+           "empty": b"", "foreign": b"\x7fELF" + good[4:]}[damage]
+    path.write_bytes(bad)
+    assert _read_nrt(path) is None  # never handed to LLVM
+    r = _nrt_run(tmp_path)
+    assert not r["from_file"] and r["fresh"] == 30 and r["quat"] == first["quat"]
+    assert _read_nrt(path) is not None  # written again, whole
+
+
+# ---- typing without numpy.ma (module doc, "Typing")
+
+_TYPEOF_CHILD = textwrap.dedent(
+    """
+    import json, sys
+    import numpy as np
+    import navcore.rotations as rot
+    p = np.array([0.9, 0.1, -0.3, 0.2]); q = np.array([0.5, -0.5, 0.5, 0.5])
+    rot.quat_mult(p, q)  # the first call types its arguments in Python
+    out = {"ma_after_call": "numpy.ma" in sys.modules}
+    from numba.core import errors
+    from numba.core.typing.typeof import Purpose, typeof_impl
+    ours = typeof_impl.registry[np.ndarray]
+    numbas = ours._insgps_numba
+    base = np.arange(24.0).reshape(4, 6)
+    ro = np.zeros(3); ro.flags.writeable = False
+    arrays = [base, base.T, base[:, ::2], base[1], np.float32(1) * np.ones((2, 2, 2)), np.zeros(0),
+              np.zeros((0, 3)), np.array(3.0), ro, np.zeros(4, np.int8), np.zeros(4, np.uint64),
+              np.zeros(4, bool), np.zeros(2, np.complex128), np.zeros(2, "M8[ns]"), np.zeros(2, "m8[s]"),
+              np.zeros(3, dtype=[("a", "<f8"), ("b", "<i4")]), np.asfortranarray(base), base[::-1],
+              np.zeros(2, object), np.zeros(2, "U3"), np.zeros(2, np.float16)]
+    out["same"] = [repr(ours(a, Purpose.argument)) == repr(numbas(a, Purpose.argument)) for a in arrays]
+
+    def error(f, a):
+        try:
+            f(a, Purpose.argument)
+        except Exception as e:
+            return [type(e).__name__, str(e)]
+        return None
+
+    out["unsupported"] = [[error(ours, a), error(numbas, a)] for a in (np.zeros(2, "V3"), np.zeros(2, "g"))]
+    out["masked"] = error(ours, np.ma.masked_array([1.0, 2.0], mask=[0, 1]))
+    print(json.dumps(out))
+    """
+)
+
+
+def test_array_typing_without_numpy_ma():
+    out = subprocess.run([sys.executable, "-c", _TYPEOF_CHILD], cwd=ROOT, capture_output=True, text=True,
+                         timeout=300, env={k: v for k, v in os.environ.items() if k != "INSGPS_NUMBA_FULL_SETUP"})
+    assert out.returncode == 0, out.stderr[-3000:]
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    assert r["ma_after_call"] is False
+    assert all(r["same"]) and len(r["same"]) == 21  # numba's types, layouts and read-only flags
+    for ours, numbas in r["unsupported"]:  # numba's error for a dtype it does not support
+        assert ours is not None and ours == numbas and ours[0] == "NumbaValueError"
+    assert r["masked"] is not None and r["masked"][0] == "NumbaTypeError" and "MaskedArray" in r["masked"][1]
+
+
+def test_processing_does_not_import_numpy_ma(tmp_path):
+    """The default and every variant: none of the reductions numpy 2 does through numpy.ma
+    (np.unique, np.isin, np.median) runs in a process (0.03 s of every run)."""
+    from test_process import write_sim_recording
+
+    rec = write_sim_recording(tmp_path / "in.mcap", chunk_size=64 << 10, with_foreign=False)
+    code = ("import sys; from pipeline.process import process_recording; "
+            "process_recording(sys.argv[1], sys.argv[2], variants=sys.argv[3] or None); "
+            "print('numpy.ma' in sys.modules)")
+    for variants in ("", "all"):
+        out = subprocess.run([sys.executable, "-c", code, str(rec), str(tmp_path / f"o{variants}.mcap"), variants],
+                             cwd=ROOT, capture_output=True, text=True, timeout=600)
+        assert out.returncode == 0, out.stderr[-3000:]
+        assert out.stdout.strip().splitlines()[-1] == "False", variants
