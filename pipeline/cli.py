@@ -68,18 +68,25 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except SystemExit as e:  # typer/click exits (e.g. --help)
         return int(e.code or 0)
-    except Exception as e:  # click usage errors
-        import click
-
-        if isinstance(e, click.exceptions.ClickException):
-            e.show()
-            return e.exit_code
-        if isinstance(e, click.exceptions.Exit):
-            return e.exit_code
-        if isinstance(e, click.exceptions.Abort):
-            return 1
-        raise
+    except Exception as e:  # the parser's usage errors, Exit and Abort
+        code = _parser_exit(e)
+        if code is None:
+            raise
+        return code
     return 0
+
+
+def _parser_exit(e: Exception) -> int | None:
+    """The exit status for an exception of the command-line parser (typer's, which vendors
+    click's, or click's), after showing it as they show it ("Usage: ..." and one line naming
+    the problem); None for any other exception."""
+    if not type(e).__module__.split(".")[0] in ("typer", "click"):
+        return None
+    show = getattr(e, "show", None)
+    if callable(show):
+        show()
+    code = getattr(e, "exit_code", None)
+    return code if isinstance(code, int) else 1  # Abort carries none
 
 
 if __name__ == "__main__":
