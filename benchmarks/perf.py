@@ -28,7 +28,8 @@ call makes lazily included, are not counted: they are printed apart, and the CLI
 beside), the median over ``--repeats`` children; the warm
 second call is printed beside it. Medians, not means: the machine is shared. Each timed run
 writes an output that does not exist yet; writing over an existing output (the OS then frees
-the old file inside the rename) is timed apart and printed beside.
+the old file inside the rename) is timed apart and printed beside. Each child first sets the
+C allocator's thresholds as the ``insgps`` command does (:mod:`pipeline.allocator`).
 
 Run: ``uv run python benchmarks/perf.py [--workdir DIR] [--repeats 5] [--quick] [--json]``
 (``--quick`` skips 6 h and 24 h).
@@ -180,6 +181,11 @@ def _maxrss_mb() -> float:
 
 def child_main(argv: list[str]) -> int:
     what = argv[0]
+    # every child stands for an `insgps` command, which sets the allocator's thresholds
+    # first (pipeline.cli.main -> pipeline.allocator.tune)
+    from pipeline.allocator import tune
+
+    tune()
     if what == "build":
         build_recording(Path(argv[1]), float(argv[2]))
         return 0

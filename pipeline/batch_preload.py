@@ -129,6 +129,9 @@ if VARIANTS_ENV in os.environ:  # in the fork server (the batch process sets it 
     # (if the batch process was gone before this, no worker can have been asked for and the
     # server ends by itself: its "alive" pipe is at end of file)
     die_with_parent()
+    from pipeline.allocator import tune  # noqa: E402  (the fork server starts by exec: set again)
+
+    tune()
     import pipeline.process  # noqa: E402,F401  (import once, fork many)
 
     _spec = os.environ.pop(VARIANTS_ENV)

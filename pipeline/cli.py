@@ -54,7 +54,10 @@ _register_all()
 
 
 def main(argv: list[str] | None = None) -> int:
+    from .allocator import tune
     from .errors import InsgpsError
+
+    tune()  # the allocator's thresholds for processing runs (pipeline.allocator)
 
     try:
         rc = app(args=argv, standalone_mode=False)

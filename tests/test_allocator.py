@@ -1,0 +1,95 @@
+"""pipeline.allocator: the insgps processes serve arrays under 32 MiB from the heap (reused
+after free) instead of fresh mmaps; a library import leaves the allocator alone."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+_CHILD = """
+import ctypes, json, sys
+
+class MallInfo2(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_size_t) for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd",
+                                               "usmblks", "fsmblks", "uordblks", "fordblks", "keepcost")]
+
+libc = ctypes.CDLL(None)
+libc.mallinfo2.restype = MallInfo2
+import pipeline  # a library import: nothing changes
+if sys.argv[1] == "tune":
+    from pipeline.allocator import tune
+    tuned = tune()
+    again = tune()
+else:
+    tuned = again = None
+before = libc.mallinfo2()
+buf = ctypes.create_string_buffer(16 << 20)  # a 16 MiB allocation
+after = libc.mallinfo2()
+print(json.dumps({"tuned": tuned, "again": again, "mmapped": after.hblkhd - before.hblkhd,
+                  "heap": after.arena - before.arena}))
+"""
+
+
+def _has_mallinfo2() -> bool:
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).mallinfo2  # noqa: B018  (glibc >= 2.33)
+    except (OSError, AttributeError):
+        return False
+    return os.confstr("CS_GNU_LIBC_VERSION").startswith("glibc")
+
+
+needs_glibc = pytest.mark.skipif(not _has_mallinfo2(), reason="glibc >= 2.33 (mallinfo2) only")
+
+
+def _run(mode: str, **env) -> dict:
+    e = {k: v for k, v in os.environ.items()
+         if k not in ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "GLIBC_TUNABLES", "INSGPS_MALLOC_TUNING")}
+    e.update(env)
+    out = subprocess.run([sys.executable, "-c", _CHILD, mode], cwd=ROOT, env=e, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@needs_glibc
+def test_tuned_process_serves_large_arrays_from_the_heap():
+    r = _run("tune")
+    assert r["tuned"] is True and r["again"] is True
+    assert r["mmapped"] == 0 and r["heap"] >= 16 << 20
+
+
+@needs_glibc
+def test_library_import_leaves_the_allocator_alone():
+    r = _run("import")
+    assert r["mmapped"] >= 16 << 20 and r["heap"] < 1 << 20  # glibc's default: a fresh mmap
+
+
+@needs_glibc
+@pytest.mark.parametrize("env", [{"INSGPS_MALLOC_TUNING": "0"}, {"MALLOC_MMAP_THRESHOLD_": "131072"},
+                                 {"GLIBC_TUNABLES": "glibc.malloc.trim_threshold=131072"}],
+                         ids=["opt-out", "user-threshold", "user-tunable"])
+def test_users_choice_is_kept(env):
+    r = _run("tune", **env)
+    assert r["tuned"] is False
+    assert r["mmapped"] >= 16 << 20  # still the default (or the user's) 128 KiB threshold
+
+
+def test_cli_tunes_before_the_command_runs(monkeypatch):
+    import pipeline.allocator as allocator
+    import pipeline.cli as cli
+
+    calls = []
+    monkeypatch.setattr(allocator, "tune", lambda: calls.append("tune") or True)
+    assert cli.main(["--help"]) == 0
+    assert calls == ["tune"]
