@@ -441,6 +441,9 @@ def _worker_main(conn, parent_pid: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _on_sigterm_in_worker)
     _watch_parent(parent_pid)
+    from .allocator import tune
+
+    tune()  # inherited from the fork server; a spawned worker sets it itself
     while True:
         try:
             task = conn.recv()
