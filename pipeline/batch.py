@@ -469,12 +469,34 @@ def _death_reason(exitcode: int | None) -> str:
     return f"worker exited unexpectedly (status {exitcode})"
 
 
+@contextlib.contextmanager
+def _main_file_hidden():
+    """Start workers without ``__main__.__file__``. A ``forkserver`` or ``spawn`` child
+    runs the parent's main file again before its target (multiprocessing's
+    ``init_main_from_path``); for ``insgps`` that is the console script, which imports the
+    CLI (typer and every command module: 0.06 s) in each worker, on the way to its first
+    file, for nothing: the target, :func:`_worker_main`, is imported by name, and its
+    arguments are paths and plain values. (A main run as ``python -m`` has a module name
+    instead, which multiprocessing imports by name, or skips for a ``__main__`` module.)"""
+    main = sys.modules.get("__main__")
+    path = getattr(main, "__file__", None)
+    if path is None or getattr(main, "__spec__", None) is not None:
+        yield
+        return
+    del main.__file__
+    try:
+        yield
+    finally:
+        main.__file__ = path
+
+
 class _Worker:
     def __init__(self, ctx) -> None:
         self.conn, child = ctx.Pipe(duplex=True)
         self.proc = ctx.Process(target=_worker_main, args=(child, os.getpid()), daemon=True,
                                 name="insgps-batch-worker")
-        self.proc.start()
+        with _main_file_hidden():  # the process's start-up data is taken inside start()
+            self.proc.start()
         child.close()
         self.task: int | None = None
 

@@ -183,3 +183,28 @@ def test_batch_output_is_process_output(local_run, folder, tmp_path):
     assert got == ref
     imu = ref["/imu/raw"]
     assert abs(got["/nav/ins_only/state"] - imu * REFERENCE_RATE_HZ / 64.0) <= 2  # decimated
+
+
+def test_workers_do_not_run_the_parents_main_file_again(folder, tmp_path):
+    """A batch started from a script (the ``insgps`` console script is one): multiprocessing
+    would run that file again in every worker before the worker's target (the CLI's imports,
+    0.06 s per worker); the workers start without it and still process their files."""
+    import subprocess
+    import sys
+
+    marker = tmp_path / "runs.txt"
+    script = tmp_path / "start_batch.py"
+    script.write_text(
+        "import os, sys\n"
+        f"open({str(marker)!r}, 'a').write(f'{{__name__}} {{os.getpid()}}\\n')\n"
+        "from pipeline.batch import run_batch\n"
+        "if __name__ == '__main__':\n"
+        "    res = run_batch(sys.argv[1:3], jobs=2, outdir=sys.argv[3], variants='ins_only')\n"
+        "    print(sorted(it.status for it in res.items), len({it.worker for it in res.items}))\n")
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, str(script), str(folder / "run0.mcap"), str(folder / "run1.mcap"),
+                          str(tmp_path / "o")], cwd=root, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().splitlines()[-1] == "['processed', 'processed'] 2"
+    runs = marker.read_text().splitlines()
+    assert len(runs) == 1 and runs[0].startswith("__main__ "), runs  # the parent only
