@@ -32,7 +32,8 @@ work it is the run least disturbed.
 Target (performance issue): jobs 2 >= 1.7x jobs 1 on a 2-core machine.
 
 Run: ``uv run python benchmarks/bench_batch.py [--files 8] [--duration 3600] [--repeats 3]
-[--compare] [--dask] [--variants LIST] [--json]``.
+[--compare] [--dask] [--variants LIST] [--prefault] [--json]`` (``--prefault``: see
+``perf.py``).
 """
 
 from __future__ import annotations
@@ -53,6 +54,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_process import build_input  # noqa: E402
+from machine import describe, fresh_memory_ms_per_mb, prefault  # noqa: E402
 
 CLI = "import sys; from pipeline.cli import main; sys.exit(main())"
 SPAWN = "import sys; import pipeline.batch as b; b.START_METHOD = 'spawn'; from pipeline.cli import main; sys.exit(main())"
@@ -117,7 +119,12 @@ def main() -> int:
     ap.add_argument("--compare", action="store_true", help="also the spawn start method")
     ap.add_argument("--dask", action="store_true", help="also the dask engine (LocalCluster, 2 workers)")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--prefault", action="store_true",
+                    help="touch 3/4 of the free memory once first (a machine booted minutes ago: see machine.py)")
     args = ap.parse_args()
+    if args.prefault:
+        prefault()
+    fresh = fresh_memory_ms_per_mb()
     names = ["jobs1", "jobs2"] + (["jobs1-inproc", "jobs2-cold", "jobs2-spawn"] if args.compare else []) + (["dask2"] if args.dask else [])
     with tempfile.TemporaryDirectory(prefix="bench-batch-") as tmp:
         tmp = Path(tmp)
@@ -130,7 +137,7 @@ def main() -> int:
         run_one(CLI, ["--jobs", "1"], indir, tmp / "warm", args.variants)
         res = {"files": args.files, "duration_s": args.duration, "variants": args.variants or "default",
                "cpus": os.cpu_count(), "repeats": args.repeats, "load_avg_start": os.getloadavg(),
-               "runs": {n: [] for n in names}}
+               "fresh_memory_ms_per_mb": fresh, "runs": {n: [] for n in names}}
         for _ in range(args.repeats):
             for n in names:
                 code, opts = CONFIGS[n]
@@ -147,6 +154,7 @@ def main() -> int:
     print(f"insgps batch: {args.files} files x {args.duration:.0f} s at 64 Hz, variants {res['variants']}, "
           f"{res['cpus']} CPUs, medians of {args.repeats} interleaved runs (load average "
           f"{res['load_avg_start'][0]:.1f} -> {res['load_avg_end'][0]:.1f})")
+    print(describe(fresh))
     W = 16
     print(f"{'[s]':<26}" + "".join(f"{n:>{W}}" for n in names))
     for key, label in ROWS:

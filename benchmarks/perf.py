@@ -31,8 +31,12 @@ writes an output that does not exist yet; writing over an existing output (the O
 the old file inside the rename) is timed apart and printed beside. Each child first sets the
 C allocator's thresholds as the ``insgps`` command does (:mod:`pipeline.allocator`).
 
-Run: ``uv run python benchmarks/perf.py [--workdir DIR] [--repeats 5] [--quick] [--json]``
-(``--quick`` skips 6 h and 24 h).
+The rate at which fresh memory faults in is printed first (:mod:`machine`): on a virtual
+machine booted minutes ago it is several times the usual and so are the figures;
+``--prefault`` touches most of the free memory once before timing.
+
+Run: ``uv run python benchmarks/perf.py [--workdir DIR] [--repeats 5] [--quick] [--prefault]
+[--json]`` (``--quick`` skips 6 h and 24 h).
 """
 
 from __future__ import annotations
@@ -52,6 +56,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from machine import describe, fresh_memory_ms_per_mb, prefault  # noqa: E402
 
 BUILD_VERSION = 1  # bump when the recording layout changes (invalidates the cache)
 DURATIONS_S = {"10min": 600.0, "1h": 3600.0, "6h": 21600.0, "24h": 86400.0}
@@ -352,17 +359,23 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--quick", action="store_true", help="skip the 6 h and 24 h cases")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--prefault", action="store_true",
+                    help="touch 3/4 of the free memory once first (a machine booted minutes ago: see machine.py)")
     ap.add_argument("--child", nargs=argparse.REMAINDER)
     args = ap.parse_args()
     if args.child:
         return child_main(args.child)
+    mem = {"fresh_ms_per_mb_before": fresh_memory_ms_per_mb()}
+    if args.prefault:
+        mem["prefault_mb"], mem["prefault_s"] = prefault()
+    mem["fresh_ms_per_mb"] = fresh_memory_ms_per_mb()
     wd = args.workdir
     wd.mkdir(parents=True, exist_ok=True)
     keys = ["10min", "1h"] if args.quick else ["10min", "1h", "6h", "24h"]
     recs = {k: cached(wd, k) for k in keys}
     files = cached_captures(wd)
     R = {"machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
-                    f"Python {platform.python_version()}", "load_avg_start": os.getloadavg()}
+                    f"Python {platform.python_version()}", "load_avg_start": os.getloadavg(), "memory": mem}
     with tempfile.TemporaryDirectory(prefix="perf-", dir=wd) as tmp:
         tmp = Path(tmp)
         h1 = recs["1h"]
@@ -436,6 +449,10 @@ def report(R: dict) -> None:
     n = d["imu_samples"]
     print(f"insgps performance ({R['machine']}; load average {R['load_avg_start'][0]:.1f} -> "
           f"{R['load_avg_end'][0]:.1f})")
+    mem = R["memory"]
+    pre = (f"; {mem['prefault_mb']} MB touched first in {mem['prefault_s']:.0f} s, {mem['fresh_ms_per_mb_before']:.2f} "
+           "ms/MB before" if "prefault_mb" in mem else "")
+    print(describe(mem["fresh_ms_per_mb"]) + pre)
     print(f"1 h recording: {n} IMU samples, {d['input_bytes'] / 1e6:.1f} MB; medians, each run a fresh process")
     print()
     print(f"{'':34}{'total s':>9}{'read s':>8}{'run s':>8}{'write s':>9}{'target':>9}")

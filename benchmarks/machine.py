@@ -1,0 +1,81 @@
+"""The state of the machine a benchmark runs on, printed beside its figures.
+
+On a virtual machine whose memory the host backs lazily (as on this project's machine type,
+a microVM), the first time a guest page is ever touched costs the host's fault as well as
+the guest's: measured right after boot, 100 MB of new numpy array took 0.27 s to fault in,
+0.023-0.025 s once the guest had touched that memory before. Every ``process`` run
+allocates ~250 MB of fresh memory, so the figures of a machine booted minutes ago are
+inflated (the default variant on one core: 1.05-1.2 s warm before, 0.77-0.79 s after the
+guest's memory had been touched once).
+
+:func:`fresh_memory_ms_per_mb` measures the fault-in rate of a new allocation so that a
+report says which state it was taken in; :func:`prefault` touches most of the free memory
+once (``--prefault`` of the benchmarks), which a long-running machine has done already.
+"""
+
+from __future__ import annotations
+
+import mmap
+import time
+
+PAGE = mmap.PAGESIZE
+SLOW_MS_PER_MB = 1.0  # above this, the report warns (~0.4 ms/MB measured here once memory had been touched)
+
+
+def fresh_memory_ms_per_mb(mb: int = 128) -> float:
+    """Milliseconds per MB to fault in ``mb`` MB of new anonymous memory (one write per page)."""
+    n = mb << 20
+    m = mmap.mmap(-1, n, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+    try:
+        ones = b"\x01" * len(range(0, n, PAGE))
+        mv = memoryview(m)
+        t = time.perf_counter()
+        mv[::PAGE] = ones
+        dt = time.perf_counter() - t
+        mv.release()
+        return dt * 1e3 / mb
+    finally:
+        m.close()
+
+
+def mem_available_mb() -> int:
+    with open("/proc/meminfo") as f:
+        for line in f:
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) // 1024
+    raise RuntimeError("/proc/meminfo has no MemAvailable line")
+
+
+def prefault(fraction: float = 0.75, chunk_mb: int = 1024) -> tuple[int, float]:
+    """Touch ``fraction`` of the available memory once, holding it all, then free it.
+
+    Returns (MB touched, seconds). Every chunk is kept until the end so that the guest
+    hands out distinct pages, not the same freed ones again.
+    """
+    total = int(mem_available_mb() * fraction)
+    t = time.perf_counter()
+    held = []
+    try:
+        done = 0
+        while done < total:
+            mb = min(chunk_mb, total - done)
+            m = mmap.mmap(-1, mb << 20, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+            # one byte per page, written through a memoryview slice with a step: the page
+            # faults are the cost, not the Python loop
+            mv = memoryview(m)
+            mv[::PAGE] = b"\x01" * len(range(0, mb << 20, PAGE))
+            mv.release()
+            held.append(m)
+            done += mb
+    finally:
+        for m in held:
+            m.close()
+    return total, time.perf_counter() - t
+
+
+def describe(rate_ms_per_mb: float) -> str:
+    s = f"fresh memory faults in at {rate_ms_per_mb:.2f} ms/MB"
+    if rate_ms_per_mb > SLOW_MS_PER_MB:
+        s += (" (slow: the host is backing this machine's memory for the first time; the figures "
+              "are inflated until it has been touched once, see --prefault)")
+    return s
