@@ -16,7 +16,10 @@ once (``--prefault`` of the benchmarks), which a long-running machine has done a
 from __future__ import annotations
 
 import mmap
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 PAGE = mmap.PAGESIZE
 SLOW_MS_PER_MB = 1.0  # above this, the report warns (~0.4 ms/MB measured here once memory had been touched)
@@ -47,13 +50,22 @@ def mem_available_mb() -> int:
 
 
 def prefault(fraction: float = 0.75, chunk_mb: int = 1024) -> tuple[int, float]:
-    """Touch ``fraction`` of the available memory once, holding it all, then free it.
+    """Touch ``fraction`` of the available memory once, in a child process, then free it.
 
     Returns (MB touched, seconds). Every chunk is kept until the end so that the guest
-    hands out distinct pages, not the same freed ones again.
+    hands out distinct pages, not the same freed ones again. A child does it because Linux
+    keeps a process's peak resident size across fork and exec: the benchmarks' children
+    would report it as theirs.
     """
-    total = int(mem_available_mb() * fraction)
     t = time.perf_counter()
+    code = f"import machine; print(machine._touch({fraction!r}, {chunk_mb!r}))"
+    out = subprocess.run([sys.executable, "-c", code], cwd=Path(__file__).resolve().parent,
+                         capture_output=True, text=True, check=True).stdout
+    return int(out.split()[-1]), time.perf_counter() - t
+
+
+def _touch(fraction: float, chunk_mb: int) -> int:
+    total = int(mem_available_mb() * fraction)
     held = []
     try:
         done = 0
@@ -70,7 +82,7 @@ def prefault(fraction: float = 0.75, chunk_mb: int = 1024) -> tuple[int, float]:
     finally:
         for m in held:
             m.close()
-    return total, time.perf_counter() - t
+    return total
 
 
 def describe(rate_ms_per_mb: float) -> str:
