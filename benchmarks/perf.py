@@ -21,6 +21,8 @@ recordings with the project's input channels (``/imu/raw``, ``/gps/fix``, ``/gps
 ``/gps/quality``), built once and cached in ``--workdir`` (the 24 h simulation takes a few
 minutes); the ingest case writes the simulator's BP3010 + NMEA captures.
 
+The ``process`` cases run interleaved, one child of each case per round (a burst of other
+load then hits them alike), and so do the 10 min / 1 h / 6 h runs of the linear-cost case.
 Every timed run is a fresh child process (``python benchmarks/perf.py --child ...``): the
 figure for ``process`` is the first call of :func:`pipeline.process.process_recording` in that
 process (numba's set-up and cache loading are inside it, as in a CLI run; imports, those the
@@ -315,14 +317,27 @@ def med(xs):
     return statistics.median(xs)
 
 
-def measure_process(rec: Path, tmp: Path, variants: str, repeats: int, compression: str = "lz4",
-                    cores: int | None = None) -> dict:
-    # one untimed run first: if a source file changed since the last run, numba recompiles
-    # and writes its cache here, not in a timed run
-    pin = [f"cores={cores}"] if cores else []
-    child(["process", str(rec), str(tmp / "p.nav.mcap"), variants, compression])
-    runs = [child(["process", str(rec), str(tmp / "p.nav.mcap"), variants, compression, "warm", *pin])
-            for _ in range(repeats)]
+def measure_processes(cases: dict[str, tuple], tmp: Path, repeats: int) -> dict[str, dict]:
+    """Time ``process`` children for every case, the cases interleaved round by round.
+
+    ``cases``: name -> (recording, variants, compression, cores or None). One round runs one
+    child of each case in turn, ``repeats`` rounds in all: a burst of load from the machine's
+    other tenants then hits every case alike instead of the one that happened to run during
+    it, and the figures printed side by side are comparable.
+    """
+    # one untimed run per input and variant set first: if a source file changed since the
+    # last run, numba recompiles and writes its cache here, not in a timed run
+    for rec, variants, compression in dict.fromkeys((c[0], c[1], c[2]) for c in cases.values()):
+        child(["process", str(rec), str(tmp / "p.nav.mcap"), variants, compression])
+    runs: dict[str, list[dict]] = {name: [] for name in cases}
+    for _ in range(repeats):
+        for name, (rec, variants, compression, cores) in cases.items():
+            pin = [f"cores={cores}"] if cores else []
+            runs[name].append(child(["process", str(rec), str(tmp / "p.nav.mcap"), variants, compression, "warm", *pin]))
+    return {name: _summary(r) for name, r in runs.items()}
+
+
+def _summary(runs: list[dict]) -> dict:
     keys = ("read_s", "run_s", "write_s", "total_s")
     return {
         "first": {k: med([r["first"][k] for r in runs]) for k in keys},
@@ -383,11 +398,11 @@ def main() -> int:
         child(["engine", str(h1)])  # makes sure numba's cache is filled before any timing
         R["help_s"] = med(measure_cli(["--help"], max(args.repeats, 7)))
         # process 1 h
-        R["default"] = measure_process(h1, tmp, "default", args.repeats)
-        R["default_1core"] = measure_process(h1, tmp, "default", args.repeats, cores=1)
-        R["all"] = measure_process(h1, tmp, "all", args.repeats)
-        R["all_1core"] = measure_process(h1, tmp, "all", max(3, args.repeats // 2), cores=1)
-        R["zstd"] = measure_process(h1, tmp, "default", max(3, args.repeats // 2), compression="zstd")
+        R.update(measure_processes({"default_1core": (h1, "default", "lz4", 1),
+                                    "default": (h1, "default", "lz4", None),
+                                    "all": (h1, "all", "lz4", None),
+                                    "all_1core": (h1, "all", "lz4", 1),
+                                    "zstd": (h1, "default", "zstd", None)}, tmp, args.repeats))
         eng = [child(["engine", str(h1)]) for _ in range(max(3, args.repeats // 2))]
         R["engine"] = {k: med([e[k] for e in eng]) for k in ("prepare_s", "ins_only_s", "default_s",
                                                               "array_bytes_per_sample")}
@@ -401,12 +416,13 @@ def main() -> int:
         R["cli_ingest_s"] = med(measure_cli(["ingest", "--imu", files["imu"], "--gps", files["nmea"], "-o",
                                              str(tmp / "ingest-cli.mcap")], max(3, args.repeats // 2)))
         # linear cost
-        R["scaling"] = {}
-        for k in ("10min", "6h"):
-            if k in recs:
-                n = 3 if k == "10min" else 2
-                R["scaling"][k] = measure_process(recs[k], tmp, "default", n)
-        R["scaling"]["1h"] = R["default"]
+        # (its own rounds of the three durations, interleaved: the marginal cost of 10 min ->
+        # 1 h is a difference of two short runs, which a burst of load in one of them spoils)
+        if "6h" in recs:
+            R["scaling"] = measure_processes({k: (recs[k], "default", "lz4", None) for k in ("10min", "1h", "6h")},
+                                             tmp, max(3, args.repeats))
+        else:
+            R["scaling"] = {"1h": R["default"]}
         # memory at 24 h
         if "24h" in recs:
             m = child(["process", str(recs["24h"]), str(tmp / "p24.nav.mcap"), "default", "lz4"])
@@ -421,7 +437,7 @@ def main() -> int:
         R["batch"] = {}
         R["batch_file_s"] = {}
         child(["process", str(h1), str(tmp / "p.nav.mcap"), "default", "lz4"])  # cache warm
-        for rep in range(2):  # alternate the configurations: the load changes over time
+        for rep in range(max(2, args.repeats)):  # alternate the configurations: the load changes over time
             for jobs in (1, 2):
                 out = tmp / f"batch-out-{jobs}"
                 shutil.rmtree(out, ignore_errors=True)
