@@ -92,5 +92,36 @@ def _parser_exit(e: Exception) -> int | None:
     return code if isinstance(code, int) else 1  # Abort carries none
 
 
+def run() -> None:
+    """The ``insgps`` console script: :func:`main`, then the process ends without the
+    interpreter's teardown of its modules.
+
+    Clearing the modules of a process that has loaded numba, llvmlite, polars and the rest
+    costs 0.17 s of every ``insgps process`` (CLI wall 1.585 vs 1.758 s, median of 6 each,
+    side by side) for nothing: the outputs are closed and renamed into place before the
+    command returns. What the teardown would do that matters is done here first, in the
+    order the interpreter does it: non-daemon threads are joined, the ``atexit`` handlers run
+    (Rerun's flush of its recordings, multiprocessing's clean-up, ``logging.shutdown``), and
+    standard output and error are flushed; then ``os._exit`` with the command's status. An
+    exception that escapes :func:`main` ends the process the usual way (traceback, status
+    1). :func:`main` itself returns, for callers in Python (the tests, notebooks)."""
+    import atexit
+    import os
+    import threading
+
+    rc = main()
+    for t in threading.enumerate():
+        if t is not threading.main_thread() and not t.daemon:
+            t.join()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            if stream is not None:
+                stream.flush()
+        except (BrokenPipeError, ValueError):  # the reader has gone / the stream was closed
+            rc = rc or 1
+    os._exit(rc)
+
+
 if __name__ == "__main__":
     sys.exit(main())
