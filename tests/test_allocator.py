@@ -32,8 +32,10 @@ else:
 before = libc.mallinfo2()
 buf = ctypes.create_string_buffer(16 << 20)  # a 16 MiB allocation
 after = libc.mallinfo2()
+# "heap": bytes in use from the arena (uordblks), not the arena's size, which grows by less
+# than the request when the arena already had free space
 print(json.dumps({"tuned": tuned, "again": again, "mmapped": after.hblkhd - before.hblkhd,
-                  "heap": after.arena - before.arena}))
+                  "heap": after.uordblks - before.uordblks}))
 """
 
 
