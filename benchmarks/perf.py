@@ -190,10 +190,13 @@ def _maxrss_mb() -> float:
 
 def child_main(argv: list[str]) -> int:
     what = argv[0]
-    # every child stands for an `insgps` command, which sets the allocator's thresholds
-    # first (pipeline.cli.main -> pipeline.allocator.tune)
+    # every child stands for an `insgps` command, which sets one BLAS thread and the
+    # allocator's thresholds first (pipeline.cli.main -> pipeline.blas.limit_threads,
+    # pipeline.allocator.tune)
     from pipeline.allocator import tune
+    from pipeline.blas import limit_threads
 
+    limit_threads()
     tune()
     if what == "build":
         build_recording(Path(argv[1]), float(argv[2]))

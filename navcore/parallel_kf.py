@@ -708,6 +708,17 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
                 else:
                     accv = True
                     nisv = 0.0
+                    # defined on both paths, although never read without ok_vel: numba
+                    # carries an array variable defined on one path only around the sample
+                    # loop, with an atomic reference-count update per sample (7 arrays here:
+                    # the default variant's engine took 0.145 s per hour instead of 0.131 s)
+                    zv = np.empty(0)
+                    Hv2 = np.empty((0, KF2_N))
+                    Rv = np.empty((0, 0))
+                    x2n = x2
+                    P2n = P2
+                    yv = np.empty(0)
+                    Sv = np.empty((0, 0))
                 accepted = acc and accv
                 if not accepted and n_consec_rej + 1 >= GATE_RECOVERY_FIXES:
                     # the filter has lost the GPS (an unmodelled error grew during an

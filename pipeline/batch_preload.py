@@ -130,7 +130,9 @@ if VARIANTS_ENV in os.environ:  # in the fork server (the batch process sets it 
     # server ends by itself: its "alive" pipe is at end of file)
     die_with_parent()
     from pipeline.allocator import tune  # noqa: E402  (the fork server starts by exec: set again)
+    from pipeline.blas import limit_threads  # noqa: E402
 
+    limit_threads()  # inherited from the batch command; set here for batches run from Python
     tune()
     import pipeline.process  # noqa: E402,F401  (import once, fork many)
 

@@ -55,8 +55,10 @@ _register_all()
 
 def main(argv: list[str] | None = None) -> int:
     from .allocator import tune
+    from .blas import limit_threads
     from .errors import InsgpsError
 
+    limit_threads()  # one OpenBLAS thread, before numpy is imported (pipeline.blas)
     tune()  # the allocator's thresholds for processing runs (pipeline.allocator)
 
     try:
