@@ -121,8 +121,10 @@ from navcore.rotations import (
     quat_from_rotvec_into,
     quat_mult,
     quat_mult_into,
+    quat_mult_s,
     quat_normalize,
     quat_normalize_into,
+    quat_normalize_s,
     quat_rotate_into,
 )
 from navcore.strapdown import _mech_full_into, mech_step_paper
@@ -921,10 +923,9 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
             o_h[k + 1] = h + corr_dp[2]
             for i in range(3):
                 o_vel[k + 1, i] = v[i] - corr_dv[i]
-            quat_mult_into(corr_q, q, q_out)
-            quat_normalize_into(q_out, q_out)
-            for i in range(4):
-                o_q[k + 1, i] = q_out[i]
+            # on scalars: arrays passed to a call in this loop cost atomic reference counting
+            w0, w1, w2, w3 = quat_mult_s(corr_q[0], corr_q[1], corr_q[2], corr_q[3], q[0], q[1], q[2], q[3])
+            o_q[k + 1, 0], o_q[k + 1, 1], o_q[k + 1, 2], o_q[k + 1, 3] = quat_normalize_s(w0, w1, w2, w3)
         else:
             o_lat[k + 1] = lat
             o_lon[k + 1] = lon

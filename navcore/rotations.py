@@ -94,6 +94,17 @@ def quat_conj(q):
 
 
 @njit(cache=True)
+def quat_normalize_s(w, x, y, z):
+    """:func:`quat_normalize` on scalar components, returning the tuple ``(w, x, y, z)``
+    (the operations of :func:`quat_normalize_into`, for kernels' per-sample loops: arrays
+    passed to a call there cost atomic reference counting)."""
+    n = np.sqrt(w * w + x * x + y * y + z * z)
+    if w < 0.0:
+        n = -n
+    return w / n, x / n, y / n, z / n
+
+
+@njit(cache=True)
 def quat_normalize_into(q, out):
     """:func:`quat_normalize` written into ``out`` (shape (4,), may be ``q`` itself)."""
     n = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
