@@ -214,10 +214,10 @@ from navcore.rotations import (
     quat_mult_s,
     quat_normalize,
     quat_normalize_into,
-    quat_rotate_into,
+    quat_rotate_ss,
     skew,
 )
-from navcore.strapdown import _mech_full_into
+from navcore.strapdown import mech_full_s
 
 # first index of each block (from the one declaration in navcore.kalman)
 IP = EKF15_POS.start
@@ -673,8 +673,6 @@ def ekf15_kernel(t, dth, dvel, dts,
     acc_dvn = np.zeros(3)
     acc_dth = np.zeros(3)
     dvn_k = np.zeros(3)
-    v_buf = np.empty(3)
-    q_buf = np.empty(4)
     Qc = np.diag(qc)
     w_T = np.empty((nx, nx))
     w_Tt = np.empty((nx, nx))
@@ -699,7 +697,7 @@ def ekf15_kernel(t, dth, dvel, dts,
             dvc[i] = (dvel[k, i] - ba[i] * dt_nom) * scale / (1.0 + sa[i])
         # NED velocity increment with the attitude at the start of the sample, and the
         # time-weighted attitude (trapezoid over the sample) for the interval means
-        quat_rotate_into(q, dvc, dvn_k)
+        dvn_k[0], dvn_k[1], dvn_k[2] = quat_rotate_ss(q[0], q[1], q[2], q[3], dvc[0], dvc[1], dvc[2])
         for i in range(3):
             acc_dvn[i] += dvn_k[i]
             acc_dth[i] += dthc[i]
@@ -713,12 +711,12 @@ def ekf15_kernel(t, dth, dvel, dts,
                     acc_Cf[i, j] += C_k[i, j] * dvc[j]
         if in_outage:
             dist_outage += np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) * dt_m
-        lat, lon, h = _mech_full_into(lat, lon, h, v, q, dth_prev, dv_prev, dthc, dvc, dt_m,
-                                      v_buf, q_buf)
-        for _i in range(3):
-            v[_i] = v_buf[_i]
-        for _i in range(4):
-            q[_i] = q_buf[_i]
+        # scalars in and out: arrays passed to a call in this loop cost atomic reference
+        # counting
+        (lat, lon, h, v[0], v[1], v[2], q[0], q[1], q[2], q[3]) = mech_full_s(
+            lat, lon, h, v[0], v[1], v[2], q[0], q[1], q[2], q[3],
+            dth_prev[0], dth_prev[1], dth_prev[2], dv_prev[0], dv_prev[1], dv_prev[2],
+            dthc[0], dthc[1], dthc[2], dvc[0], dvc[1], dvc[2], dt_m)
         for i in range(4):
             acc_q[i] += 0.5 * q[i] * dt_m
         t_acc += dt_m

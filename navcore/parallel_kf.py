@@ -125,9 +125,9 @@ from navcore.rotations import (
     quat_normalize,
     quat_normalize_into,
     quat_normalize_s,
-    quat_rotate_into,
+    quat_rotate_ss,
 )
-from navcore.strapdown import _mech_full_into, mech_step_paper
+from navcore.strapdown import mech_full_s, mech_step_paper
 
 # variant codes of the kernel
 V_INS_ONLY = 0
@@ -536,8 +536,6 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
     mpsi = np.zeros(3)
     q_out = np.empty(4)
     omega_b = np.zeros(3)
-    v_buf = np.empty(3)
-    q_buf = np.empty(4)
     C_nb = dcm_from_quat(q)
 
     # row 0: the state before the window (the held output correction applied)
@@ -580,20 +578,19 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
             dv_c[i] = dv[k, i] - ba[i] * dtk
         if run_filters:
             # NED velocity increment with the attitude at the start of the sample
-            quat_rotate_into(q, dv_c, dvn_k)
+            dvn_k[0], dvn_k[1], dvn_k[2] = quat_rotate_ss(q[0], q[1], q[2], q[3], dv_c[0], dv_c[1], dv_c[2])
             for i in range(3):
                 acc_dvn[i] += dvn_k[i]
                 acc_dth[i] += dth_c[i]
             for i in range(4):
                 acc_q[i] += 0.5 * q[i] * dtk
         if method == 0:
-            lat, lon, h = _mech_full_into(lat, lon, h, v, q, dth_prev, dv_prev, dth_c, dv_c, dtk,
-                                          v_buf, q_buf)
-            # copied back, not swapped: rebinding array variables costs reference counting
-            for i in range(3):
-                v[i] = v_buf[i]
-            for i in range(4):
-                q[i] = q_buf[i]
+            # scalars in and out: arrays passed to a call in this loop cost atomic reference
+            # counting
+            (lat, lon, h, v[0], v[1], v[2], q[0], q[1], q[2], q[3]) = mech_full_s(
+                lat, lon, h, v[0], v[1], v[2], q[0], q[1], q[2], q[3],
+                dth_prev[0], dth_prev[1], dth_prev[2], dv_prev[0], dv_prev[1], dv_prev[2],
+                dth_c[0], dth_c[1], dth_c[2], dv_c[0], dv_c[1], dv_c[2], dtk)
         else:
             lat, lon, h, v_new, q_new = mech_step_paper(lat, lon, h, v, q, dth_c, dv_c, dtk)
             v[:] = v_new

@@ -136,9 +136,14 @@ def quat_normalize(q):
 def quat_rotate_s(q, vx, vy, vz):
     """:func:`quat_rotate` of the vector ``(vx, vy, vz)``, returning a tuple (the
     allocation-free core for kernels); ``q`` (4,) array."""
+    return quat_rotate_ss(q[0], q[1], q[2], q[3], vx, vy, vz)
+
+
+@njit(cache=True)
+def quat_rotate_ss(w, ux, uy, uz, vx, vy, vz):
+    """:func:`quat_rotate` of the vector ``(vx, vy, vz)`` by the quaternion
+    ``(w, ux, uy, uz)``, scalars in and out (for kernels' per-sample loops)."""
     # v' = v + 2 w (u x v) + 2 u x (u x v), u = vector part (expansion of q v q*)
-    w = q[0]
-    ux, uy, uz = q[1], q[2], q[3]
     tx = 2.0 * (uy * vz - uz * vy)
     ty = 2.0 * (uz * vx - ux * vz)
     tz = 2.0 * (ux * vy - uy * vx)

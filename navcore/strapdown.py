@@ -58,7 +58,8 @@ from navcore.rotations import (
     quat_from_rotvec_s,
     quat_mult_s,
     quat_normalize_into,
-    quat_rotate_s,
+    quat_normalize_s,
+    quat_rotate_ss,
 )
 
 R_EARTH_MEAN_M = (2.0 * WGS84_A_M + WGS84_B_M) / 3.0
@@ -93,20 +94,19 @@ class Trajectory(NamedTuple):
         return euler_from_quat_batch(self.q_nb)
 
 
-@njit(cache=True, inline="always")
-def _mech_full_into(lat, lon, h, v_n, q_nb, dtheta_prev, dv_prev, dtheta, dv, dt, v_out, q_out):
-    # Allocation-free core of mech_step_full (see its docstring for the update order).
-    # Writes v_out (3,), q_out (4,) (must not alias v_n, q_nb). Returns (lat, lon, h) at
-    # t_k. Scalars throughout (no array views: a view costs two reference-count updates).
-    vn0, vn1, vn2 = v_n[0], v_n[1], v_n[2]
-    x0, x1, x2 = dtheta[0], dtheta[1], dtheta[2]
-    y0, y1, y2 = dv[0], dv[1], dv[2]
-    a0, a1, a2 = dtheta_prev[0], dtheta_prev[1], dtheta_prev[2]
-    b0, b1, b2 = dv_prev[0], dv_prev[1], dv_prev[2]
+@njit(cache=True)
+def mech_full_s(lat, lon, h, vn0, vn1, vn2, q0, q1, q2, q3, a0, a1, a2, b0, b1, b2, x0, x1, x2,
+                y0, y1, y2, dt):
+    """:func:`mech_step_full` on scalars: the state ``(lat, lon, h)``, ``v_n = (vn0, vn1,
+    vn2)``, ``q_nb = (q0, q1, q2, q3)``, the previous increments ``a = dtheta_prev``,
+    ``b = dv_prev`` and this sample's ``x = dtheta``, ``y = dv`` in; the tuple ``(lat, lon,
+    h, vn0, vn1, vn2, q0, q1, q2, q3)`` at ``t_k`` out. The core of every full mechanization
+    loop: it takes no array (arrays passed to a call in a per-sample loop, even an inlined
+    one, cost atomic reference-count updates)."""
 
     # 1. mid-interval extrapolation of velocity and position
     _s, _c, rn, _re, g0 = earth_terms(lat, h)
-    d0, d1, d2 = quat_rotate_s(q_nb, y0, y1, y2)
+    d0, d1, d2 = quat_rotate_ss(q0, q1, q2, q3, y0, y1, y2)
     m0 = vn0 + 0.5 * d0
     m1 = vn1 + 0.5 * d1
     m2 = vn2 + 0.5 * (d2 + g0 * dt)  # v_mid
@@ -127,7 +127,7 @@ def _mech_full_into(lat, lon, h, v_n, q_nb, dtheta_prev, dv_prev, dtheta, dv, dt
     e0 += x0 * xy - y0 * xx
     e1 += x1 * xy - y1 * xx
     e2 += x2 * xy - y2 * xx
-    d0, d1, d2 = quat_rotate_s(q_nb, e0, e1, e2)
+    d0, d1, d2 = quat_rotate_ss(q0, q1, q2, q3, e0, e1, e2)
     z0 = (ie0 + en0) * dt
     z1 = (ie1 + en1) * dt
     z2 = (ie2 + en2) * dt
@@ -137,9 +137,6 @@ def _mech_full_into(lat, lon, h, v_n, q_nb, dtheta_prev, dv_prev, dtheta, dv, dt
     u0 = vn0 + d0 - 0.5 * (z1 * d2 - z2 * d1) - (c1 * m2 - c2 * m1) * dt
     u1 = vn1 + d1 - 0.5 * (z2 * d0 - z0 * d2) - (c2 * m0 - c0 * m2) * dt
     u2 = vn2 + d2 - 0.5 * (z0 * d1 - z1 * d0) - (c0 * m1 - c1 * m0) * dt + g_mid * dt
-    v_out[0] = u0
-    v_out[1] = u1
-    v_out[2] = u2
 
     # 3. position: trapezoid on velocity, radii at the mid point
     h_new = h - 0.5 * (vn2 + u2) * dt
@@ -155,14 +152,26 @@ def _mech_full_into(lat, lon, h, v_n, q_nb, dtheta_prev, dv_prev, dtheta, dv, dt
     en0, en1, en2 = omega_en_n_from(s_m / c_m, rn_m, re_m, h_mid, 0.5 * (vn0 + u0), 0.5 * (vn1 + u1))
     # q_n(k)n(k-1) from -zeta
     na0, na1, na2, na3 = quat_from_rotvec_s(-(ie0 + en0) * dt, -(ie1 + en1) * dt, -(ie2 + en2) * dt)
-    na0, na1, na2, na3 = quat_mult_s(na0, na1, na2, na3, q_nb[0], q_nb[1], q_nb[2], q_nb[3])
+    na0, na1, na2, na3 = quat_mult_s(na0, na1, na2, na3, q0, q1, q2, q3)
     # q_b(k-1)b(k) from the coning-corrected phi
     nb0, nb1, nb2, nb3 = quat_from_rotvec_s(x0 + (a1 * x2 - a2 * x1) / 12.0,
                                             x1 + (a2 * x0 - a0 * x2) / 12.0,
                                             x2 + (a0 * x1 - a1 * x0) / 12.0)
-    q_out[0], q_out[1], q_out[2], q_out[3] = quat_mult_s(na0, na1, na2, na3, nb0, nb1, nb2, nb3)
-    quat_normalize_into(q_out, q_out)
-    return lat_new, lon_new, h_new
+    w0, w1, w2, w3 = quat_normalize_s(*quat_mult_s(na0, na1, na2, na3, nb0, nb1, nb2, nb3))
+    return lat_new, lon_new, h_new, u0, u1, u2, w0, w1, w2, w3
+
+
+@njit(cache=True)
+def _mech_full_into(lat, lon, h, v_n, q_nb, dtheta_prev, dv_prev, dtheta, dv, dt, v_out, q_out):
+    # mech_full_s on arrays: writes v_out (3,), q_out (4,) (may alias v_n, q_nb), returns
+    # (lat, lon, h) at t_k
+    (la, lo, hh, v_out[0], v_out[1], v_out[2], q_out[0], q_out[1], q_out[2], q_out[3]) = mech_full_s(
+        lat, lon, h, v_n[0], v_n[1], v_n[2], q_nb[0], q_nb[1], q_nb[2], q_nb[3],
+        dtheta_prev[0], dtheta_prev[1], dtheta_prev[2], dv_prev[0], dv_prev[1], dv_prev[2],
+        dtheta[0], dtheta[1], dtheta[2], dv[0], dv[1], dv[2], dt)
+    return la, lo, hh
+
+
 
 
 @njit(cache=True)
@@ -330,17 +339,17 @@ def _mechanize_full(lat0, lon0, h0, v0_n, q0_nb, dtheta, dv, dt, dtheta_prev0, d
     lat[0], lon[0], h[0] = lat0, lon0, h0
     v[0] = v0_n
     q[0] = q0_nb
+    a0, a1, a2 = dtheta_prev0[0], dtheta_prev0[1], dtheta_prev0[2]
+    b0, b1, b2 = dv_prev0[0], dv_prev0[1], dv_prev0[2]
     for k in range(n):
-        if k == 0:
-            dth_prev = dtheta_prev0
-            dv_prev = dv_prev0
-        else:
-            dth_prev = dtheta[k - 1]
-            dv_prev = dv[k - 1]
-        lat[k + 1], lon[k + 1], h[k + 1] = _mech_full_into(
-            lat[k], lon[k], h[k], v[k], q[k], dth_prev, dv_prev, dtheta[k], dv[k], dt[k],
-            v[k + 1], q[k + 1],
-        )
+        x0, x1, x2 = dtheta[k, 0], dtheta[k, 1], dtheta[k, 2]
+        y0, y1, y2 = dv[k, 0], dv[k, 1], dv[k, 2]
+        (lat[k + 1], lon[k + 1], h[k + 1], v[k + 1, 0], v[k + 1, 1], v[k + 1, 2],
+         q[k + 1, 0], q[k + 1, 1], q[k + 1, 2], q[k + 1, 3]) = mech_full_s(
+            lat[k], lon[k], h[k], v[k, 0], v[k, 1], v[k, 2], q[k, 0], q[k, 1], q[k, 2], q[k, 3],
+            a0, a1, a2, b0, b1, b2, x0, x1, x2, y0, y1, y2, dt[k])
+        a0, a1, a2 = x0, x1, x2
+        b0, b1, b2 = y0, y1, y2
     return lat, lon, h, v, q
 
 
