@@ -57,7 +57,6 @@ from navcore.rotations import (
     quat_from_dcm,
     quat_from_rotvec_s,
     quat_mult_s,
-    quat_normalize_into,
     quat_normalize_s,
     quat_rotate_ss,
 )
@@ -170,8 +169,6 @@ def _mech_full_into(lat, lon, h, v_n, q_nb, dtheta_prev, dv_prev, dtheta, dv, dt
         dtheta_prev[0], dtheta_prev[1], dtheta_prev[2], dv_prev[0], dv_prev[1], dv_prev[2],
         dtheta[0], dtheta[1], dtheta[2], dv[0], dv[1], dv[2], dt)
     return la, lo, hh
-
-
 
 
 @njit(cache=True)
