@@ -56,11 +56,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_process import build_input  # noqa: E402
 from machine import describe, fresh_memory_ms_per_mb, prefault  # noqa: E402
 
-CLI = "import sys; from pipeline.cli import main; sys.exit(main())"
-SPAWN = "import sys; import pipeline.batch as b; b.START_METHOD = 'spawn'; from pipeline.cli import main; sys.exit(main())"
-INPROC = ("import sys; import pipeline.batch as b; b.IN_PROCESS_SINGLE = True; from pipeline.cli import main; "
-          "sys.exit(main())")
-COLD = "import sys; import pipeline.batch as b; b.WARM = False; from pipeline.cli import main; sys.exit(main())"
+# the console script's entry (pipeline.cli.run: main, then os._exit), as `insgps batch` runs
+CLI = "from pipeline.cli import run; run()"
+SPAWN = "import pipeline.batch as b; b.START_METHOD = 'spawn'; from pipeline.cli import run; run()"
+INPROC = "import pipeline.batch as b; b.IN_PROCESS_SINGLE = True; from pipeline.cli import run; run()"
+COLD = "import pipeline.batch as b; b.WARM = False; from pipeline.cli import run; run()"
 CONFIGS = {
     "jobs1": (CLI, ["--jobs", "1"]),
     "jobs2": (CLI, ["--jobs", "2"]),

@@ -398,6 +398,41 @@ def _start_forkserver(variants: Sequence[str] | str | None) -> None:
             os.environ[VARIANTS_ENV] = old
 
 
+def start_server_early(argv: Sequence[str]) -> bool:
+    """For the command line: start the fork server of an ``insgps batch ...`` command line
+    (``argv`` without the program name) before the command-line parser is even imported,
+    so that the server's boot (an interpreter, numpy, numba, the warm-up: about 0.4 s on one
+    CPU) also overlaps the parser's import and the command's set-up (about 0.05 s).
+
+    Only the ``local`` engine's fork server, and only what the command line states plainly:
+    ``batch`` first, no ``--help``, an ``--engine`` of ``local`` (or none); the variants of
+    ``--variants X`` / ``--variants=X`` are warmed. Whatever the parser then decides, the
+    batch stays correct: :func:`run_batch` uses the running server (a warm-up of other
+    variants only means a worker loads the rest itself), and a command that fails before
+    using it leaves it to end with this process (its ``alive`` pipe, and the parent-death
+    signal of :mod:`pipeline.batch_preload`). Returns True when a server was started."""
+    args = list(argv)
+    if not args or args[0] != "batch" or IN_PROCESS_SINGLE:
+        return False
+    variants = None
+    for k, a in enumerate(args[1:], 1):
+        if a in ("--help", "-h") or a == "--":
+            return False
+        if a == "--engine" or a.startswith("--engine="):
+            value = a.partition("=")[2] if "=" in a else (args[k + 1] if k + 1 < len(args) else "")
+            if value != "local":
+                return False
+        if a == "--variants" or a.startswith("--variants="):
+            variants = a.partition("=")[2] if "=" in a else (args[k + 1] if k + 1 < len(args) else None)
+    try:
+        if _mp_context().get_start_method() != "forkserver":
+            return False
+        _start_forkserver(variants)
+    except Exception:  # noqa: BLE001 - an optimization only: run_batch starts it (and reports)
+        return False
+    return True
+
+
 def _pid_alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -519,11 +554,13 @@ class _Pool:
 
     def __init__(self, ctx, n: int) -> None:
         self.ctx = ctx
+        self.n = n
         self.workers: list[_Worker] = []
-        for _ in range(n):
-            self.workers.append(_Worker(ctx))
 
     def run(self, args: list[tuple], done: Callable[[int, dict], None]) -> None:
+        """Start the workers, each given its first file as soon as it is started (the
+        first starts as soon as the fork server is ready, not after the others have been
+        forked too), then give each the next file when it reports one done."""
         from multiprocessing.connection import wait
 
         queue = list(range(len(args)))[::-1]
@@ -535,8 +572,9 @@ class _Pool:
                     w.conn.send((w.task, args[w.task]))
 
         start_error = "no worker process left"
-        for w in self.workers:
-            assign(w)
+        for _ in range(self.n):
+            self.workers.append(_Worker(self.ctx))
+            assign(self.workers[-1])
         while any(w.task is not None for w in self.workers):
             busy = [w for w in self.workers if w.task is not None]
             ready = set(wait([w.conn for w in busy] + [w.proc.sentinel for w in busy]))

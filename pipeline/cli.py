@@ -11,8 +11,6 @@ from __future__ import annotations
 import importlib
 import sys
 
-import typer
-
 COMMAND_MODULES = (
     "demo",
     "simulate",
@@ -27,19 +25,24 @@ COMMAND_MODULES = (
     "doctor",
 )
 
-app = typer.Typer(
-    name="insgps",
-    help="INS/GPS log processing: BP3010 strapdown + parallel Kalman filters over MCAP recordings.",
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-    # plain help: typer's rich help formatter imports rich + markdown-it (~1 s of start-up on
-    # every `--help`); progress bars and tables still use rich, imported by the commands
-    rich_markup_mode=None,
-)
+#: start ``insgps batch``'s fork server before the parser is imported
+#: (:func:`pipeline.batch.start_server_early`)
+_EARLY_BATCH_SERVER = True
 
 
-def _register_all() -> None:
+def _build_app():
+    import typer
+
+    app = typer.Typer(
+        name="insgps",
+        help="INS/GPS log processing: BP3010 strapdown + parallel Kalman filters over MCAP recordings.",
+        no_args_is_help=True,
+        add_completion=False,
+        pretty_exceptions_enable=False,
+        # plain help: typer's rich help formatter imports rich + markdown-it (~1 s of start-up
+        # on every `--help`); progress bars and tables still use rich, imported by the commands
+        rich_markup_mode=None,
+    )
     for name in COMMAND_MODULES:
         try:
             mod = importlib.import_module(f"pipeline.cmd_{name}")
@@ -48,9 +51,22 @@ def _register_all() -> None:
                 continue
             raise
         mod.register(app)
+    return app
 
 
-_register_all()
+def _app():
+    app = globals().get("app")
+    if app is None:
+        app = globals()["app"] = _build_app()
+    return app
+
+
+def __getattr__(name: str):
+    """``app``, the typer application, built on first use (typer and the command modules
+    are imported then: :func:`main` may act before that, see :data:`_EARLY_BATCH_SERVER`)."""
+    if name == "app":
+        return _app()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -60,9 +76,14 @@ def main(argv: list[str] | None = None) -> int:
 
     limit_threads()  # one OpenBLAS thread, before numpy is imported (pipeline.blas)
     tune()  # the allocator's thresholds for processing runs (pipeline.allocator)
+    args = sys.argv[1:] if argv is None else list(argv)
+    if _EARLY_BATCH_SERVER and args[:1] == ["batch"]:
+        from .batch import start_server_early
+
+        start_server_early(args)
 
     try:
-        rc = app(args=argv, standalone_mode=False)
+        rc = _app()(args=argv, standalone_mode=False)
         if isinstance(rc, int) and rc != 0:
             return rc
     except InsgpsError as e:
