@@ -1154,33 +1154,6 @@ FLUSH_BYTES = 8 << 20
 """Queued message bytes after which :func:`write_output` writes chunks (bounds memory)."""
 
 
-#: input chunks between two :func:`release_free_memory` calls of the streaming pass
-TRIM_EVERY_CHUNKS = 16
-
-
-def release_free_memory() -> None:
-    """Give the heap pages freed so far back to the operating system (glibc
-    ``malloc_trim(3)``; nothing elsewhere). The streaming pass allocates and frees result
-    arrays of a few MB per input chunk; glibc raises its mmap threshold after such frees and
-    then serves them from the heap, whose free pages it keeps: over a 24 h recording the peak
-    RSS grew by ~20 MB without this (~0.7 ms a call, every :data:`TRIM_EVERY_CHUNKS` chunks)."""
-    global _MALLOC_TRIM
-    if _MALLOC_TRIM is None:
-        _MALLOC_TRIM = False
-        if sys.platform.startswith("linux"):
-            try:
-                import ctypes
-
-                _MALLOC_TRIM = ctypes.CDLL(None).malloc_trim
-            except (OSError, AttributeError):
-                pass
-    if _MALLOC_TRIM:
-        _MALLOC_TRIM(0)
-
-
-_MALLOC_TRIM = None
-
-
 def write_output(
     path: str | Path,
     recording,
@@ -1301,10 +1274,8 @@ def write_output(
                 ahead = ThreadPoolExecutor(1, thread_name_prefix="insgps-engine")
             try:
                 prev = None
-                for k, batch in enumerate(open_batches(recording.path, topics=copied, raw_chunks=True,
-                                                       chunk_cache=recording.chunk_cache)):
-                    if k % TRIM_EVERY_CHUNKS == 0:  # the first: what the first pass freed
-                        release_free_memory()
+                for batch in open_batches(recording.path, topics=copied, raw_chunks=True,
+                                          chunk_cache=recording.chunk_cache):
                     if not batch.messages:
                         continue
                     t_max = max(int(m.log_time.max()) for m in batch.messages.values() if len(m))
