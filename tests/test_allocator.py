@@ -95,3 +95,39 @@ def test_cli_tunes_before_the_command_runs(monkeypatch):
     monkeypatch.setattr(allocator, "tune", lambda: calls.append("tune") or True)
     assert cli.main(["--help"]) == 0
     assert calls == ["tune"]
+
+
+_REUSE_CHILD = """
+import json, resource, sys
+from pathlib import Path
+sys.path.insert(0, sys.argv[2])
+from pipeline.allocator import tune
+tune()
+import corpus
+from pipeline.simulate import simulate_capture
+from pipeline.process import process_recording
+d = Path(sys.argv[1])
+sim = simulate_capture("long-drive", duration_s=300.0, seed=3, outages=[])
+rec = corpus.write_sim_recording(d / "r.mcap", sim)
+faults = []
+for k in range(3):
+    a = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    process_recording(rec, d / f"o{k}.nav.mcap", variants="combined_constrained", workers=1)
+    faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - a)
+print(json.dumps(faults))
+"""
+
+
+@needs_glibc
+def test_repeated_processing_reuses_the_heap(tmp_path):
+    """A process that processes file after file (a batch worker) serves the later files
+    from the heap the first one grew: the memory freed is kept, not handed back to the
+    kernel to be faulted in again (on 5 min of data: ~5,000 minor page faults for the first
+    file; the third one took ~4,700 when the streaming pass called malloc_trim, a few
+    hundred at most without)."""
+    out = subprocess.run([sys.executable, "-c", _REUSE_CHILD, str(tmp_path), str(ROOT / "tests")], cwd=ROOT,
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    first, _second, third = json.loads(out.stdout.strip().splitlines()[-1])
+    assert first > 1000  # the first file grows the heap
+    assert third < 0.25 * first
