@@ -15,12 +15,24 @@ in one session, medians): the first ``process`` of a 1 h recording on one core 0
 0.975 s, a second one 0.837 vs 0.844 s; a 24 h recording 15.55 vs 15.97 s; peak memory
 1 h 212 vs 203 MB, 24 h 231 vs 230 MB.
 
+It also sets ``M_ARENA_MAX`` to 1: every thread allocates from the one (main) arena. With
+more than one CPU, ``process`` runs the engine, the side run and the compression on threads
+of their own, and glibc gives each thread that allocates an arena of its own, whose free
+memory the main arena's trim threshold does not bound: a 24 h recording peaked at 271-272 MB
+with per-thread arenas and 231 MB with one (1 h: 226-238 vs 202-205 MB; 2 CPUs, the same
+code side by side), with the same time per hour (warm 0.70 vs 0.70 s, median of 5 runs
+alternated). The threads allocate little (a few arrays and buffers per input chunk), so they
+hardly ever wait for the arena's lock. (The streaming pass used to call ``malloc_trim(3)``
+every 16 input chunks for the same peak; that handed the heap's free pages back to the
+kernel, to be faulted in again at once: 20,000 page faults and 0.05 s of system time per
+hour of data.)
+
 Only the ``insgps`` command (:func:`pipeline.cli.main`), the batch fork server
 (:mod:`pipeline.batch_preload`) and the benchmarks that time them call it; importing
 ``pipeline`` as a library never changes the process's allocator. It does nothing when the
 C library is not glibc, when ``INSGPS_MALLOC_TUNING=0``, or when the user has chosen either
-threshold (``MALLOC_MMAP_THRESHOLD_``, ``MALLOC_TRIM_THRESHOLD_``, or ``glibc.malloc.*``
-tunables in ``GLIBC_TUNABLES``).
+threshold or the number of arenas (``MALLOC_MMAP_THRESHOLD_``, ``MALLOC_TRIM_THRESHOLD_``,
+``MALLOC_ARENA_MAX``, or the matching ``glibc.malloc.*`` tunables in ``GLIBC_TUNABLES``).
 """
 
 from __future__ import annotations
@@ -29,17 +41,19 @@ import os
 
 MMAP_THRESHOLD_BYTES = 32 << 20
 TRIM_THRESHOLD_BYTES = 64 << 20
+ARENA_MAX = 1
 _M_TRIM_THRESHOLD = -1  # <malloc.h>
 _M_MMAP_THRESHOLD = -3
+_M_ARENA_MAX = -8
 
 _done: bool | None = None
 
 
 def _user_chose() -> bool:
-    if any(k in os.environ for k in ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_")):
+    if any(k in os.environ for k in ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "MALLOC_ARENA_MAX")):
         return True
     tun = os.environ.get("GLIBC_TUNABLES", "")
-    return "malloc.mmap_threshold" in tun or "malloc.trim_threshold" in tun
+    return any(f"malloc.{k}" in tun for k in ("mmap_threshold", "trim_threshold", "arena_max"))
 
 
 def _is_glibc() -> bool:
@@ -64,8 +78,9 @@ def tune() -> bool:
         mallopt = ctypes.CDLL(None).mallopt
         mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
         mallopt.restype = ctypes.c_int
-        _done = bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)) and bool(
-            mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES))
+        _done = (bool(mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES))
+                 and bool(mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES))
+                 and bool(mallopt(_M_ARENA_MAX, ARENA_MAX)))
     except (OSError, AttributeError):
         _done = False
     return _done

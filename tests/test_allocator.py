@@ -87,6 +87,55 @@ def test_users_choice_is_kept(env):
     assert r["mmapped"] >= 16 << 20  # still the default (or the user's) 128 KiB threshold
 
 
+_ARENA_CHILD = """
+import ctypes, os, sys, tempfile, threading
+import pipeline
+if sys.argv[1] == "tune":
+    from pipeline.allocator import tune
+    tune()
+libc = ctypes.CDLL(None)
+libc.malloc.restype = ctypes.c_void_p
+libc.malloc.argtypes = (ctypes.c_size_t,)
+libc.fopen.restype = ctypes.c_void_p
+libc.fopen.argtypes = (ctypes.c_char_p, ctypes.c_char_p)
+libc.malloc_info.argtypes = (ctypes.c_int, ctypes.c_void_p)
+libc.fclose.argtypes = (ctypes.c_void_p,)
+held = []
+t = threading.Thread(target=lambda: held.append(libc.malloc(1 << 20)))  # 1 MiB: from an arena
+t.start()
+t.join()
+fd, path = tempfile.mkstemp()
+os.close(fd)
+fp = libc.fopen(path.encode(), b"w")
+libc.malloc_info(0, fp)  # malloc_info(3): an XML document with one <heap> per arena
+libc.fclose(fp)
+xml = open(path).read()
+os.unlink(path)
+print(xml.count("<heap nr="))
+"""
+
+
+def _arenas(mode: str, **env) -> int:
+    e = {k: v for k, v in os.environ.items()
+         if k not in ("MALLOC_ARENA_MAX", "GLIBC_TUNABLES", "INSGPS_MALLOC_TUNING")}
+    e.update(env)
+    out = subprocess.run([sys.executable, "-c", _ARENA_CHILD, mode], cwd=ROOT, env=e, capture_output=True,
+                         text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    return int(out.stdout.strip().splitlines()[-1])
+
+
+@needs_glibc
+def test_tuned_process_allocates_from_one_arena():
+    """A thread of a tuned process allocates from the main arena (whose free memory the trim
+    threshold bounds); without the tuning glibc gives it an arena of its own, and so does a
+    user's MALLOC_ARENA_MAX."""
+    assert _arenas("tune") == 1
+    assert _arenas("import") == 2
+    assert _arenas("tune", MALLOC_ARENA_MAX="4") == 2
+    assert _arenas("tune", GLIBC_TUNABLES="glibc.malloc.arena_max=4") == 2
+
+
 def test_cli_tunes_before_the_command_runs(monkeypatch):
     import pipeline.allocator as allocator
     import pipeline.cli as cli
