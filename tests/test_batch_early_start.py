@@ -19,23 +19,31 @@ ROOT = Path(__file__).resolve().parents[1]
 INSGPS = [sys.executable, "-c", "from pipeline.cli import run; run()"]
 
 
+_HEAD = (
+    "import json, os, sys\n"
+    "from multiprocessing import forkserver\n"
+    "import pipeline.batch as b\n"
+)
+
+
+def _child(body: str, timeout: float = 120) -> dict:
+    """Run ``body`` after :data:`_HEAD` in a fresh interpreter; its printed JSON."""
+    p = subprocess.run([sys.executable, "-c", _HEAD + body], capture_output=True, text=True, cwd=ROOT,
+                       timeout=timeout)
+    assert p.returncode == 0, p.stderr
+    return json.loads(p.stdout)
+
+
 def _probe(argv: list[str]) -> dict:
     """In a fresh interpreter: the result of start_server_early(argv), whether typer was
     imported by then, and whether a fork server runs afterwards."""
-    code = (
-        "import json, sys\n"
-        "from multiprocessing import forkserver\n"
-        "import pipeline.batch as b\n"
+    return _child(
         f"started = b.start_server_early({argv!r})\n"
         "pid = forkserver._forkserver._forkserver_pid\n"
         "print(json.dumps({'started': started, 'server': pid is not None,\n"
         "                  'typer': 'typer' in sys.modules,\n"
-        "                  'env_left': 'INSGPS_BATCH_VARIANTS' in __import__('os').environ}))\n"
+        "                  'env_left': 'INSGPS_BATCH_VARIANTS' in os.environ}))\n"
     )
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
-                       timeout=120)
-    assert p.returncode == 0, p.stderr
-    return json.loads(p.stdout)
 
 
 @pytest.mark.parametrize("argv", [
@@ -113,21 +121,15 @@ def test_batch_uses_the_early_server(tmp_path):
     corpus.write_sim_recording(d / "b.mcap", sim)
     out = tmp_path / "out"
     argv = ["batch", str(d), "--jobs", "2", "--variants", "combined_constrained"]
-    code = (
-        "import json\n"
-        "from multiprocessing import forkserver\n"
-        "import pipeline.batch as b\n"
+    r = _child(
         f"assert b.start_server_early({argv!r})\n"
         "before = forkserver._forkserver._forkserver_pid\n"
         f"res = b.run_batch({str(d)!r}, jobs=2, outdir={str(out)!r}, variants='combined_constrained')\n"
         "after = forkserver._forkserver._forkserver_pid\n"
         "print(json.dumps({'before': before, 'after': after, 'processed': res.n_processed,\n"
-        "                  'workers': sorted({it.worker for it in res.items})}))\n"
+        "                  'workers': sorted({it.worker for it in res.items})}))\n",
+        timeout=300,
     )
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
-                       timeout=300)
-    assert p.returncode == 0, p.stderr
-    r = json.loads(p.stdout)
     assert r["before"] is not None and r["before"] == r["after"]
     assert r["processed"] == 2 and len(r["workers"]) == 2 and r["before"] not in r["workers"]
     assert sorted(x.name for x in out.iterdir()) == ["a.nav.mcap", "b.nav.mcap"]
