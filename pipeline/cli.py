@@ -8,6 +8,7 @@ Every :class:`~pipeline.errors.InsgpsError` becomes one line on stderr and a non
 
 from __future__ import annotations
 
+import functools
 import importlib
 import sys
 
@@ -25,12 +26,11 @@ COMMAND_MODULES = (
     "doctor",
 )
 
-#: start ``insgps batch``'s fork server before the parser is imported
-#: (:func:`pipeline.batch.start_server_early`)
-_EARLY_BATCH_SERVER = True
 
-
-def _build_app():
+@functools.cache
+def _app():
+    """The typer application, built on first use: typer and the command modules are
+    imported then, so that :func:`main` can start a batch's fork server before them."""
     import typer
 
     app = typer.Typer(
@@ -54,17 +54,8 @@ def _build_app():
     return app
 
 
-def _app():
-    app = globals().get("app")
-    if app is None:
-        app = globals()["app"] = _build_app()
-    return app
-
-
 def __getattr__(name: str):
-    """``app``, the typer application, built on first use (typer and the command modules
-    are imported then: :func:`main` may act before that, see :data:`_EARLY_BATCH_SERVER`)."""
-    if name == "app":
+    if name == "app":  # the typer application (:func:`_app`)
         return _app()
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
@@ -77,13 +68,14 @@ def main(argv: list[str] | None = None) -> int:
     limit_threads()  # one OpenBLAS thread, before numpy is imported (pipeline.blas)
     tune()  # the allocator's thresholds for processing runs (pipeline.allocator)
     args = sys.argv[1:] if argv is None else list(argv)
-    if _EARLY_BATCH_SERVER and args[:1] == ["batch"]:
+    if args[:1] == ["batch"]:  # its fork server boots while typer is imported
         from .batch import start_server_early
 
         start_server_early(args)
 
     try:
-        rc = _app()(args=argv, standalone_mode=False)
+        app = sys.modules[__name__].app  # the module's attribute: a caller may have replaced it
+        rc = app(args=argv, standalone_mode=False)
         if isinstance(rc, int) and rc != 0:
             return rc
     except InsgpsError as e:
