@@ -734,3 +734,30 @@ def test_chunk_cache_dropped_when_the_file_changes(sample, tmp_path, monkeypatch
     calls.clear()
     _batches_flat(open_batches(p, chunk_cache=cache))
     assert calls and cache.bytes_held == 0
+
+
+def test_lz4_chunks_are_frames_of_independent_blocks(sample, tmp_path):
+    # LZ4 frame format: magic 04 22 4D 18, then the FLG byte, whose bit 5 is "block
+    # independence" (each block decodes without the previous one); the blocks of 64 KiB
+    # (BD byte bits 4-6 = 4) and the chunk decompresses to its records
+    import lz4.frame
+
+    from pipeline.mcapio import open_batches
+
+    out = tmp_path / "lz4.mcap"
+    with McapBulkWriter(out, compression="lz4", lz4_level=-4) as w:
+        ci = w.add_channel("/imu/raw", "insgps.ImuIncrements")
+        w.write(ci, sample["t_imu"], sample["imu"])
+    chunks = [b.chunk for b in open_batches(out, raw_chunks=True) if b.chunk is not None]
+    assert chunks and all(c.compression == "lz4" for c in chunks)
+    for c in chunks:
+        frame = bytes(c.data)
+        assert frame[:4] == b"\x04\x22\x4d\x18"
+        flg, bd = frame[4], frame[5]
+        assert flg >> 6 == 1  # version 01
+        assert flg & 0x20, "blocks linked"
+        assert (bd >> 4) & 0x7 == 4
+        raw = lz4.frame.decompress(frame)
+        assert len(raw) == c.uncompressed_size and zlib.crc32(raw) == c.uncompressed_crc
+    with open(out, "rb") as f:
+        assert sum(1 for _ in make_reader(f, validate_crcs=True).iter_messages()) == len(sample["t_imu"])
