@@ -26,6 +26,10 @@ start-up = launch to the first file's start; first file = median over workers of
 worker's first file (it pays the numba cache load); other files = median of the rest, with
 the read / run / write medians of :func:`pipeline.process.process_recording`; busiest worker
 = the largest sum of file times of one worker; tail = last file's end to process exit. The
+machine's CPU time during each run (``/proc/stat`` before and after, all CPUs, the median
+per configuration: user, system, idle, I/O wait, stolen by the host; see
+:func:`machine.cpu_times`) says whether two workers did more work than one, how long a CPU
+sat idle (the fork server's boot runs on one CPU) and what the host took. The
 best (smallest) wall of each configuration is printed too: on a machine shared with other
 work it is the run least disturbed.
 
@@ -54,7 +58,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_process import build_input  # noqa: E402
-from machine import describe, fresh_memory_ms_per_mb, prefault  # noqa: E402
+from machine import CPU_FIELDS, cpu_times, describe, fresh_memory_ms_per_mb, prefault  # noqa: E402
 
 # the console script's entry (pipeline.cli.run: main, then os._exit), as `insgps batch` runs
 CLI = "from pipeline.cli import run; run()"
@@ -78,10 +82,12 @@ def run_one(code: str, opts: list[str], indir: Path, outdir: Path, variants: str
     vopt = ["--variants", variants] if variants else []
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     launch = time.time()
+    c0 = cpu_times()
     t = time.perf_counter()
     p = subprocess.run([sys.executable, "-c", code, "batch", str(indir), *opts, "-o", str(outdir),
                         *vopt, "--json"], capture_output=True, text=True, env=env)
     wall = time.perf_counter() - t
+    c1 = cpu_times()
     end = launch + wall
     if p.returncode != 0:
         raise SystemExit(f"batch failed ({' '.join(opts)}): {p.stderr.strip()[-800:]}")
@@ -102,6 +108,7 @@ def run_one(code: str, opts: list[str], indir: Path, outdir: Path, variants: str
         "busiest_worker_s": max(sum(it["seconds"] for it in w) for w in by_worker.values()),
         "tail_s": end - max(it["started"] + it["seconds"] for it in items),
         "workers": len(by_worker),
+        **{f"cpu_{k}_s": (c1[k] - c0[k]) if c0 and c1 else float("nan") for k in CPU_FIELDS},
     }
 
 
@@ -159,6 +166,11 @@ def main() -> int:
     print(f"{'[s]':<26}" + "".join(f"{n:>{W}}" for n in names))
     for key, label in ROWS:
         print(f"{label:<26}" + "".join(f"{m[n][key]:>{W}.2f}" for n in names))
+    if all(m[n]["cpu_user_s"] == m[n]["cpu_user_s"] for n in names):  # (NaN without /proc/stat)
+        print(f"machine-wide CPU time during the run, all {res['cpus']} CPUs (/proc/stat), CPU-s:")
+        for k in CPU_FIELDS:
+            print(f"{'  ' + k:<26}" + "".join(f"{m[n][f'cpu_{k}_s']:>{W}.2f}" for n in names))
+        print(f"{'  = CPUs x wall':<26}" + "".join(f"{m[n]['wall_s'] * res['cpus']:>{W}.2f}" for n in names))
     best = {n: min(r["wall_s"] for r in res["runs"][n]) for n in names}
     print(f"{'best wall':<26}" + "".join(f"{best[n]:>{W}.2f}" for n in names))
     for n in names:

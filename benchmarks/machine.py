@@ -16,6 +16,7 @@ once (``--prefault`` of the benchmarks), which a long-running machine has done a
 from __future__ import annotations
 
 import mmap
+import os
 import subprocess
 import sys
 import time
@@ -23,6 +24,32 @@ from pathlib import Path
 
 PAGE = mmap.PAGESIZE
 SLOW_MS_PER_MB = 1.0  # above this, the report warns (~0.4 ms/MB measured here once memory had been touched)
+
+
+CPU_FIELDS = ("user", "system", "idle", "iowait", "steal")
+
+
+def cpu_times() -> dict[str, float] | None:
+    """Machine-wide CPU seconds so far, summed over all CPUs, from the ``cpu`` line of
+    ``/proc/stat`` (Linux, proc(5): user, nice, system, idle, iowait, irq, softirq, steal,
+    in clock ticks): ``user`` (user + nice), ``system`` (system + irq + softirq), ``idle``,
+    ``iowait`` (idle with I/O outstanding) and ``steal`` (time the hypervisor ran something
+    else while this guest's CPU wanted to run). None where there is no ``/proc/stat``.
+    Subtract two readings for the CPU time spent during a run: work (user, system), the
+    CPUs left idle, and what the host took."""
+    try:
+        with open("/proc/stat") as f:
+            first = f.readline().split()
+    except OSError:
+        return None
+    if not first or first[0] != "cpu":
+        return None
+    v = [int(x) for x in first[1:9]]
+    v += [0] * (8 - len(v))  # (older kernels have fewer fields)
+    hz = os.sysconf("SC_CLK_TCK")
+    user, nice, system, idle, iowait, irq, softirq, steal = v[:8]
+    return {"user": (user + nice) / hz, "system": (system + irq + softirq) / hz, "idle": idle / hz,
+            "iowait": iowait / hz, "steal": steal / hz}
 
 
 def fresh_memory_ms_per_mb(mb: int = 128) -> float:
