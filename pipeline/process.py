@@ -61,7 +61,6 @@ import json
 import os
 import sys
 import time
-import tomllib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
@@ -184,6 +183,8 @@ def load_config(path: str | Path | None) -> tuple[dict, str]:
         raise ConfigError(f"cannot read configuration: {e.strerror or e}", path=path) from e
     except UnicodeDecodeError as e:
         raise ConfigError(f"configuration is not UTF-8 text: {e}", path=path) from e
+    import tomllib  # (only with a configuration: 5-7 ms of every process's start otherwise)
+
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:

@@ -579,3 +579,22 @@ def test_streamed_bad_samples_become_gaps(tmp_path):
     np.testing.assert_array_equal(fr["/nav/feedback/state"]["lat_deg"].to_numpy(), ref.nav.lat_rad * RAD_TO_DEG)
     gaps = [m for m in fr["/nav/feedback/events"]["message"].to_list() if "IMU gap" in m]
     assert len(gaps) == 4  # 3000-3001 together, 7000, and the two repeated times
+
+
+def test_tomllib_is_imported_only_for_a_configuration(tmp_path):
+    """``pipeline.process`` parses TOML only when given a configuration file: a process
+    without one does not import tomllib (5-7 ms of every start); with one, the file is
+    parsed and checked as before."""
+    import subprocess
+    import sys
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[filter]\nkf_period_s = 0.5\n")
+    code = ("import sys; from pipeline.process import load_config; "
+            "a = load_config(None); before = 'tomllib' in sys.modules; "
+            "doc, text = load_config(sys.argv[1]); "
+            "print(a == ({}, ''), before, 'tomllib' in sys.modules, doc == {'filter': {'kf_period_s': 0.5}})")
+    out = subprocess.run([sys.executable, "-c", code, str(cfg)], cwd=Path(__file__).resolve().parents[1],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["True", "False", "True", "True"]
