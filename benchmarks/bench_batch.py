@@ -33,10 +33,21 @@ sat idle (the fork server's boot runs on one CPU) and what the host took. The
 best (smallest) wall of each configuration is printed too: on a machine shared with other
 work it is the run least disturbed.
 
+The machine's own limit (each repeat, unless ``--no-ceiling``): one file's processing as a
+batch worker does it (:func:`pipeline.batch.process_one`), in a process that has already
+loaded everything, timed alone, beside a second process doing the same (what each of two
+workers sees), and beside a neighbour that only keeps the other CPU busy (an interpreter
+loop touching no memory). On a virtual machine whose two CPUs share a physical core, or a
+host that takes time from a guest whose CPUs are both busy, a file is slower beside any
+busy CPU; that slowdown bounds what two workers can reach whatever the batch does:
+2 x alone / paired with no start-up at all, and (S + files x alone) / (S + files / 2 x
+paired) with ``--jobs 1``'s start-up S paid once by either. The batch's speed-up is
+printed as a fraction of the latter.
+
 Target (performance issue): jobs 2 >= 1.7x jobs 1 on a 2-core machine.
 
 Run: ``uv run python benchmarks/bench_batch.py [--files 8] [--duration 3600] [--repeats 3]
-[--compare] [--dask] [--variants LIST] [--prefault] [--json]`` (``--prefault``: see
+[--compare] [--dask] [--variants LIST] [--prefault] [--no-ceiling] [--json]`` (``--prefault``: see
 ``perf.py``).
 """
 
@@ -74,6 +85,98 @@ CONFIGS = {
     "dask2": (CLI, ["--jobs", "2", "--engine", "dask"]),
 }
 TARGET = 1.7
+
+
+# ------------------------------------------------------------------ the machine's own limit
+#: files each looping process of the ceiling measurement times (after one untimed file)
+CEILING_FILES = 3
+#: a neighbour that keeps the other CPU busy without touching memory (the interpreter's loop)
+SPIN = "import time, sys\nend = time.monotonic() + float(sys.argv[1])\nwhile time.monotonic() < end:\n    sum(range(1000))\n"
+
+
+def loop_child(argv: list[str]) -> int:
+    """``--child loop INPUT OUTDIR VARIANTS N READY GO``: process INPUT once untimed (imports,
+    numba's cache), create READY, wait for GO to exist, then process it N more times as a
+    batch worker does (:func:`pipeline.batch.process_one`, ``force``: never skipped) and
+    print the seconds of each as JSON."""
+    inp, outdir, variants, n, ready, go = argv[0], Path(argv[1]), argv[2], int(argv[3]), argv[4], argv[5]
+    from pipeline.allocator import tune
+    from pipeline.batch import process_one
+    from pipeline.blas import limit_threads
+
+    limit_threads()
+    tune()
+    outdir.mkdir(parents=True, exist_ok=True)
+    out = str(outdir / "loop.nav.mcap")
+    v = variants or None
+    first = process_one(inp, out, variants=v, force=True)
+    if first["status"] != "processed":
+        raise SystemExit(f"loop child: {first['reason']}")
+    Path(ready).touch()
+    while not os.path.exists(go):
+        time.sleep(0.002)
+    secs = []
+    for _ in range(n):
+        Path(out).unlink(missing_ok=True)  # a new output each time, as in a batch
+        secs.append(process_one(inp, out, variants=v, force=True)["seconds"])
+    print(json.dumps(secs))
+    return 0
+
+
+def run_ceiling(rec: Path, tmp: Path, variants: str) -> dict:
+    """One file's processing time (``process_one``, the batch worker's call, in a process
+    that has loaded everything) alone, beside the same work in a second process (``pair``:
+    what each of two batch workers sees), and beside a neighbour that only keeps the other
+    CPU busy (``spin``: an interpreter loop, no memory traffic). Both processes of a pair
+    start their timed files together. The median seconds per file of each."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    me = str(Path(__file__).resolve())
+
+    def loops(k: int, spin: bool) -> list[list[float]]:
+        d = tmp / "ceiling"
+        if d.exists():
+            shutil.rmtree(d)
+        d.mkdir()
+        go = d / "go"
+        procs = [subprocess.Popen([sys.executable, me, "--child", "loop", str(rec), str(d / f"out{i}"), variants,
+                                   str(CEILING_FILES), str(d / f"ready{i}"), str(go)],
+                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+                 for i in range(k)]
+        while not all((d / f"ready{i}").exists() for i in range(k)):
+            if any(p.poll() not in (None, 0) for p in procs):
+                break
+            time.sleep(0.005)
+        neighbour = None
+        if spin:
+            neighbour = subprocess.Popen([sys.executable, "-c", SPIN, "600"])
+        go.touch()
+        outs = [p.communicate() for p in procs]
+        if neighbour is not None:
+            neighbour.kill()
+            neighbour.wait()
+        for p, (_, err) in zip(procs, outs):
+            if p.returncode != 0:
+                raise SystemExit(f"ceiling child failed: {err.strip()[-800:]}")
+        return [json.loads(o) for o, _ in outs]
+
+    med = statistics.median
+    solo = loops(1, spin=False)[0]
+    pair = loops(2, spin=False)
+    spin = loops(1, spin=True)[0]
+    return {"solo_file_s": med(solo), "pair_file_s": med([s for p in pair for s in p]),
+            "spin_file_s": med(spin)}
+
+
+def ceiling_figures(m: dict, files: int) -> dict:
+    """From the medians: how much slower a file is beside a second worker (``pair`` /
+    ``solo``) or beside a busy CPU (``spin`` / ``solo``); the jobs-2 speed-up two
+    workers could reach at that slowdown with no start-up at all (2 x solo / pair); and the
+    speed-up of a batch of ``files`` files with ``--jobs 1``'s measured start-up S paid once
+    by either: (S + files x solo) / (S + files / 2 x pair)."""
+    s, p, sp = m["ceiling"]["solo_file_s"], m["ceiling"]["pair_file_s"], m["ceiling"]["spin_file_s"]
+    start = m["jobs1"]["startup_s"]
+    return {"pair_slowdown": p / s, "spin_slowdown": sp / s, "ceiling_no_startup": 2.0 * s / p,
+            "ceiling_with_startup": (start + files * s) / (start + (files / 2) * p)}
 
 
 def run_one(code: str, opts: list[str], indir: Path, outdir: Path, variants: str) -> dict:
@@ -128,7 +231,15 @@ def main() -> int:
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--prefault", action="store_true",
                     help="touch 3/4 of the free memory once first (a machine booted minutes ago: see machine.py)")
+    ap.add_argument("--no-ceiling", action="store_true",
+                    help="skip the measurement of the machine's own limit (one file alone, beside a "
+                         "second worker, beside a busy CPU)")
+    ap.add_argument("--child", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.child:
+        if args.child[0] != "loop":
+            raise SystemExit(f"unknown child {args.child[0]}")
+        return loop_child(args.child[1:])
     if args.prefault:
         prefault()
     fresh = fresh_memory_ms_per_mb()
@@ -149,9 +260,13 @@ def main() -> int:
             for n in names:
                 code, opts = CONFIGS[n]
                 res["runs"][n].append(run_one(code, opts, indir, tmp / f"out-{n}", args.variants))
+            if not args.no_ceiling:
+                res["runs"].setdefault("ceiling", []).append(run_ceiling(indir / "drive00.mcap", tmp, args.variants))
         res["load_avg_end"] = os.getloadavg()
     res["median"] = {n: {k: statistics.median(r[k] for r in runs) for k in runs[0]} for n, runs in res["runs"].items()}
     m = res["median"]
+    if "ceiling" in m:
+        res["ceiling"] = ceiling_figures(m, args.files)
     res["speedup_jobs2_vs_jobs1"] = m["jobs1"]["wall_s"] / m["jobs2"]["wall_s"]
     res["speedup_best_jobs2_vs_jobs1"] = (min(r["wall_s"] for r in res["runs"]["jobs1"])
                                           / min(r["wall_s"] for r in res["runs"]["jobs2"]))
@@ -183,6 +298,15 @@ def main() -> int:
             print(line)
     print(f"best of {args.repeats} (least disturbed by other load): jobs1 {best['jobs1']:.2f} s, jobs2 "
           f"{best['jobs2']:.2f} s: {best['jobs1'] / best['jobs2']:.2f}x")
+    if "ceiling" in res:
+        c, mc = res["ceiling"], m["ceiling"]
+        print(f"the machine's limit (one file in a process that has loaded everything, {CEILING_FILES} files "
+              f"per run, medians):")
+        print(f"  alone {mc['solo_file_s']:.3f} s; beside a second worker {mc['pair_file_s']:.3f} s "
+              f"({c['pair_slowdown']:.2f}x); beside a busy CPU {mc['spin_file_s']:.3f} s ({c['spin_slowdown']:.2f}x)")
+        print(f"  jobs2 vs jobs1 at that slowdown: {c['ceiling_no_startup']:.2f}x with no start-up, "
+              f"{c['ceiling_with_startup']:.2f}x with jobs1's start-up ({m['jobs1']['startup_s']:.2f} s) paid once; "
+              f"the batch reached {res['speedup_jobs2_vs_jobs1'] / c['ceiling_with_startup']:.0%} of the latter")
     ok = "met" if res["speedup_jobs2_vs_jobs1"] >= TARGET else "NOT MET"
     print(f"jobs1 {m['jobs1']['wall_s']:.2f} s, jobs2 {m['jobs2']['wall_s']:.2f} s: "
           f"{res['speedup_jobs2_vs_jobs1']:.2f}x (target >= {TARGET}x) {ok}")
