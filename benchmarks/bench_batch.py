@@ -97,8 +97,9 @@ SPIN = "import time, sys\nend = time.monotonic() + float(sys.argv[1])\nwhile tim
 def loop_child(argv: list[str]) -> int:
     """``--child loop INPUT OUTDIR VARIANTS N READY GO``: process INPUT once untimed (imports,
     numba's cache), create READY, wait for GO to exist, then process it N more times as a
-    batch worker does (:func:`pipeline.batch.process_one`, ``force``: never skipped) and
-    print the seconds of each as JSON."""
+    batch worker does (:func:`pipeline.batch.process_one`, ``force``: never skipped; each
+    into a new output, kept until the end, as in a batch) and print the seconds of each as
+    JSON."""
     inp, outdir, variants, n, ready, go = argv[0], Path(argv[1]), argv[2], int(argv[3]), argv[4], argv[5]
     from pipeline.allocator import tune
     from pipeline.batch import process_one
@@ -107,18 +108,16 @@ def loop_child(argv: list[str]) -> int:
     limit_threads()
     tune()
     outdir.mkdir(parents=True, exist_ok=True)
-    out = str(outdir / "loop.nav.mcap")
     v = variants or None
-    first = process_one(inp, out, variants=v, force=True)
+    first = process_one(inp, str(outdir / "loop0.nav.mcap"), variants=v, force=True)
     if first["status"] != "processed":
         raise SystemExit(f"loop child: {first['reason']}")
     Path(ready).touch()
     while not os.path.exists(go):
         time.sleep(0.002)
     secs = []
-    for _ in range(n):
-        Path(out).unlink(missing_ok=True)  # a new output each time, as in a batch
-        secs.append(process_one(inp, out, variants=v, force=True)["seconds"])
+    for k in range(1, n + 1):  # a new output each time, kept, as in a batch
+        secs.append(process_one(inp, str(outdir / f"loop{k}.nav.mcap"), variants=v, force=True)["seconds"])
     print(json.dumps(secs))
     return 0
 
