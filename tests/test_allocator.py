@@ -54,10 +54,21 @@ def _has_mallinfo2() -> bool:
 needs_glibc = pytest.mark.skipif(not _has_mallinfo2(), reason="glibc >= 2.33 (mallinfo2) only")
 
 
-def _run(mode: str, **env) -> dict:
-    e = {k: v for k, v in os.environ.items()
-         if k not in ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "GLIBC_TUNABLES", "INSGPS_MALLOC_TUNING")}
+#: the variables by which a user chooses the allocator's settings (the tuning then stays off).
+#: The children start without them: a dask LocalCluster started by an earlier test leaves
+#: MALLOC_TRIM_THRESHOLD_=65536 in this process's environment
+USER_CHOICES = ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_", "MALLOC_ARENA_MAX", "GLIBC_TUNABLES",
+                "INSGPS_MALLOC_TUNING")
+
+
+def _clean_env(**env) -> dict:
+    e = {k: v for k, v in os.environ.items() if k not in USER_CHOICES}
     e.update(env)
+    return e
+
+
+def _run(mode: str, **env) -> dict:
+    e = _clean_env(**env)
     out = subprocess.run([sys.executable, "-c", _CHILD, mode], cwd=ROOT, env=e, capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
@@ -116,9 +127,7 @@ print(xml.count("<heap nr="))
 
 
 def _arenas(mode: str, **env) -> int:
-    e = {k: v for k, v in os.environ.items()
-         if k not in ("MALLOC_ARENA_MAX", "GLIBC_TUNABLES", "INSGPS_MALLOC_TUNING")}
-    e.update(env)
+    e = _clean_env(**env)
     out = subprocess.run([sys.executable, "-c", _ARENA_CHILD, mode], cwd=ROOT, env=e, capture_output=True,
                          text=True, timeout=120)
     assert out.returncode == 0, out.stderr[-2000:]
@@ -175,7 +184,7 @@ def test_repeated_processing_reuses_the_heap(tmp_path):
     file; the third one took ~4,700 when the streaming pass called malloc_trim, a few
     hundred at most without)."""
     out = subprocess.run([sys.executable, "-c", _REUSE_CHILD, str(tmp_path), str(ROOT / "tests")], cwd=ROOT,
-                         capture_output=True, text=True, timeout=300)
+                         env=_clean_env(), capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     first, _second, third = json.loads(out.stdout.strip().splitlines()[-1])
     assert first > 1000  # the first file grows the heap
