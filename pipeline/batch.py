@@ -477,8 +477,10 @@ def _worker_main(conn, parent_pid: int) -> None:
     signal.signal(signal.SIGTERM, _on_sigterm_in_worker)
     _watch_parent(parent_pid)
     from .allocator import tune
+    from .gcpolicy import resume
 
     tune()  # inherited from the fork server; a spawned worker sets it itself
+    resume()  # the fork server paused the garbage collector for its boot (pipeline.gcpolicy)
     while True:
         try:
             task = conn.recv()

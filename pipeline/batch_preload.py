@@ -126,6 +126,11 @@ def warm(variants: str | None = None) -> bool:
 
 
 if VARIANTS_ENV in os.environ:  # in the fork server (the batch process sets it for the server only)
+    # no garbage collection during the boot: it creates only long-lived objects, which the
+    # collector would visit again and again (pipeline.gcpolicy); the workers turn it back on
+    from pipeline.gcpolicy import freeze as _freeze, pause as _pause  # noqa: E402
+
+    _pause()
     # (if the batch process was gone before this, no worker can have been asked for and the
     # server ends by itself: its "alive" pipe is at end of file)
     die_with_parent()
@@ -141,8 +146,7 @@ if VARIANTS_ENV in os.environ:  # in the fork server (the batch process sets it 
         warm(_spec)
     # what is alive now lives on in every worker: leave it out of the garbage collector's
     # passes, which would otherwise write to (and so copy) those pages in each worker
-    # (gc.freeze, Python documentation of the gc module, "before a POSIX fork() call")
-    import gc
-
-    gc.collect()
-    gc.freeze()
+    # (gc.freeze, Python documentation of the gc module, "before a POSIX fork() call"). No
+    # collection first: the boot leaves ~1,000 objects of garbage, and a full pass over the
+    # ~100,000 alive costs 0.06-0.15 s (pipeline.gcpolicy)
+    _freeze()

@@ -1,0 +1,72 @@
+"""Python's cyclic garbage collector while an ``insgps`` process starts.
+
+Starting is almost all importing (numpy, numba, llvmlite, the processing modules) and
+loading numba's cached kernels: tens of thousands of objects created that live as long as
+the process. The collector is generational; every object that survives a young collection is
+looked at again by the older ones, and a full collection visits every object: 55-150 ms
+each on this project's machines once numba is imported (51,000 objects tracked after
+``import numba``, 60,000 with the processing modules; the time per object moves with the
+machine's load). The fork server's boot of ``insgps batch`` (``pipeline.batch_preload``:
+imports and the warm-up) ran 143 young, 13 middle and 2 full collections, 0.23 s of its
+1.18 s, and then one more full collection before forking. What they found to free: 534
+objects for the imports, 516 more for the first file's kernel loading, and none for every
+later file (``process_recording`` of one hour of data creates no reference cycles).
+
+:func:`pause` turns the collector off, and :func:`resume` moves every object alive at that
+point into the collector's permanent generation (``gc.freeze``, which later collections
+never visit) and turns it back on: the pattern Python's documentation gives for a process
+that forks workers ("call gc.disable() early in the parent process, gc.freeze() right
+before fork(), and gc.enable() early in child processes", ``gc.freeze``): the workers'
+collections then do not write to the objects they share with the server either, which
+would copy those pages into each of them.
+
+Only the batch fork server (:mod:`pipeline.batch_preload`, which pauses first and freezes
+before it forks) and its workers (:func:`pipeline.batch._worker_main`, which resume at once)
+use it; importing ``pipeline`` as a library never changes the collector.
+``INSGPS_GC_PAUSE=0`` leaves the collector alone.
+"""
+
+from __future__ import annotations
+
+import gc
+import os
+
+_paused = False
+
+
+def enabled() -> bool:
+    """Whether :func:`pause` may turn the collector off (not with ``INSGPS_GC_PAUSE=0``)."""
+    return os.environ.get("INSGPS_GC_PAUSE", "") != "0"
+
+
+def pause() -> bool:
+    """Turn the cyclic collector off for the start-up; True if this call did."""
+    global _paused
+    if not enabled() or not gc.isenabled():
+        return False
+    gc.disable()
+    _paused = True
+    return True
+
+
+def freeze() -> None:
+    """Move every object alive now into the permanent generation (``gc.freeze``): collections
+    from now on, in this process and in processes forked from it, never visit them."""
+    gc.freeze()
+
+
+def resume() -> bool:
+    """After :func:`pause` (in this process or the one it was forked from): freeze what is
+    alive and turn the collector back on. True if it was paused."""
+    global _paused
+    if not _paused:
+        return False
+    gc.freeze()
+    gc.enable()
+    _paused = False
+    return True
+
+
+def paused() -> bool:
+    """Whether :func:`pause` turned the collector off and :func:`resume` has not run yet."""
+    return _paused

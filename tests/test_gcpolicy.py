@@ -1,0 +1,91 @@
+"""pipeline.gcpolicy: the batch fork server boots with Python's garbage collector off and
+freezes what it has built before it forks; its workers turn the collector back on. A library
+import leaves the collector alone."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _child(code: str, **env) -> dict:
+    e = {k: v for k, v in os.environ.items() if k not in ("INSGPS_GC_PAUSE", "INSGPS_BATCH_VARIANTS")}
+    e.update(env)
+    e["PYTHONPATH"] = str(ROOT) + os.pathsep + e.get("PYTHONPATH", "")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=e, cwd=ROOT, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def test_library_import_leaves_the_collector_alone():
+    r = _child("import gc, json\nimport pipeline, pipeline.gcpolicy, pipeline.batch, pipeline.batch_preload\n"
+               "print(json.dumps({'enabled': gc.isenabled(), 'frozen': gc.get_freeze_count()}))")
+    assert r == {"enabled": True, "frozen": 0}
+
+
+_PAUSE = """
+import gc, json
+from pipeline import gcpolicy
+out = {"paused_now": gcpolicy.pause(), "enabled_while_paused": gc.isenabled(), "paused": gcpolicy.paused()}
+garbage = [[] for _ in range(100)]
+for g in garbage:
+    g.append(g)  # reference cycles, alive
+out["resumed"] = gcpolicy.resume()
+out["enabled_after"] = gc.isenabled()
+out["frozen_at_least_the_lists"] = gc.get_freeze_count() >= len(garbage)
+out["resumed_again"] = gcpolicy.resume()
+print(json.dumps(out))
+"""
+
+
+def test_pause_then_resume_freezes_what_is_alive():
+    r = _child(_PAUSE)
+    assert r == {"paused_now": True, "enabled_while_paused": False, "paused": True, "resumed": True,
+                 "enabled_after": True, "frozen_at_least_the_lists": True, "resumed_again": False}
+
+
+def test_pause_can_be_turned_off():
+    r = _child(_PAUSE, INSGPS_GC_PAUSE="0")
+    assert r["paused_now"] is False and r["enabled_while_paused"] is True and r["resumed"] is False
+    assert r["enabled_after"] is True
+
+
+def test_pause_leaves_a_collector_the_user_turned_off():
+    r = _child("import gc, json\ngc.disable()\nfrom pipeline import gcpolicy\n"
+               "print(json.dumps({'paused': gcpolicy.pause(), 'resumed': gcpolicy.resume(), 'enabled': gc.isenabled()}))")
+    assert r == {"paused": False, "resumed": False, "enabled": False}
+
+
+_SERVER_THEN_WORKER = """
+import gc, json, os
+import pipeline.batch_preload  # the fork server's preload (INSGPS_BATCH_VARIANTS is set)
+server = {"enabled": gc.isenabled(), "frozen": gc.get_freeze_count(), "tracked": len(gc.get_objects())}
+from multiprocessing import Pipe
+from pipeline import batch
+ours, theirs = Pipe()
+ours.send(None)  # stop at once
+batch._worker_main(theirs, os.getpid())  # what a worker forked from the server runs
+print(json.dumps({"server": server, "worker_enabled": gc.isenabled()}))
+"""
+
+
+def test_fork_server_boots_without_collecting_and_workers_collect():
+    # no warm-up ("off"), the imports only: the server's state is what its workers inherit
+    r = _child(_SERVER_THEN_WORKER, INSGPS_BATCH_VARIANTS="off")
+    assert r["server"]["enabled"] is False
+    # everything the imports built (numpy, the processing modules) is frozen: a worker's
+    # collections never visit (and so never write to) the pages it shares with the server
+    assert r["server"]["frozen"] > 10_000
+    assert r["server"]["tracked"] < 100
+    assert r["worker_enabled"] is True
+
+
+def test_fork_server_collects_as_usual_when_turned_off():
+    r = _child(_SERVER_THEN_WORKER, INSGPS_BATCH_VARIANTS="off", INSGPS_GC_PAUSE="0")
+    assert r["server"]["enabled"] is True and r["server"]["frozen"] > 10_000
+    assert r["worker_enabled"] is True
