@@ -18,7 +18,9 @@ Engines
     and processes a short synthetic recording once (:mod:`pipeline.batch_preload`), so a
     worker starts in milliseconds with numba's kernels loaded (the cache is loaded once per
     batch, not once per worker), and neither the caller's threads (a progress display, a
-    notebook) nor its state are forked. The server is started first and boots while this process validates the
+    notebook) nor its state are forked. The server boots with Python's garbage collector
+    off and freezes what it built before forking; each worker turns the collector back on
+    (:mod:`pipeline.gcpolicy`). The server is started first and boots while this process validates the
     arguments. Each worker takes one file at a time. ``jobs=1`` is a pool of one worker,
     so that one file costs the same start-up (paid once per worker, not per file) and has
     the same isolation whatever ``jobs`` is (:data:`IN_PROCESS_SINGLE` runs it in the
