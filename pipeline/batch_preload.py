@@ -128,7 +128,9 @@ def warm(variants: str | None = None) -> bool:
 if VARIANTS_ENV in os.environ:  # in the fork server (the batch process sets it for the server only)
     # no garbage collection during the boot: it creates only long-lived objects, which the
     # collector would visit again and again (pipeline.gcpolicy); the workers turn it back on
-    from pipeline.gcpolicy import freeze as _freeze, pause as _pause  # noqa: E402
+    import gc  # noqa: E402
+
+    from pipeline.gcpolicy import pause as _pause  # noqa: E402
 
     _pause()
     # (if the batch process was gone before this, no worker can have been asked for and the
@@ -149,4 +151,4 @@ if VARIANTS_ENV in os.environ:  # in the fork server (the batch process sets it 
     # (gc.freeze, Python documentation of the gc module, "before a POSIX fork() call"). No
     # collection first: the boot leaves ~1,000 objects of garbage, and a full pass over the
     # ~100,000 alive costs 0.06-0.15 s (pipeline.gcpolicy)
-    _freeze()
+    gc.freeze()

@@ -49,12 +49,6 @@ def pause() -> bool:
     return True
 
 
-def freeze() -> None:
-    """Move every object alive now into the permanent generation (``gc.freeze``): collections
-    from now on, in this process and in processes forked from it, never visit them."""
-    gc.freeze()
-
-
 def resume() -> bool:
     """After :func:`pause` (in this process or the one it was forked from): freeze what is
     alive and turn the collector back on. True if it was paused."""
