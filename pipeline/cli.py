@@ -74,8 +74,9 @@ def main(argv: list[str] | None = None) -> int:
         start_server_early(args)
 
     try:
-        app = sys.modules[__name__].app  # the module's attribute: a caller may have replaced it
-        rc = app(args=argv, standalone_mode=False)
+        with _collection_for(args):
+            app = sys.modules[__name__].app  # the module's attribute: a caller may have replaced it
+            rc = app(args=argv, standalone_mode=False)
         if isinstance(rc, int) and rc != 0:
             return rc
     except InsgpsError as e:
@@ -92,6 +93,23 @@ def main(argv: list[str] | None = None) -> int:
             raise
         return code
     return 0
+
+
+#: commands that run with Python's garbage collector off, from the command line's parsing to
+#: their end (they create no reference cycles to speak of; see pipeline.gcpolicy)
+NO_COLLECTION = ("process", "ingest")
+
+
+def _collection_for(args: list[str]):
+    """The garbage collector off for the commands of :data:`NO_COLLECTION` (and on again when
+    the command ends), unchanged for the others."""
+    import contextlib
+
+    if args[:1] and args[0] in NO_COLLECTION:
+        from .gcpolicy import paused_collection
+
+        return paused_collection()
+    return contextlib.nullcontext()
 
 
 def _parser_exit(e: Exception) -> int | None:
@@ -119,11 +137,22 @@ def run() -> None:
     (Rerun's flush of its recordings, multiprocessing's clean-up, ``logging.shutdown``), and
     standard output and error are flushed; then ``os._exit`` with the command's status. An
     exception that escapes :func:`main` ends the process the usual way (traceback, status
-    1). :func:`main` itself returns, for callers in Python (the tests, notebooks)."""
+    1). :func:`main` itself returns, for callers in Python (the tests, notebooks).
+
+    For the commands of :data:`NO_COLLECTION` the garbage collector stays off to the end of
+    the process: turned back on, its first pass would visit every object the command created
+    (0.06 s, for ~1,000 objects to free) just before the process ends."""
     import atexit
     import os
     import threading
 
+    if sys.argv[1:2] and sys.argv[1] in NO_COLLECTION:
+        from .gcpolicy import enabled
+
+        if enabled():
+            import gc
+
+            gc.disable()  # (pipeline.gcpolicy; main's pause then leaves it off)
     rc = main()
     for t in threading.enumerate():
         if t is not threading.main_thread() and not t.daemon:

@@ -20,16 +20,26 @@ before fork(), and gc.enable() early in child processes", ``gc.freeze``): the wo
 collections then do not write to the objects they share with the server either, which
 would copy those pages into each of them.
 
+:func:`paused_collection` turns it off for a block and back on after it, freezing nothing
+(the process may go on: a notebook or a test calling :func:`pipeline.cli.main`). The
+``insgps process`` and ``insgps ingest`` commands run in such a block, from the command
+line's parsing to their end (:data:`pipeline.cli.NO_COLLECTION`): with the collector off,
+what it would have freed is 1,146 objects for ``process`` of one hour of data (8,317 with
+``--rrd``: Rerun's logging) and 1,319 for ``ingest`` of one hour of BP3010 + NMEA; the peak
+memory of ``process --rrd`` of one hour was 543 MB against 539-542 MB with the collector on.
+
 Only the batch fork server (:mod:`pipeline.batch_preload`, which pauses first and freezes
-before it forks) and its workers (:func:`pipeline.batch._worker_main`, which resume at once)
-use it; importing ``pipeline`` as a library never changes the collector.
+before it forks), its workers (:func:`pipeline.batch._worker_main`, which resume at once) and
+those two commands of the ``insgps`` command line use it; importing ``pipeline`` as a library never changes the collector.
 ``INSGPS_GC_PAUSE=0`` leaves the collector alone.
 """
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import os
+from typing import Iterator
 
 _paused = False
 
@@ -64,3 +74,18 @@ def resume() -> bool:
 def paused() -> bool:
     """Whether :func:`pause` turned the collector off and :func:`resume` has not run yet."""
     return _paused
+
+
+@contextlib.contextmanager
+def paused_collection() -> Iterator[bool]:
+    """The collector off inside the block and on again after it (an exception included),
+    nothing frozen; yields whether it was turned off (not when it was off already, nor with
+    ``INSGPS_GC_PAUSE=0``)."""
+    if not enabled() or not gc.isenabled():
+        yield False
+        return
+    gc.disable()
+    try:
+        yield True
+    finally:
+        gc.enable()

@@ -89,3 +89,108 @@ def test_fork_server_collects_as_usual_when_turned_off():
     r = _child(_SERVER_THEN_WORKER, INSGPS_BATCH_VARIANTS="off", INSGPS_GC_PAUSE="0")
     assert r["server"]["enabled"] is True and r["server"]["frozen"] > 10_000
     assert r["worker_enabled"] is True
+
+
+def test_paused_collection_turns_it_back_on_even_after_an_error():
+    import gc
+
+    from pipeline.gcpolicy import paused_collection
+
+    assert gc.isenabled()
+    with paused_collection() as did:
+        assert did is True and not gc.isenabled()
+    assert gc.isenabled()
+    try:
+        with paused_collection():
+            raise ValueError("inside")
+    except ValueError:
+        pass
+    assert gc.isenabled()
+    gc.disable()  # a caller's choice is kept
+    try:
+        with paused_collection() as did:
+            assert did is False and not gc.isenabled()
+        assert not gc.isenabled()
+    finally:
+        gc.enable()
+
+
+def test_paused_collection_can_be_turned_off(monkeypatch):
+    import gc
+
+    from pipeline.gcpolicy import paused_collection
+
+    monkeypatch.setenv("INSGPS_GC_PAUSE", "0")
+    with paused_collection() as did:
+        assert did is False and gc.isenabled()
+
+
+def _seen_by(monkeypatch, module: str, name: str) -> list[bool]:
+    """Replace ``module.name`` by a function that records whether the collector is on and
+    fails as a bad input does."""
+    import gc
+    import importlib
+
+    from pipeline.errors import RecordingError
+
+    seen: list[bool] = []
+
+    def fake(*args, **kwargs):
+        seen.append(gc.isenabled())
+        raise RecordingError("stop here", path="x.mcap")
+
+    monkeypatch.setattr(importlib.import_module(module), name, fake)
+    return seen
+
+
+def test_process_command_runs_without_collection_and_turns_it_back_on(monkeypatch, tmp_path):
+    import gc
+
+    from pipeline.cli import main
+
+    seen = _seen_by(monkeypatch, "pipeline.process", "process_recording")
+    rc = main(["process", str(tmp_path / "in.mcap"), "-o", str(tmp_path / "out.mcap")])
+    assert rc != 0 and seen == [False]
+    assert gc.isenabled()
+
+
+def test_ingest_command_runs_without_collection_and_turns_it_back_on(monkeypatch, tmp_path):
+    import gc
+
+    from pipeline.cli import main
+
+    seen = _seen_by(monkeypatch, "pipeline.ingest", "ingest_captures")
+    rc = main(["ingest", "--imu", str(tmp_path / "a.bp3010"), "--gps", str(tmp_path / "a.nmea"),
+               "-o", str(tmp_path / "out.mcap")])
+    assert rc != 0 and seen == [False]
+    assert gc.isenabled()
+
+
+_CONSOLE = """
+import atexit, gc, sys
+atexit.register(lambda: print("collector on at the end:", gc.isenabled()))
+sys.argv = ["insgps"] + sys.argv[1:]
+from pipeline.cli import run
+run()
+"""
+
+
+def _console(*args: str, **env) -> str:
+    e = {k: v for k, v in os.environ.items() if k != "INSGPS_GC_PAUSE"}
+    e.update(env)
+    e["PYTHONPATH"] = str(ROOT) + os.pathsep + e.get("PYTHONPATH", "")
+    p = subprocess.run([sys.executable, "-c", _CONSOLE, *args], capture_output=True, text=True, env=e, cwd=ROOT,
+                       timeout=300)
+    assert p.returncode != 0  # (a missing input)
+    assert "x.mcap" in p.stderr
+    return p.stdout.strip().splitlines()[-1]
+
+
+def test_console_script_leaves_the_collector_off_to_the_end_of_process_and_ingest(tmp_path):
+    missing = str(tmp_path / "x.mcap")
+    assert _console("process", missing) == "collector on at the end: False"
+    assert _console("ingest", "--imu", missing, "--gps", missing, "-o", str(tmp_path / "o.mcap")) == \
+        "collector on at the end: False"
+    # the other commands keep it; so does INSGPS_GC_PAUSE=0
+    assert _console("doctor", missing) == "collector on at the end: True"
+    assert _console("process", missing, INSGPS_GC_PAUSE="0") == "collector on at the end: True"
