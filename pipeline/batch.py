@@ -479,10 +479,12 @@ def _worker_main(conn, parent_pid: int) -> None:
     signal.signal(signal.SIGTERM, _on_sigterm_in_worker)
     _watch_parent(parent_pid)
     from .allocator import tune
+    from .atomic import drop_written
     from .gcpolicy import resume
 
     tune()  # inherited from the fork server; a spawned worker sets it itself
     resume()  # the fork server paused the garbage collector for its boot (pipeline.gcpolicy)
+    drop_written()  # outputs leave the page cache once on disk (pipeline.atomic.drop_written)
     while True:
         try:
             task = conn.recv()
