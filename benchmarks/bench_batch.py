@@ -99,14 +99,17 @@ def loop_child(argv: list[str]) -> int:
     numba's cache), create READY, wait for GO to exist, then process it N more times as a
     batch worker does (:func:`pipeline.batch.process_one`, ``force``: never skipped; each
     into a new output, kept until the end, as in a batch) and print the seconds of each as
-    JSON."""
+    JSON. The process takes the workers' settings (threads, allocator, outputs' pages
+    dropped once on disk)."""
     inp, outdir, variants, n, ready, go = argv[0], Path(argv[1]), argv[2], int(argv[3]), argv[4], argv[5]
     from pipeline.allocator import tune
+    from pipeline.atomic import drop_written
     from pipeline.batch import process_one
     from pipeline.blas import limit_threads
 
     limit_threads()
     tune()
+    drop_written()  # as pipeline.batch._worker_main: outputs leave the page cache once on disk
     outdir.mkdir(parents=True, exist_ok=True)
     v = variants or None
     first = process_one(inp, str(outdir / "loop0.nav.mcap"), variants=v, force=True)

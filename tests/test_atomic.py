@@ -248,3 +248,78 @@ def test_a_failed_background_flush_fails_the_output(tmp_path, monkeypatch):
             f.write(b"y" * 500)
     assert not out.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+
+
+# ---- outputs' pages dropped from the page cache once on disk (atomic.drop_written)
+
+def _write_blocks(path, n=64, size=64 << 10) -> bytes:
+    blocks = [hashlib.sha256(k.to_bytes(4, "little")).digest() * (size // 32) for k in range(n)]
+    with atomic_output(path) as f:
+        for b in blocks:
+            f.write(b)
+    return b"".join(blocks)
+
+
+@pytest.fixture
+def restore_drop():
+    prev = atomic._drop_written
+    yield
+    atomic._drop_written = prev
+
+
+def test_dropped_output_leaves_the_page_cache_and_keeps_its_content(tmp_path, monkeypatch, restore_drop):
+    from pagecache import resident_fraction
+
+    monkeypatch.delenv(atomic.DROP_ENV, raising=False)
+    monkeypatch.setattr(atomic, "WRITEBACK_BYTES", 256 << 10)
+    atomic.drop_written(False)
+    kept = _write_blocks(tmp_path / "kept.bin")  # 4 MiB
+    assert atomic.drop_written(True) is False
+    dropped = _write_blocks(tmp_path / "dropped.bin")
+    # what was just written stays cached unless the writer asked for it to be dropped
+    assert resident_fraction(tmp_path / "kept.bin") > 0.9
+    assert resident_fraction(tmp_path / "dropped.bin") < 0.1
+    # the content is on disk all the same (read back from it)
+    assert (tmp_path / "dropped.bin").read_bytes() == dropped
+    assert (tmp_path / "kept.bin").read_bytes() == kept
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]
+
+
+def test_background_flushes_drop_only_what_they_made_durable(tmp_path, monkeypatch, restore_drop):
+    monkeypatch.delenv(atomic.DROP_ENV, raising=False)
+    monkeypatch.setattr(atomic, "WRITEBACK_BYTES", 256 << 10)
+    synced, drops = [], []
+    real_sync = atomic._fdatasync
+
+    def sync(fd):
+        synced.append(os.fstat(fd).st_size)
+        real_sync(fd)
+
+    monkeypatch.setattr(atomic, "_fdatasync", sync)
+    monkeypatch.setattr(atomic, "_drop_pages", lambda fd, length=0: drops.append(length))
+    atomic.drop_written(True)
+    _write_blocks(tmp_path / "o.bin")  # 4 MiB: at least one background flush (they coalesce while one runs)
+    assert len(synced) >= 1
+    # every drop after a background flush stays within the bytes that flush had on disk, in
+    # order; the last one, after the final fsync, covers the whole file (length 0)
+    assert drops[-1] == 0
+    background = drops[:-1]
+    assert len(background) == len(synced) and all(0 < d <= s for d, s in zip(background, synced))
+    assert background == sorted(background)
+
+
+def test_drop_written_is_off_by_default_and_can_be_refused(monkeypatch, restore_drop):
+    code = ("import json\nfrom pipeline import atomic\nout = {'default': atomic._drop_written}\n"
+            "out['prev'] = atomic.drop_written()\nout['now'] = atomic._drop_written\n"
+            "out['prev2'] = atomic.drop_written(False)\nout['off'] = atomic._drop_written\nprint(json.dumps(out))")
+    env = {k: v for k, v in os.environ.items() if k != atomic.DROP_ENV}
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    import json
+
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout) == {"default": False, "prev": False, "now": True, "prev2": True, "off": False}
+    env[atomic.DROP_ENV] = "0"
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout) == {"default": False, "prev": False, "now": False, "prev2": False, "off": False}

@@ -208,3 +208,31 @@ def test_workers_do_not_run_the_parents_main_file_again(folder, tmp_path):
     assert out.stdout.strip().splitlines()[-1] == "['processed', 'processed'] 2"
     runs = marker.read_text().splitlines()
     assert len(runs) == 1 and runs[0].startswith("__main__ "), runs  # the parent only
+
+
+def test_workers_outputs_leave_the_page_cache_a_process_output_stays(folder, tmp_path):
+    # the batch's workers drop their outputs' pages once they are on disk
+    # (pipeline.atomic.drop_written); `insgps process` leaves its output cached for its user
+    from pagecache import resident_fraction
+
+    # (a batch of its own: the other tests read local_run's outputs, back into the cache)
+    outdir = tmp_path / "out"
+    rc, out, err = _main(["batch", str(folder / "run[12].mcap"), "--jobs", "2",
+                          "-o", str(outdir), "--variants", VARIANTS, "--json"])
+    assert rc == 0, err
+    outs = sorted(outdir.glob("run*.nav.mcap"))
+    assert len(outs) == 2
+    assert all(resident_fraction(o) < 0.1 for o in outs), [resident_fraction(o) for o in outs]
+    single = tmp_path / "single.nav.mcap"
+    rc1, _, err1 = _main(["process", str(folder / "run1.mcap"), "-o", str(single), "--variants", VARIANTS])
+    assert rc1 == 0, err1
+    assert resident_fraction(single) > 0.9
+    # the same navigation channels either way
+    from mcap.reader import make_reader
+
+    def topics(p):
+        with open(p, "rb") as f:
+            s = make_reader(f).get_summary()
+        return sorted((c.topic, s.statistics.channel_message_counts[cid]) for cid, c in s.channels.items())
+
+    assert topics(single) == topics(outdir / "run1.nav.mcap")
