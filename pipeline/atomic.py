@@ -172,21 +172,47 @@ def drop_written(on: bool = True) -> bool:
     megabytes written (of this output or the next) take them again instead of pages the
     page cache has not used yet.
 
-    The batch workers turn it on (:func:`pipeline.batch._worker_main`): a batch writes
-    73 MB per hour of recording, more than the page cache keeps for long once a fleet's
-    recordings go through it, and whoever reads an output later reads it from the disk.
-    Measured on this project's 2-CPU machines (one hour of data per file, a worker's
-    ``process_one`` into new outputs kept, six files per process, medians), two workers
-    side by side took 0.81-0.87 s per file with the outputs' pages kept and 0.70-0.76 s
-    with them dropped, against 0.66-0.78 s for one worker alone either way; the kernel time
-    per file beside a second worker was 0.10-0.11 s kept and 0.036-0.041 s dropped (alone
-    0.03-0.06 s both ways). ``insgps process`` keeps the pages: a user often reads the
-    output at once (``insgps view``, a dataframe).
+    The local batch workers turn it on (:func:`pipeline.batch._worker_main`): a batch
+    writes 73 MB per hour of recording, more than the page cache keeps for long once a
+    fleet's recordings go through it, and whoever reads an output later reads it from the
+    disk. Measured on this project's 2-CPU virtual machines (one hour of data per file,
+    ``process_recording`` as a worker runs it, into new outputs kept, medians of six files
+    per process):
+
+    * at some hours (three runs of each), two such processes side by side took 0.81-0.87 s per file with the
+      outputs' pages kept and 0.70-0.76 s with them dropped, against 0.66-0.78 s for one
+      alone either way. The kernel time per file beside a second writer was 0.10-0.11 s
+      with the pages kept and 0.036-0.041 s dropped; alone, 0.03-0.06 s both ways. The
+      pages the page cache had not used yet were what cost;
+    * at other hours, two of them spent 0.04-0.06 s of kernel time per file either way and
+      dropping changed nothing (the two processes of a run: 0.94 / 1.14 s per file dropped,
+      0.90 / 1.17 s kept).
+
+    ``insgps batch`` 8 x 1 h, default against ``INSGPS_DROP_WRITTEN=0``, 6 rounds
+    alternated: ``--jobs 2`` 3.76 vs 4.00 s and ``--jobs 1`` 6.31 vs 6.48 s at the first
+    kind of hour, 4.47 vs 4.54 s and 7.15 vs 7.14 s at the second. ``insgps process`` keeps
+    the pages: a user often reads the output at once (``insgps view``, a dataframe).
     """
     global _drop_written
     prev = _drop_written
     _drop_written = bool(on) and hasattr(os, "posix_fadvise") and os.environ.get(DROP_ENV, "") != "0"
     return prev
+
+
+def drop_cached(path: str | Path) -> None:
+    """Drop the clean page-cache pages of the file at ``path`` (a finished output that this
+    process read back once more, e.g. for its Rerun recording). Advice only: nothing happens
+    where ``posix_fadvise`` is missing or the file cannot be opened."""
+    if not hasattr(os, "posix_fadvise"):
+        return
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        _drop_pages(fd)
+    finally:
+        os.close(fd)
 
 
 def _drop_pages(fd: int, length: int = 0) -> None:

@@ -20,7 +20,9 @@ Engines
     batch, not once per worker), and neither the caller's threads (a progress display, a
     notebook) nor its state are forked. The server boots with Python's garbage collector
     off and freezes what it built before forking; each worker turns the collector back on
-    (:mod:`pipeline.gcpolicy`). The server is started first and boots while this process validates the
+    (:mod:`pipeline.gcpolicy`), and drops its outputs' pages from the page cache once they
+    are on disk (:func:`pipeline.atomic.drop_written`; ``INSGPS_DROP_WRITTEN=0`` keeps
+    them). The server is started first and boots while this process validates the
     arguments. Each worker takes one file at a time. ``jobs=1`` is a pool of one worker,
     so that one file costs the same start-up (paid once per worker, not per file) and has
     the same isolation whatever ``jobs`` is (:data:`IN_PROCESS_SINGLE` runs it in the
@@ -198,12 +200,24 @@ def process_one(
                 item.update(status="skipped", reason=why)
                 return item
         # one thread per job: the files are the batch's unit of parallelism (--jobs cores)
-        res = process.process_recording(input_path, output_path, config_path=config_path,
-                                        variants=variants, workers=1)
         if rrd:
+            # the Rerun recording reads the output back: its pages stay cached until then
+            # (and are dropped after, where the worker drops what it writes)
+            from . import atomic
             from .rerun_view import write_rrd
 
+            dropping = atomic.drop_written(False)
+            try:
+                res = process.process_recording(input_path, output_path, config_path=config_path,
+                                                variants=variants, workers=1)
+            finally:
+                atomic.drop_written(dropping)
             write_rrd(output_path, Path(output_path).with_suffix(".rrd"))
+            if dropping:
+                atomic.drop_cached(output_path)
+        else:
+            res = process.process_recording(input_path, output_path, config_path=config_path,
+                                            variants=variants, workers=1)
         item.update(status="processed", summary=res.to_dict())
     except InsgpsError as e:
         item["reason"] = e.one_line()

@@ -236,3 +236,31 @@ def test_workers_outputs_leave_the_page_cache_a_process_output_stays(folder, tmp
         return sorted((c.topic, s.statistics.channel_message_counts[cid]) for cid, c in s.channels.items())
 
     assert topics(single) == topics(outdir / "run1.nav.mcap")
+
+
+def test_rrd_reads_the_output_from_the_cache_then_the_worker_drops_it(folder, tmp_path, monkeypatch):
+    # with --rrd, the worker writes the Rerun recording from its output: those pages stay
+    # cached until the recording is written, and are dropped after
+    from pagecache import resident_fraction
+
+    from pipeline import atomic, batch, rerun_view
+
+    seen = {}
+
+    def fake_write_rrd(nav, rrd_path):
+        seen["resident"] = resident_fraction(nav)
+        Path(rrd_path).write_bytes(b"rrd")
+
+    monkeypatch.setattr(rerun_view, "write_rrd", fake_write_rrd)
+    monkeypatch.delenv(atomic.DROP_ENV, raising=False)
+    prev = atomic.drop_written(True)
+    try:
+        out = tmp_path / "run1.nav.mcap"
+        item = batch.process_one(str(folder / "run1.mcap"), str(out), variants=VARIANTS, force=True, rrd=True)
+        assert atomic._drop_written is True  # the worker's setting is back
+    finally:
+        atomic.drop_written(prev)
+    assert item["status"] == "processed", item["reason"]
+    assert seen == {"resident": 1.0}
+    assert resident_fraction(out) < 0.1
+    assert (tmp_path / "run1.nav.rrd").read_bytes() == b"rrd"
