@@ -199,25 +199,24 @@ def process_one(
             if ok:
                 item.update(status="skipped", reason=why)
                 return item
-        # one thread per job: the files are the batch's unit of parallelism (--jobs cores)
+        from . import atomic
+
+        # the Rerun recording reads the output back: its pages stay cached until then (and
+        # are dropped after, where the worker drops what it writes)
+        dropping = atomic.drop_written(False) if rrd else False
+        try:
+            # one thread per job: the files are the batch's unit of parallelism (--jobs cores)
+            res = process.process_recording(input_path, output_path, config_path=config_path,
+                                            variants=variants, workers=1)
+        finally:
+            if dropping:
+                atomic.drop_written(True)
         if rrd:
-            # the Rerun recording reads the output back: its pages stay cached until then
-            # (and are dropped after, where the worker drops what it writes)
-            from . import atomic
             from .rerun_view import write_rrd
 
-            dropping = atomic.drop_written(False)
-            try:
-                res = process.process_recording(input_path, output_path, config_path=config_path,
-                                                variants=variants, workers=1)
-            finally:
-                atomic.drop_written(dropping)
             write_rrd(output_path, Path(output_path).with_suffix(".rrd"))
             if dropping:
                 atomic.drop_cached(output_path)
-        else:
-            res = process.process_recording(input_path, output_path, config_path=config_path,
-                                            variants=variants, workers=1)
         item.update(status="processed", summary=res.to_dict())
     except InsgpsError as e:
         item["reason"] = e.one_line()

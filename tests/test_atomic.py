@@ -4,6 +4,7 @@ writers that were killed (never those of a live writer, another host or another 
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import signal
 import subprocess
@@ -314,8 +315,6 @@ def test_drop_written_is_off_by_default_and_can_be_refused(monkeypatch, restore_
             "out['prev2'] = atomic.drop_written(False)\nout['off'] = atomic._drop_written\nprint(json.dumps(out))")
     env = {k: v for k, v in os.environ.items() if k != atomic.DROP_ENV}
     env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
-    import json
-
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=ROOT, timeout=120)
     assert p.returncode == 0, p.stderr
     assert json.loads(p.stdout) == {"default": False, "prev": False, "now": True, "prev2": True, "off": False}
