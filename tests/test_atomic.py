@@ -9,6 +9,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -202,8 +203,6 @@ def test_live_writer_temp_survives_another_writers_cleanup(tmp_path):
 
 
 def test_background_flushes_cover_the_file_and_the_final_fsync_still_runs(tmp_path, monkeypatch):
-    import threading
-
     calls = []
     flushed = threading.Event()
 
@@ -291,16 +290,28 @@ def test_background_flushes_drop_only_what_they_made_durable(tmp_path, monkeypat
     monkeypatch.setattr(atomic, "WRITEBACK_BYTES", 256 << 10)
     synced, drops = [], []
     real_sync = atomic._fdatasync
+    flushed = threading.Semaphore(0)
 
     def sync(fd):
         synced.append(os.fstat(fd).st_size)
         real_sync(fd)
 
+    def drop(fd, length=0):
+        drops.append(length)
+        if length:
+            flushed.release()
+
     monkeypatch.setattr(atomic, "_fdatasync", sync)
-    monkeypatch.setattr(atomic, "_drop_pages", lambda fd, length=0: drops.append(length))
+    monkeypatch.setattr(atomic, "_drop_pages", drop)
     atomic.drop_written(True)
-    _write_blocks(tmp_path / "o.bin")  # 4 MiB: at least one background flush (they coalesce while one runs)
-    assert len(synced) >= 1
+    block = b"z" * (64 << 10)
+    with atomic_output(tmp_path / "o.bin") as f:
+        for k in range(3):  # three background flushes, each awaited before writing on
+            for _ in range(4):  # 256 KiB: one kick
+                f.write(block)
+            assert flushed.acquire(timeout=10.0)
+        f.write(block)  # a tail left for the final fsync
+    assert len(synced) == 3
     # every drop after a background flush stays within the bytes that flush had on disk, in
     # order; the last one, after the final fsync, covers the whole file (length 0)
     assert drops[-1] == 0
