@@ -230,7 +230,6 @@ def test_background_flushes_cover_the_file_and_the_final_fsync_still_runs(tmp_pa
 
 def test_a_failed_background_flush_fails_the_output(tmp_path, monkeypatch):
     import errno
-    import threading
 
     failed = threading.Event()
     monkeypatch.setattr(atomic, "WRITEBACK_BYTES", 1000)
