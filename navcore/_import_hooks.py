@@ -4,16 +4,20 @@ is first imported. Several wrappers of one module nest (the first installed is o
 
 from __future__ import annotations
 
-import importlib.abc
 import importlib.machinery
 import sys
-from typing import Callable
+from collections.abc import Callable
 
 
-class ModuleExecHook(importlib.abc.MetaPathFinder):
+class ModuleExecHook:
     """Finds module ``target`` with the normal path finder and has ``wrap(exec_module,
     module)`` execute it (``exec_module`` is the loader's own; with several wrappers, the
-    next one in). Other imports are left alone."""
+    next one in). Other imports are left alone.
+
+    A meta path finder by protocol (``find_spec`` is all the import system asks of one,
+    Python's ``importlib`` documentation), not a subclass of ``importlib.abc.MetaPathFinder``:
+    ``importlib.abc`` and ``typing`` would add ~0.02 s of imports to every ``insgps``
+    command before its first line runs (``pipeline`` imports this module)."""
 
     def __init__(self, target: str, wrap: Callable) -> None:
         self.target = target

@@ -70,8 +70,10 @@ import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 
+from . import batch_server
+from .batch_server import start_server_early  # noqa: F401  (the command line's early start)
 from .errors import ConfigError, InsgpsError
 
 OUTPUT_SUFFIX = ".nav.mcap"
@@ -352,8 +354,8 @@ def _failed(a: tuple, reason: str) -> dict:
 
 
 # ------------------------------------------------------------------------- local pool
-#: modules the fork server imports once; every worker is forked from it with them loaded
-PRELOAD = ("pipeline.batch_preload",)
+#: modules the fork server imports once (:data:`pipeline.batch_server.PRELOAD`)
+PRELOAD = batch_server.PRELOAD
 #: start method of the local pool; None: ``forkserver`` where available, else ``spawn``
 START_METHOD: str | None = None
 #: with one worker (``jobs=1`` or one file), process in the calling process instead of a
@@ -377,75 +379,13 @@ class _Terminated(BaseException):
 
 
 def _mp_context(start_method: str | None = None):
-    """The ``forkserver`` context where the platform has it (a clean single-threaded server
-    process, started by exec, that imports :data:`PRELOAD` once; workers are forked from it,
-    so neither the caller's threads nor its imports leak into them), else ``spawn``."""
-    import multiprocessing
-
-    methods = multiprocessing.get_all_start_methods()
-    method = start_method or START_METHOD or ("forkserver" if "forkserver" in methods else "spawn")
-    ctx = multiprocessing.get_context(method)
-    if method == "forkserver":
-        ctx.set_forkserver_preload(list(PRELOAD))
-    return ctx
+    """:func:`pipeline.batch_server.mp_context` with :data:`START_METHOD` as the default."""
+    return batch_server.mp_context(start_method or START_METHOD)
 
 
 def _start_forkserver(variants: Sequence[str] | str | None) -> None:
-    """Start the fork server now (it boots while the caller goes on) with the batch's
-    variants in its environment only, for :func:`pipeline.batch_preload.warm`."""
-    from multiprocessing import forkserver
-
-    from .batch_preload import VARIANTS_ENV
-
-    from .batch_preload import NO_WARM
-
-    spec = "" if variants is None else (variants if isinstance(variants, str) else ",".join(variants))
-    if not WARM:
-        spec = NO_WARM
-    old = os.environ.get(VARIANTS_ENV)
-    os.environ[VARIANTS_ENV] = spec
-    try:
-        forkserver.ensure_running()
-    finally:
-        if old is None:
-            os.environ.pop(VARIANTS_ENV, None)
-        else:
-            os.environ[VARIANTS_ENV] = old
-
-
-def start_server_early(argv: Sequence[str]) -> bool:
-    """For the command line: start the fork server of an ``insgps batch ...`` command line
-    (``argv`` without the program name) before the command-line parser is even imported,
-    so that the server's boot (an interpreter, numpy, numba, the warm-up: about 0.4 s on one
-    CPU) also overlaps the parser's import and the command's set-up (about 0.05 s).
-
-    Only the ``local`` engine's fork server, and only what the command line states plainly:
-    ``batch`` first, no ``--help``, an ``--engine`` of ``local`` (or none); the variants of
-    ``--variants X`` / ``--variants=X`` are warmed. Whatever the parser then decides, the
-    batch stays correct: :func:`run_batch` uses the running server (a warm-up of other
-    variants only means a worker loads the rest itself), and a command that fails before
-    using it leaves it to end with this process (its ``alive`` pipe, and the parent-death
-    signal of :mod:`pipeline.batch_preload`). Returns True when a server was started."""
-    args = list(argv)
-    if not args or args[0] != "batch" or IN_PROCESS_SINGLE:
-        return False
-    variants = None
-    for k, a in enumerate(args[1:], 1):
-        if a in ("--help", "-h") or a == "--":
-            return False
-        if a == "--engine" or a.startswith("--engine="):
-            value = a.partition("=")[2] if "=" in a else (args[k + 1] if k + 1 < len(args) else "")
-            if value != "local":
-                return False
-        if a == "--variants" or a.startswith("--variants="):
-            variants = a.partition("=")[2] if "=" in a else (args[k + 1] if k + 1 < len(args) else None)
-    try:
-        if _mp_context().get_start_method() != "forkserver":
-            return False
-        _start_forkserver(variants)
-    except Exception:  # noqa: BLE001 - an optimization only: run_batch starts it (and reports)
-        return False
-    return True
+    """:func:`pipeline.batch_server.start_forkserver`, warmed unless :data:`WARM` is off."""
+    batch_server.start_forkserver(variants, warm=WARM)
 
 
 def _pid_alive(pid: int) -> bool:

@@ -61,17 +61,17 @@ def __getattr__(name: str):
 
 
 def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else list(argv)
+    if args[:1] == ["batch"]:  # first of all: its fork server boots while typer is imported
+        from .batch_server import start_server_early
+
+        start_server_early(args)  # (the server sets its own BLAS threads and allocator)
     from .allocator import tune
     from .blas import limit_threads
     from .errors import InsgpsError
 
     limit_threads()  # one OpenBLAS thread, before numpy is imported (pipeline.blas)
     tune()  # the allocator's thresholds for processing runs (pipeline.allocator)
-    args = sys.argv[1:] if argv is None else list(argv)
-    if args[:1] == ["batch"]:  # its fork server boots while typer is imported
-        from .batch import start_server_early
-
-        start_server_early(args)
 
     try:
         with _collection_for(args):

@@ -1,5 +1,5 @@
 """``insgps batch`` starts its fork server before the command-line parser is imported
-(:func:`pipeline.batch.start_server_early`): which command lines do, which do not, that the
+(:func:`pipeline.batch_server.start_server_early`): which command lines do, which do not, that the
 batch then uses that server (one fork server, its variants warmed), and that a command that
 fails after the early start leaves no server process behind."""
 
@@ -133,3 +133,61 @@ def test_batch_uses_the_early_server(tmp_path):
     assert r["before"] is not None and r["before"] == r["after"]
     assert r["processed"] == 2 and len(r["workers"]) == 2 and r["before"] not in r["workers"]
     assert sorted(x.name for x in out.iterdir()) == ["a.nav.mcap", "b.nav.mcap"]
+
+
+def test_the_command_line_starts_the_server_before_the_batch_module():
+    """``pipeline.cli.main`` starts the server first: when the early start runs, neither the
+    batch module (with its imports) nor the parser is loaded, and the server is up after it."""
+    p = subprocess.run([sys.executable, "-c", (
+        "import json, sys\n"
+        "from multiprocessing import forkserver\n"
+        "import pipeline.batch_server as s, pipeline.cli as c\n"
+        "seen = {}\n"
+        "orig = s.start_server_early\n"
+        "def probe(argv):\n"
+        "    seen['loaded'] = sorted(m for m in ('pipeline.batch', 'typer', 'numpy') if m in sys.modules)\n"
+        "    seen['started'] = orig(argv)\n"
+        "    seen['server'] = forkserver._forkserver._forkserver_pid is not None\n"
+        "    return seen['started']\n"
+        "s.start_server_early = probe\n"
+        "rc = c.main(['batch', '/nonexistent/drives', '--jobs', '2'])\n"
+        "print(json.dumps({**seen, 'rc': rc}))\n")],
+        capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert p.returncode == 0, p.stderr
+    d = json.loads(p.stdout.strip().splitlines()[-1])
+    assert d == {"loaded": [], "started": True, "server": True, "rc": 2}
+
+
+def test_the_early_start_module_alone_starts_the_server():
+    d = json.loads(subprocess.run([sys.executable, "-c", (
+        "import json, sys\n"
+        "from multiprocessing import forkserver\n"
+        "import pipeline.batch_server as s\n"
+        "started = s.start_server_early(['batch', 'drives/'])\n"
+        "print(json.dumps({'started': started, 'server': forkserver._forkserver._forkserver_pid is not None,\n"
+        "                  'batch': 'pipeline.batch' in sys.modules}))\n")],
+        capture_output=True, text=True, cwd=ROOT, timeout=120, check=True).stdout)
+    assert d == {"started": True, "server": True, "batch": False}
+
+
+def test_the_early_start_defaults_are_the_batch_settings():
+    """Without ``pipeline.batch`` loaded, the early start takes ``BATCH_DEFAULTS``: they must be
+    the module's own settings as it defines them."""
+    d = json.loads(subprocess.run([sys.executable, "-c", (
+        "import json\n"
+        "import pipeline.batch_server as s, pipeline.batch as b\n"
+        "print(json.dumps({'defaults': s.BATCH_DEFAULTS, 'batch': {k: getattr(b, k) for k in s.BATCH_DEFAULTS}}))\n")],
+        capture_output=True, text=True, cwd=ROOT, timeout=120, check=True).stdout)
+    assert d["defaults"] == d["batch"]
+    assert set(d["defaults"]) == {"START_METHOD", "IN_PROCESS_SINGLE", "WARM"}
+
+
+@pytest.mark.parametrize("setting", ["b.START_METHOD = 'spawn'", "b.IN_PROCESS_SINGLE = True"])
+def test_the_early_start_follows_changed_batch_settings(setting):
+    """Settings changed on ``pipeline.batch`` before the command line runs (as the benchmarks'
+    configurations do) hold for the early start too: no fork server for a spawn pool or an
+    in-process batch."""
+    d = _child(f"{setting}\n" + (
+        "started = b.start_server_early(['batch', 'drives/'])\n"
+        "print(json.dumps({'started': started, 'server': forkserver._forkserver._forkserver_pid is not None}))\n"))
+    assert d == {"started": False, "server": False}
