@@ -68,9 +68,9 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from collections.abc import Callable, Iterable, Sequence
 
 from . import batch_server
 from .batch_server import start_server_early  # noqa: F401  (the command line's early start)
