@@ -108,15 +108,12 @@ def messages_frame(schema: SchemaRecord | None, channel: ChannelRecord, messages
     RecordingError
         If the schema or a message cannot be decoded (topic named).
     """
-    from .protocodec import CodecError, FixedCodec, LocationFixCodec, codec_for
+    from .protocodec import CodecError, FixedCodec, LocationFixCodec, MessageCodec, codec_for_schema
 
     cols: dict[str, Any] = _time_columns(messages.log_time)
     try:
         if channel.message_encoding == "protobuf" and schema is not None and schema.encoding == "protobuf":
-            from schemas.registry import message_class_from_fds
-
-            cls = message_class_from_fds(schema.data, schema.name)
-            codec = codec_for(schema.name, cls)
+            codec = codec_for_schema(schema.name, schema.data)
             if isinstance(codec, FixedCodec):
                 dec = codec.decode(messages.data, messages.offsets)
                 for f in codec.fields:
@@ -132,8 +129,8 @@ def messages_frame(schema: SchemaRecord | None, channel: ChannelRecord, messages
                 cols["position_covariance_type"] = dec["position_covariance_type"]
                 cols["frame_id"] = pl.Series("frame_id", dec["frame_id"], dtype=pl.Utf8)
                 cols["timestamp_ns"] = dec["timestamp_ns"]
-            else:
-                cols.update(_generic_protobuf(cls, messages))
+            elif isinstance(codec, MessageCodec):
+                cols.update(_generic_protobuf(codec.message_class, messages))
         elif channel.message_encoding == "json":
             import json
 

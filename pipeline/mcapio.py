@@ -596,14 +596,11 @@ class McapBulkWriter:
     def _codec(self, channel_id: int):
         c = self._codecs.get(channel_id)
         if c is None:
-            from schemas.registry import message_class_from_fds
-
-            from .protocodec import codec_for
+            from .protocodec import codec_for_schema
 
             ch = self._channels[channel_id]
             sch = self._schemas[ch.schema_id]
-            cls = message_class_from_fds(sch.data, sch.name)
-            c = self._codecs[channel_id] = codec_for(sch.name, cls)
+            c = self._codecs[channel_id] = codec_for_schema(sch.name, sch.data)
         return c
 
     def _check_channel(self, channel_id: int) -> None:

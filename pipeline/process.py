@@ -320,9 +320,7 @@ class EngineInputs:
 
 def _decode(recording, topic: str) -> tuple[np.ndarray, dict]:
     """(log_time (N,), columns) of one channel with its bulk codec (schema from the file)."""
-    from schemas.registry import message_class_from_fds
-
-    from .protocodec import CodecError, codec_for
+    from .protocodec import CodecError, codec_for_schema
 
     ch = recording.channel(topic)
     sch = recording.schemas.get(ch.schema_id)
@@ -330,8 +328,7 @@ def _decode(recording, topic: str) -> tuple[np.ndarray, dict]:
         raise RecordingError("channel is not protobuf-encoded", path=recording.path, topic=topic)
     msgs = recording.messages(ch.id)
     try:
-        cls = message_class_from_fds(sch.data, sch.name)
-        cols = codec_for(sch.name, cls).decode(msgs.data, msgs.offsets)
+        cols = codec_for_schema(sch.name, sch.data).decode(msgs.data, msgs.offsets)
     except (CodecError, KeyError, TypeError, ValueError) as e:
         raise RecordingError(f"cannot decode {sch.name}: {e}", path=recording.path, topic=topic) from e
     if not isinstance(cols, dict):
@@ -600,9 +597,7 @@ class _ImuDecoder:
         self.codec = None
 
     def __call__(self, cid: int, msgs) -> dict:
-        from schemas.registry import message_class_from_fds
-
-        from .protocodec import CodecError, codec_for
+        from .protocodec import CodecError, codec_for_schema
 
         path = self.path
         if self.codec is None:
@@ -611,7 +606,7 @@ class _ImuDecoder:
             if sch is None or sch.encoding != "protobuf" or ch.message_encoding != "protobuf":
                 raise RecordingError("channel is not protobuf-encoded", path=path, topic=IMU_TOPIC)
             try:
-                self.codec = codec_for(sch.name, message_class_from_fds(sch.data, sch.name))
+                self.codec = codec_for_schema(sch.name, sch.data)
             except (KeyError, TypeError, ValueError) as e:
                 raise RecordingError(f"cannot decode {sch.name}: {e}", path=path, topic=IMU_TOPIC) from e
         codec = self.codec
@@ -900,19 +895,14 @@ def _has_values(x: np.ndarray) -> bool:
     return x.size > 0 and bool(np.isfinite(x).any())
 
 
-def _log_messages(res: VariantResult, t0_ns: int):
-    from schemas.registry import get_schema
+def _log_messages(res: VariantResult, t0_ns: int) -> tuple[np.ndarray, list[bytes]]:
+    """Log times and serialized ``foxglove.Log`` messages of a variant's events."""
+    from .protocodec import encode_log
 
-    Log = get_schema("foxglove.Log").message_class
     t = np.array([t0_ns + int(round(ev.t_s * 1e9)) for ev in res.events], dtype=np.int64)
-    msgs = []
-    for ev, tn in zip(res.events, t.tolist()):
-        m = Log()
-        m.timestamp.seconds, m.timestamp.nanos = divmod(int(tn), 1_000_000_000)
-        m.level = _LOG_WARNING if ev.kind in _WARNING_EVENTS else _LOG_INFO
-        m.message = ev.message
-        m.name = f"{res.name}/{ev.kind}"
-        msgs.append(m)
+    msgs = [encode_log(tn, _LOG_WARNING if ev.kind in _WARNING_EVENTS else _LOG_INFO, ev.message,
+                       f"{res.name}/{ev.kind}")
+            for ev, tn in zip(res.events, t.tolist())]
     return t, msgs
 
 
@@ -953,7 +943,7 @@ class _Stream:
         self.cid = cid
         self.t_ns = t_ns
         self.columns = columns  # rows (slice or index array) -> bulk-codec columns
-        self.messages = messages  # or: list of protobuf messages
+        self.messages = messages  # or: list of serialized messages (bytes)
         self.pos = 0
 
     def __len__(self) -> int:
@@ -968,7 +958,10 @@ class _Stream:
         rows = slice(self.pos, j) if self.order is None else self.order[self.pos : j]
         t = self.t_ns[self.pos : j]
         if self.messages is not None:
-            writer.write_messages(self.cid, t, [self.messages[i] for i in np.arange(n)[rows].tolist()])
+            from .protocodec import messages_to_buffer
+
+            buf, off = messages_to_buffer([self.messages[i] for i in np.arange(n)[rows].tolist()])
+            writer.write_encoded(self.cid, t, buf, off)
         else:
             writer.write(self.cid, t, self.columns(rows))
         self.pos = j
@@ -1046,7 +1039,10 @@ class _VariantOut:
         if not n:
             return
         if messages is not None:
-            self.w.write_messages(self.cid[suffix], t_ns, messages)
+            from .protocodec import messages_to_buffer
+
+            buf, off = messages_to_buffer(messages)
+            self.w.write_encoded(self.cid[suffix], t_ns, buf, off)
         else:
             self.w.write(self.cid[suffix], t_ns, columns)
         self.counts[f"{NAV_PREFIX}{self.name}/{suffix}"] += n

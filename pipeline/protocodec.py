@@ -23,8 +23,15 @@ Public API
 ``MessageCodec(message_class)``
     The generic per-message Python path (``foxglove.Log``, ...): ``encode(messages)`` and
     ``decode(buffer, offsets) -> list of messages``.
+``FixedCodec.from_fields(name, fields, message_class_factory)``
+    The same from the fields read out of a schema's bytes, without the protobuf runtime.
 ``codec_for(schema_name, message_class=None)``
     The fastest codec for a schema name: FixedCodec, LocationFixCodec or MessageCodec.
+``codec_for_schema(schema_name, schema_data)``
+    The same for a channel of a file, with the layout read from the file's own schema record
+    (:mod:`schemas.descriptor_set`): no protobuf runtime unless a MessageCodec is needed.
+``encode_log(t_ns, level, message, name) -> bytes``
+    One ``foxglove.Log`` message, byte-identical to ``SerializeToString()``.
 ``messages_to_buffer(list_of_bytes) -> (buffer, offsets)`` and ``buffer_to_messages``.
 
 Wire format reference: Protocol Buffers encoding guide
@@ -46,7 +53,8 @@ from llvmlite import ir
 from numba.core import cgutils, types
 from numba.extending import intrinsic
 
-from schemas.registry import FIXED_WIDTH_DTYPES, field_specs
+from schemas.descriptor_set import varint as _varint
+from schemas.registry import FIXED_WIDTH_DTYPES, FieldSpec, field_specs
 
 WIRE_VARINT, WIRE_I64, WIRE_LEN, WIRE_I32 = 0, 1, 2, 5
 
@@ -226,19 +234,6 @@ class CodecError(ValueError):
     """A buffer cannot be decoded as the codec's message type."""
 
 
-def _varint(value: int) -> bytes:
-    """Protobuf base-128 varint of a non-negative integer (encoding guide, "Base 128 Varints")."""
-    out = bytearray()
-    while True:
-        b = value & 0x7F
-        value >>= 7
-        if value:
-            out.append(b | 0x80)
-        else:
-            out.append(b)
-            return bytes(out)
-
-
 def tag_bytes(number: int, wire_type: int) -> bytes:
     """The tag of a field: ``varint(number << 3 | wire_type)``."""
     return _varint((number << 3) | wire_type)
@@ -307,16 +302,39 @@ class FixedCodec:
     """
 
     def __init__(self, descriptor, message_class: type | None = None) -> None:
-        specs = field_specs(descriptor)
-        bad = [f.name for f in specs if f.dtype is None or f.repeated]
-        if bad:
-            raise TypeError(f"{descriptor.full_name}: fields without fixed layout: {', '.join(bad)}")
-        if message_class is None:
+        def build() -> type:
             from google.protobuf import message_factory
 
-            message_class = message_factory.GetMessageClass(descriptor)
-        self.name = descriptor.full_name
-        self.message_class = message_class
+            return message_factory.GetMessageClass(descriptor)
+
+        self._layout(descriptor.full_name, field_specs(descriptor))
+        self._message_class = message_class
+        self._class_factory = build
+
+    @classmethod
+    def from_fields(cls, name: str, fields: Sequence[FieldSpec], message_class_factory) -> "FixedCodec":
+        """The codec of message ``name`` from its fields (:class:`schemas.registry.FieldSpec`,
+        as :func:`schemas.descriptor_set.message_fields` reads them), without the protobuf
+        runtime; ``message_class_factory()`` gives the protobuf class when the fallback path
+        first needs it."""
+        self = cls.__new__(cls)
+        self._layout(name, tuple(fields))
+        self._message_class = None
+        self._class_factory = message_class_factory
+        return self
+
+    @property
+    def message_class(self) -> type:
+        """The protobuf class of the fallback path (built on first use)."""
+        if self._message_class is None:
+            self._message_class = self._class_factory()
+        return self._message_class
+
+    def _layout(self, name: str, specs: tuple[FieldSpec, ...]) -> None:
+        bad = [f.name for f in specs if f.dtype is None or f.repeated]
+        if bad:
+            raise TypeError(f"{name}: fields without fixed layout: {', '.join(bad)}")
+        self.name = name
         self.fields = tuple(f.name for f in specs)
         self.column_dtype = np.dtype([(f.name, f.dtype) for f in specs])
         wire, tags = [], []
@@ -353,7 +371,7 @@ class FixedCodec:
             self._k_tags[j, : len(t)] = np.frombuffer(t, np.uint8)
         self._dtypes = tuple(f.dtype for f in specs)
         if len(pos) + int(self._k_width.sum()) != self.message_size or not set(self._k_width.tolist()) <= {4, 8}:
-            raise TypeError(f"{descriptor.full_name}: unexpected fixed layout")  # (the encoder's premise)
+            raise TypeError(f"{name}: unexpected fixed layout")  # (the encoder's premise)
 
     @staticmethod
     def _from_bits(bits: np.ndarray, dt: np.dtype) -> np.ndarray:
@@ -851,24 +869,76 @@ class MessageCodec:
         return out
 
 
+def _fixed(specs) -> bool:
+    return bool(specs) and all(f.dtype is not None and not f.repeated for f in specs)
+
+
 def codec_for(schema_name: str, message_class: type | None = None):
     """The fastest codec for ``schema_name``.
 
     ``foxglove.LocationFix`` -> :class:`LocationFixCodec`; a message whose fields are all
     fixed-width scalars -> :class:`FixedCodec`; anything else -> :class:`MessageCodec`.
-    ``message_class`` is required for schemas unknown to :mod:`schemas.registry`.
+    ``message_class`` is required for schemas unknown to :mod:`schemas.registry`; without it
+    the registry's fields are used, and the protobuf runtime is imported only for a
+    :class:`MessageCodec` (or a FixedCodec's fallback path).
     """
     if schema_name == LocationFixCodec.name:
         return LocationFixCodec()
     if message_class is None:
         from schemas.registry import get_schema
 
-        message_class = get_schema(schema_name).message_class
+        info = get_schema(schema_name)
+        if _fixed(info.fields):
+            return FixedCodec.from_fields(schema_name, info.fields, lambda: info.message_class)
+        return MessageCodec(info.message_class)
     desc = message_class.DESCRIPTOR
-    specs = field_specs(desc)
-    if specs and all(f.dtype is not None and not f.repeated for f in specs):
+    if _fixed(field_specs(desc)):
         return FixedCodec(desc, message_class)
     return MessageCodec(message_class)
+
+
+def codec_for_schema(schema_name: str, schema_data: bytes):
+    """The fastest codec for the messages of a channel whose schema record has name
+    ``schema_name`` and FileDescriptorSet ``schema_data`` (encoding ``protobuf``): as
+    :func:`codec_for`, with the layout read from the file's own schema
+    (:func:`schemas.descriptor_set.message_fields`, no protobuf runtime). Raises ``KeyError``
+    when the set does not define the message, ``ValueError`` when it does not parse."""
+    from schemas.descriptor_set import message_fields
+
+    data = bytes(schema_data)
+    specs = message_fields(data, schema_name)
+    if schema_name == LocationFixCodec.name:
+        return LocationFixCodec()
+
+    def build() -> type:
+        from schemas.registry import message_class_from_fds
+
+        return message_class_from_fds(data, schema_name)
+
+    if _fixed(specs):
+        return FixedCodec.from_fields(schema_name, specs, build)
+    return MessageCodec(build())
+
+
+def _len_field(tag: int, payload: bytes) -> bytes:
+    return bytes((tag,)) + _varint(len(payload)) + payload
+
+
+def encode_log(t_ns: int, level: int, message: str = "", name: str = "") -> bytes:
+    """One ``foxglove.Log`` message (``timestamp`` from ``t_ns``, ``level``, ``message``,
+    ``name``; no ``file`` / ``line``), byte-identical to protobuf's ``SerializeToString()``
+    of the message with those fields set: field-number order, proto3 defaults (0, "")
+    omitted, the timestamp always present (``seconds, nanos = divmod(t_ns, 10**9)``)."""
+    seconds, nanos = divmod(int(t_ns), 1_000_000_000)
+    ts = (b"\x08" + _varint(seconds) if seconds else b"") + (b"\x10" + _varint(nanos) if nanos else b"")
+    out = [_len_field(0x0A, ts)]
+    if level:
+        out.append(b"\x10" + _varint(int(level)))
+    if message:
+        out.append(_len_field(0x1A, message.encode("utf-8")))
+    if name:
+        out.append(_len_field(0x22, name.encode("utf-8")))
+    return b"".join(out)
 
 
 __all__ = [
@@ -877,6 +947,8 @@ __all__ = [
     "LocationFixCodec",
     "MessageCodec",
     "codec_for",
+    "codec_for_schema",
+    "encode_log",
     "messages_to_buffer",
     "buffer_to_messages",
     "tag_bytes",

@@ -6,7 +6,10 @@ generated ``_pb2.py`` code is needed and a protobuf runtime upgrade cannot break
 bytes are the MCAP schema ``data`` of each channel (MCAP well-known schema encoding
 ``protobuf``: a ``google.protobuf.FileDescriptorSet`` holding the file and its imports).
 
-Run after editing a ``.proto``::
+``foxglove.fds`` holds the files of the Foxglove schemas the project writes, taken from
+``foxglove-schemas-protobuf``, so that writing them needs no protobuf runtime.
+
+Run after editing a ``.proto`` or upgrading ``foxglove-schemas-protobuf``::
 
     uv run python schemas/build_descriptors.py
 
@@ -57,12 +60,35 @@ def proto_files() -> list[Path]:
     return sorted(SCHEMA_DIR.glob("*.proto"))
 
 
+FOXGLOVE_FDS = SCHEMA_DIR / "foxglove.fds"
+
+
+def foxglove_file_set() -> bytes:
+    """One FileDescriptorSet holding the file of every schema of
+    :data:`schemas.registry.FOXGLOVE_SCHEMAS` and their imports, each once, in the order of
+    those schemas' own sets, from the installed ``foxglove-schemas-protobuf`` (the
+    registry takes each schema's data out of it: :func:`schemas.descriptor_set.file_set_for`)."""
+    from schemas.descriptor_set import file_set, parse_file_descriptor_set
+    from schemas.registry import FOXGLOVE_SCHEMAS, foxglove_schema_data
+
+    entries, seen = [], set()
+    for name in FOXGLOVE_SCHEMAS:
+        for f in parse_file_descriptor_set(foxglove_schema_data(name)):
+            if f.name not in seen:
+                seen.add(f.name)
+                entries.append(f)
+    return file_set(entries)
+
+
 def main() -> int:
     for proto in proto_files():
         target = proto.with_suffix(".fds")
         data = compile_proto(proto)
         target.write_bytes(data)
         sys.stdout.write(f"{target.name}: {len(data)} bytes\n")
+    data = foxglove_file_set()
+    FOXGLOVE_FDS.write_bytes(data)
+    sys.stdout.write(f"{FOXGLOVE_FDS.name}: {len(data)} bytes\n")
     return 0
 
 

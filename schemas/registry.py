@@ -20,7 +20,13 @@ with ``google.protobuf.descriptor_pool`` and ``message_factory.GetMessageClass``
 code. Foxglove's well-known schemas come from ``foxglove-schemas-protobuf``; their MCAP schema
 data is built as Foxglove's tooling does (the message's file preceded by its transitive
 imports, depth first, each once), as specified by the MCAP well-known schema encoding
-``protobuf`` (https://mcap.dev/spec/registry#protobuf).
+``protobuf`` (https://mcap.dev/spec/registry#protobuf). ``build_descriptors.py`` keeps
+those files in the committed ``schemas/foxglove.fds``.
+
+The schema data and the fields come from the committed sets read by
+:mod:`schemas.descriptor_set`, without the protobuf runtime; ``SchemaInfo.message_class``
+imports it and builds the class on first use. Writing and bulk-decoding a recording so never
+imports ``google.protobuf``.
 """
 
 from __future__ import annotations
@@ -28,12 +34,20 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
-from google.protobuf.descriptor import Descriptor, FieldDescriptor, FileDescriptor
+
+from schemas.descriptor_set import FIXED_WIDTH_DTYPES, FieldSpec, file_set_for, message_fields
+
+if TYPE_CHECKING:  # the protobuf runtime is imported only where a message class is built
+    from google.protobuf import descriptor_pb2
+    from google.protobuf.descriptor import Descriptor, FileDescriptor
 
 _FDS_PATH = Path(__file__).with_name("insgps.fds")
+#: the files of :data:`FOXGLOVE_SCHEMAS` and their imports, taken from
+#: ``foxglove-schemas-protobuf`` by ``build_descriptors.py`` (a test checks they match)
+_FOXGLOVE_FDS_PATH = Path(__file__).with_name("foxglove.fds")
 
 OWN_SCHEMAS = (
     "insgps.ImuIncrements",
@@ -77,32 +91,6 @@ TOPIC_METADATA = {
     "/nav/fix": {"altitude": _ALT, "position_covariance": "ENU, m^2, row-major 3x3"},
 }
 
-# Little-endian numpy dtypes of the fixed-width protobuf scalar types (protobuf encoding
-# guide, "Non-varint numbers": fixed64/sfixed64/double wire type 1, fixed32/sfixed32/float 5).
-FIXED_WIDTH_DTYPES = {
-    FieldDescriptor.TYPE_DOUBLE: np.dtype("<f8"),
-    FieldDescriptor.TYPE_FIXED64: np.dtype("<u8"),
-    FieldDescriptor.TYPE_SFIXED64: np.dtype("<i8"),
-    FieldDescriptor.TYPE_FLOAT: np.dtype("<f4"),
-    FieldDescriptor.TYPE_FIXED32: np.dtype("<u4"),
-    FieldDescriptor.TYPE_SFIXED32: np.dtype("<i4"),
-}
-
-
-@dataclass(frozen=True)
-class FieldSpec:
-    """One field of a message: name, protobuf field number and type, numpy dtype.
-
-    ``dtype`` is the little-endian numpy dtype for fixed-width scalars, ``None`` otherwise.
-    """
-
-    name: str
-    number: int
-    type: int  # google.protobuf.descriptor.FieldDescriptor.TYPE_*
-    repeated: bool
-    dtype: np.dtype | None
-
-
 @dataclass(frozen=True)
 class SchemaInfo:
     """Everything the writer and the readers need about one schema.
@@ -114,7 +102,7 @@ class SchemaInfo:
     encoding : str
         MCAP schema encoding, ``"protobuf"``.
     message_class : type
-        The protobuf message class.
+        The protobuf message class (built on first use).
     schema_data : bytes
         Serialized ``FileDescriptorSet`` (file + transitive imports): the MCAP schema data.
     fields : tuple of FieldSpec
@@ -123,9 +111,18 @@ class SchemaInfo:
 
     name: str
     encoding: str
-    message_class: type
     schema_data: bytes
     fields: tuple[FieldSpec, ...]
+
+    @functools.cached_property
+    def message_class(self) -> type:
+        """The protobuf message class, built on first use (the protobuf runtime is imported
+        then): ``foxglove-schemas-protobuf``'s class, or one built from ``insgps.fds``."""
+        if self.name in OWN_SCHEMAS:
+            from google.protobuf import message_factory
+
+            return message_factory.GetMessageClass(_own_pool().FindMessageTypeByName(self.name))
+        return _foxglove_class(self.name)
 
     @property
     def descriptor(self) -> Descriptor:
@@ -155,6 +152,8 @@ def field_specs(descriptor: Descriptor) -> tuple[FieldSpec, ...]:
 
 def file_descriptor_set(file: FileDescriptor) -> descriptor_pb2.FileDescriptorSet:
     """``file`` and its transitive imports as a FileDescriptorSet, imports first, each once."""
+    from google.protobuf import descriptor_pb2
+
     fds = descriptor_pb2.FileDescriptorSet()
     seen: set[str] = set()
 
@@ -171,13 +170,15 @@ def file_descriptor_set(file: FileDescriptor) -> descriptor_pb2.FileDescriptorSe
 
 
 @functools.cache
-def _own_pool() -> tuple[descriptor_pool.DescriptorPool, bytes]:
-    data = _FDS_PATH.read_bytes()
-    fds = descriptor_pb2.FileDescriptorSet.FromString(data)
+def _own_pool():
+    """A descriptor pool holding ``insgps.fds``."""
+    from google.protobuf import descriptor_pb2, descriptor_pool
+
+    fds = descriptor_pb2.FileDescriptorSet.FromString(_FDS_PATH.read_bytes())
     pool = descriptor_pool.DescriptorPool()
     for f in fds.file:
         pool.Add(f)
-    return pool, data
+    return pool
 
 
 def _foxglove_class(name: str) -> type:
@@ -198,14 +199,19 @@ def get_schema(name: str) -> SchemaInfo:
         If ``name`` is not one of :data:`SCHEMA_NAMES`.
     """
     if name in OWN_SCHEMAS:
-        pool, data = _own_pool()
-        cls = message_factory.GetMessageClass(pool.FindMessageTypeByName(name))
+        data = _FDS_PATH.read_bytes()
     elif name in FOXGLOVE_SCHEMAS:
-        cls = _foxglove_class(name)
-        data = file_descriptor_set(cls.DESCRIPTOR.file).SerializeToString()
+        data = file_set_for(_FOXGLOVE_FDS_PATH.read_bytes(), name)
     else:
         raise KeyError(f"unknown schema {name!r}; known: {', '.join(SCHEMA_NAMES)}")
-    return SchemaInfo(name, "protobuf", cls, data, field_specs(cls.DESCRIPTOR))
+    return SchemaInfo(name, "protobuf", data, message_fields(data, name))
+
+
+def foxglove_schema_data(name: str) -> bytes:
+    """The MCAP schema data of Foxglove schema ``name`` built from the installed
+    ``foxglove-schemas-protobuf`` (its file and transitive imports), with the protobuf
+    runtime: what ``build_descriptors.py`` keeps in ``foxglove.fds``."""
+    return file_descriptor_set(_foxglove_class(name).DESCRIPTOR.file).SerializeToString()
 
 
 def message_class_from_fds(fds_bytes: bytes, name: str) -> type:
@@ -220,6 +226,8 @@ def message_class_from_fds(fds_bytes: bytes, name: str) -> type:
 
 @functools.lru_cache(maxsize=256)
 def _class_from_fds_cached(fds_bytes: bytes, name: str) -> type:
+    from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+
     fds = descriptor_pb2.FileDescriptorSet.FromString(fds_bytes)
     by_name = {f.name: f for f in fds.file}
     pool = descriptor_pool.DescriptorPool()
