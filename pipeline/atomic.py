@@ -23,8 +23,8 @@ from __future__ import annotations
 import contextlib
 import errno
 import os
+import platform
 import re
-import socket
 import tempfile
 from pathlib import Path
 from typing import BinaryIO, Iterator
@@ -43,8 +43,10 @@ _TMP_END = ".tmp"
 
 
 def _host() -> str:
-    """This host's name as one temp-name field: no dots, only ``[A-Za-z0-9_-]``."""
-    name = socket.gethostname() or "localhost"
+    """This host's name as one temp-name field: no dots, only ``[A-Za-z0-9_-]``
+    (``platform.node()``: ``uname(2)``'s node name, what ``socket.gethostname()`` returns on
+    POSIX, without importing ``socket``)."""
+    name = platform.node() or "localhost"
     return re.sub(r"[^A-Za-z0-9_-]", "_", name)[:32]
 
 
