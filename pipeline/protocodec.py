@@ -53,7 +53,7 @@ from llvmlite import ir
 from numba.core import cgutils, types
 from numba.extending import intrinsic
 
-from schemas.descriptor_set import varint as _varint
+from schemas.descriptor_set import fixed_layout, varint as _varint
 from schemas.registry import FIXED_WIDTH_DTYPES, FieldSpec, field_specs
 
 WIRE_VARINT, WIRE_I64, WIRE_LEN, WIRE_I32 = 0, 1, 2, 5
@@ -869,10 +869,6 @@ class MessageCodec:
         return out
 
 
-def _fixed(specs) -> bool:
-    return bool(specs) and all(f.dtype is not None and not f.repeated for f in specs)
-
-
 def codec_for(schema_name: str, message_class: type | None = None):
     """The fastest codec for ``schema_name``.
 
@@ -888,11 +884,11 @@ def codec_for(schema_name: str, message_class: type | None = None):
         from schemas.registry import get_schema
 
         info = get_schema(schema_name)
-        if _fixed(info.fields):
+        if info.fixed_layout:
             return FixedCodec.from_fields(schema_name, info.fields, lambda: info.message_class)
         return MessageCodec(info.message_class)
     desc = message_class.DESCRIPTOR
-    if _fixed(field_specs(desc)):
+    if fixed_layout(field_specs(desc)):
         return FixedCodec(desc, message_class)
     return MessageCodec(message_class)
 
@@ -915,7 +911,7 @@ def codec_for_schema(schema_name: str, schema_data: bytes):
 
         return message_class_from_fds(data, schema_name)
 
-    if _fixed(specs):
+    if fixed_layout(specs):
         return FixedCodec.from_fields(schema_name, specs, build)
     return MessageCodec(build())
 

@@ -65,6 +65,12 @@ class FieldSpec:
     dtype: np.dtype | None
 
 
+def fixed_layout(fields) -> bool:
+    """True when a message has fields and all of them are non-repeated fixed-width scalars:
+    what the bulk codec :class:`pipeline.protocodec.FixedCodec` handles."""
+    return bool(fields) and all(f.dtype is not None and not f.repeated for f in fields)
+
+
 @dataclass(frozen=True)
 class FileEntry:
     """One ``FileDescriptorProto`` of a set: its name, package, imports, the full names of

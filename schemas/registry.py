@@ -38,7 +38,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from schemas.descriptor_set import FIXED_WIDTH_DTYPES, FieldSpec, file_set_for, message_fields
+from schemas.descriptor_set import FIXED_WIDTH_DTYPES, FieldSpec, file_set_for, fixed_layout, message_fields
 
 if TYPE_CHECKING:  # the protobuf runtime is imported only where a message class is built
     from google.protobuf import descriptor_pb2
@@ -131,7 +131,7 @@ class SchemaInfo:
     @property
     def fixed_layout(self) -> bool:
         """True when every field is a non-repeated fixed-width scalar (bulk-codec capable)."""
-        return all(f.dtype is not None and not f.repeated for f in self.fields)
+        return fixed_layout(self.fields)
 
     @property
     def dtype(self) -> np.dtype:
