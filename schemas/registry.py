@@ -174,7 +174,7 @@ def _own_pool():
     """A descriptor pool holding ``insgps.fds``."""
     from google.protobuf import descriptor_pb2, descriptor_pool
 
-    fds = descriptor_pb2.FileDescriptorSet.FromString(_FDS_PATH.read_bytes())
+    fds = descriptor_pb2.FileDescriptorSet.FromString(_committed_set(_FDS_PATH))
     pool = descriptor_pool.DescriptorPool()
     for f in fds.file:
         pool.Add(f)
@@ -190,6 +190,12 @@ def _foxglove_class(name: str) -> type:
 
 
 @functools.cache
+def _committed_set(path: Path) -> bytes:
+    """The bytes of a committed FileDescriptorSet, read once per process."""
+    return path.read_bytes()
+
+
+@functools.cache
 def get_schema(name: str) -> SchemaInfo:
     """Schema information for a full protobuf message name.
 
@@ -199,9 +205,9 @@ def get_schema(name: str) -> SchemaInfo:
         If ``name`` is not one of :data:`SCHEMA_NAMES`.
     """
     if name in OWN_SCHEMAS:
-        data = _FDS_PATH.read_bytes()
+        data = _committed_set(_FDS_PATH)
     elif name in FOXGLOVE_SCHEMAS:
-        data = file_set_for(_FOXGLOVE_FDS_PATH.read_bytes(), name)
+        data = file_set_for(_committed_set(_FOXGLOVE_FDS_PATH), name)
     else:
         raise KeyError(f"unknown schema {name!r}; known: {', '.join(SCHEMA_NAMES)}")
     return SchemaInfo(name, "protobuf", data, message_fields(data, name))
