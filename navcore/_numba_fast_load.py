@@ -13,7 +13,13 @@ the compiled code) and the symbols that compiled code may reference and that a r
 to LLVM's symbol table when it is imported. In numba's sources that is one module,
 ``numba.cpython.hashing`` (the interpreter's hash secret, ``_numba_hashsecret_*``, for
 ``hash()`` of strings and bytes); the C helpers and math functions are added when the
-target context is created, which still happens.
+target context is created, which still happens. That module is imported before the object
+code of a kernel that names one of those symbols (``_numba_hashsecret_...``, then in its
+string table) is handed to LLVM, and before any kernel numba loads itself (below: an object
+code that is not ELF), not for the others; none of the processing kernels hashes a string.
+Its import (with ``numba.cpython.randomimpl`` and ``numba.core.unsafe.bytes``) takes
+0.005-0.009 s once the processing modules are loaded (0.03-0.05 s before, some of which they
+pay later anyway); the fork server's boot, A/B, 30 rounds: pairwise 0.992, 0.006 s.
 
 Loading a kernel also records the names its module defines (``JitEngine._load_defined_symbols``:
 the engine answers "is this symbol defined?" from that set). numba walks the module's
@@ -177,6 +183,16 @@ def elf_defined_names(obj: bytes) -> set[str] | None:
     return out
 
 
+#: prefix of the LLVM symbols of the interpreter's hash secret, which ``numba.cpython.hashing``
+#: adds to LLVM's symbol table when it is imported
+_HASH_SECRET_PREFIX = b"_numba_hashsecret_"
+
+
+def _add_hash_secret() -> None:
+    """Import ``numba.cpython.hashing`` (once): it adds the hash-secret symbols (module doc)."""
+    import numba.cpython.hashing  # noqa: F401
+
+
 def _patch_library(codegen) -> bool:
     """Load cached kernels with their linking module parsed on first use (module doc)."""
     cls = getattr(codegen, "CPUCodeLibrary", None)
@@ -195,7 +211,10 @@ def _patch_library(codegen) -> bool:
         name, kind, data = state
         names = elf_defined_names(data[0]) if kind == "object" else None
         if not names:
+            _add_hash_secret()
             return numba_unserialize(klass, cg, state)
+        if _HASH_SECRET_PREFIX in data[0]:  # the code reads the hash secret (module doc)
+            _add_hash_secret()
         object_code, shared_bitcode = data
         self = cg.create_library(name)
         assert isinstance(self, klass)
@@ -443,8 +462,6 @@ def patch(caching) -> bool:
 
     def load_overload(self, sig, target_context):
         rtsys.initialize(target_context)  # once per process; what loaded code needs
-        import numba.cpython.hashing  # noqa: F401  (adds the hash-secret symbols; module doc)
-
         if _PENDING:
             _fill_pending()
 

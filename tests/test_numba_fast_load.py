@@ -32,6 +32,7 @@ _CHILD = textwrap.dedent(
     out = {"quat": r.tolist(),
            "hits": sum(rot.quat_mult.stats.cache_hits.values()),
            "registries_loaded": %r in sys.modules,
+           "hashing_imported": "numba.cpython.hashing" in sys.modules,
            "fast": bool(getattr(caching.Cache, "_insgps_fast_load", False)),
            "symbols": bool(getattr(codegen.JitEngine, "_insgps_fast_symbols", False)),
            "lazy": bool(getattr(codegen.CPUCodeLibrary, "_insgps_lazy_linking", False)),
@@ -103,11 +104,12 @@ def test_cached_kernel_loads_without_the_registries():
     assert r["pending_bitcode"]  # the linking module was not parsed: nothing needed it
     assert r["hits"] == 1  # loaded from the cache, not compiled
     assert not r["registries_loaded"]
+    assert not r["hashing_imported"]  # quat_mult does not read the hash secret
     expect = _hamilton([0.9, 0.1, -0.3, 0.2], [0.5, -0.5, 0.5, 0.5])
     assert max(abs(a - b) for a, b in zip(r["quat"], expect)) < 1e-15
     # numba's own behaviour, for comparison: the same machine code, the registries loaded
     full = _run(full_setup=True)
-    assert full["registries_loaded"] and not full["fast"] and not full["symbols"] and full["hits"] == 1
+    assert full["registries_loaded"] and full["hashing_imported"] and not full["fast"] and not full["symbols"] and full["hits"] == 1
     assert not full["pending_bitcode"]
     assert full["quat"] == r["quat"]
 
