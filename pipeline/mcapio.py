@@ -432,7 +432,10 @@ class McapBulkWriter:
         Header fields.
     threads : int
         Threads compressing (and checksumming) the chunks of a :meth:`flush` side by side;
-        the chunks are written in order, so the file does not depend on it.
+        with 2 or more, one more thread writes them to the file as they are ready, while the
+        caller goes on. The chunks are written in order, so the file does not depend on it.
+        (All variants of a 1 h recording, 2 CPUs, against the chunks written by the caller's
+        thread, 10 rounds alternated: first call pairwise 0.973, write phase 0.895.)
     """
 
     def __init__(
@@ -493,10 +496,13 @@ class McapBulkWriter:
         self._n_ids = 1  # 1 + the largest channel id registered
         self._threads = max(int(threads), 1)
         self._pool = None
-        # the chunks of the last flush, compressing on the pool (and chunks copied after
-        # them), as calls that write them: made by the next flush, or before any other
-        # record (``_emit``), so the file is the same as when written at once
-        self._inflight: list[Callable[[], None]] = []
+        # threaded: the writes of the last flush's chunks (compressing on the pool) and of
+        # chunks copied after them, queued in order on the writer thread (:meth:`_later`);
+        # the next flush, and any other record (``_emit``), waits for them first, so the
+        # file is the same as when written at once
+        self._inflight: list = []
+        self._writer = None
+        self._write_error: BaseException | None = None
         self._chunk_indexes: list[bytes] = []
         self._metadata_indexes: list[bytes] = []
         self._message_count = 0
@@ -742,7 +748,7 @@ class McapBulkWriter:
         if after_queued:
             self.flush()
         if self._inflight:
-            self._inflight.append(functools.partial(self._write_raw_chunk, ch))
+            self._later(functools.partial(self._write_raw_chunk, ch))
             return
         self._write_raw_chunk(ch)
 
@@ -860,17 +866,48 @@ class McapBulkWriter:
             self._drain()
             self._write_spans(spans, [self._pack(r) for r in raws], s_chan, s_log, rec_off)
             return
-        # threaded: the chunks compress on the pool while the caller goes on (queuing the
-        # next messages); the previous flush's chunks are written now, these ones later
+        # threaded: the chunks compress on the pool and are written by the writer thread as
+        # they are ready, while the caller goes on (queuing the next messages); at most one
+        # flush's chunks are in flight (memory), so the previous one's are waited for first
         futures = self._submit_packs(raws)
         self._drain()
-        self._inflight.append(lambda: self._write_spans(spans, [f.result() for f in futures], s_chan, s_log,
-                                                        rec_off))
+        self._later(lambda: self._write_spans(spans, [f.result() for f in futures], s_chan, s_log, rec_off))
+
+    def _later(self, write: Callable[[], None]) -> None:
+        """Queue ``write`` (it writes records) on the writer thread, after the writes queued
+        before it. The thread (one, so the order is kept) spends its time in the file's
+        ``write`` calls, which release the interpreter lock, and in the checksums; a write
+        that fails skips the ones after it, and :meth:`_drain` raises its error."""
+        if self._writer is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._writer = ThreadPoolExecutor(1, thread_name_prefix="insgps-write")
+            self._stack.callback(self._stop_writer)  # (runs before the file is closed)
+        self._inflight.append(self._writer.submit(self._run_write, write))
+
+    def _run_write(self, write: Callable[[], None]) -> None:
+        if self._write_error is not None:
+            return
+        try:
+            write()
+        except BaseException as e:  # noqa: BLE001 - raised in the caller's thread by _drain
+            self._write_error = e
+
+    def _stop_writer(self) -> None:
+        """End the writer thread; the writes still queued are skipped (abort, error)."""
+        if self._write_error is None and self._inflight:
+            self._write_error = InsgpsError("aborted")
+        self._inflight = []
+        self._writer.shutdown(wait=True, cancel_futures=True)
 
     def _drain(self) -> None:
-        """Write the chunks of the flushes still compressing (waits for them), in order."""
+        """Wait for the writes queued on the writer thread (the chunks of the flushes still
+        compressing, in order); raise the error of one that failed."""
         while self._inflight:
-            self._inflight.pop(0)()
+            self._inflight.pop(0).result()
+        if self._write_error is not None:
+            e, self._write_error = self._write_error, InsgpsError("an earlier write failed")
+            raise e
 
     def _write_spans(self, spans, packed, s_chan, s_log, rec_off) -> None:
         for (a, b, r0, r1), (crc, comp) in zip(spans, packed):

@@ -600,8 +600,9 @@ def test_copy_chunk_refuses_what_it_cannot_copy(sample, tmp_path):
 
 @pytest.mark.parametrize("compression", ["lz4", "zstd", ""])
 def test_threaded_chunk_compression_writes_the_same_bytes(sample, tmp_path, compression):
-    # several chunks per flush, compressed on two threads while the caller goes on (written
-    # by the next flush, or before the next other record): the file is the one-thread file
+    # several chunks per flush, compressed on two threads while the caller goes on (and
+    # written by the writer thread, waited for by the next flush or the next other record):
+    # the file is the one-thread file
     # byte for byte (and valid for mcap's reader), offsets and data-section CRC included
     outs = []
     for threads in (1, 2):
@@ -627,6 +628,83 @@ def test_threaded_chunk_compression_writes_the_same_bytes(sample, tmp_path, comp
     with open(tmp_path / "t2.mcap", "rb") as f:
         meta = {m.name: m.metadata for m in make_reader(f).iter_metadata()}
     assert meta["between"] == {"k": "v"}
+
+
+class _FailingFile:
+    """A file object whose ``write`` fails with ``err`` once, when it would pass ``limit``
+    bytes (the writes after it succeed: only the error tells that the file is incomplete),
+    recording the threads that wrote."""
+
+    def __init__(self, f, limit: int, err: OSError) -> None:
+        import threading
+
+        self._f, self._left, self._err = f, limit, err
+        self.threads: set[str] = set()
+        self._current = threading.current_thread
+
+    def write(self, b):
+        self.threads.add(self._current().name)
+        if len(b) > self._left:
+            self._left = float("inf")
+            raise self._err
+        self._left -= len(b)
+        return self._f.write(b)
+
+    def __getattr__(self, name):
+        return getattr(self._f, name)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *a):
+        return self._f.__exit__(*a)
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_write_failure_on_the_writer_thread(sample, tmp_path, monkeypatch, threads):
+    # with threads the chunks are written by the writer thread: its ENOSPC reaches the
+    # caller as the output's error (naming the file), and nothing is left behind
+    import errno
+    import os
+
+    import pipeline.atomic as atomic
+    from pipeline.errors import OutputError
+
+    files = []
+    real = os.fdopen
+
+    def fdopen(fd, mode="r", *a, **k):
+        files.append(_FailingFile(real(fd, mode, *a, **k), 200_000, OSError(errno.ENOSPC, "No space left")))
+        return files[-1]
+
+    monkeypatch.setattr(atomic.os, "fdopen", fdopen)
+    out = tmp_path / "full.mcap"
+    with pytest.raises(OutputError, match="disk full") as ei:
+        with McapBulkWriter(out, compression="lz4", chunk_size=8 * 1024, threads=threads) as w:
+            ci = w.add_channel("/imu/raw", "insgps.ImuIncrements")
+            for k in range(40):
+                w.write(ci, sample["t_imu"] + k * 10**11, sample["imu"])
+                w.flush()
+    assert str(out) in str(ei.value)
+    assert list(tmp_path.iterdir()) == []
+    writers = files[0].threads
+    assert writers == ({"MainThread"} if threads == 1 else {"MainThread", "insgps-write_0"})
+
+
+def test_abort_with_writes_queued_leaves_nothing(sample, tmp_path):
+    # an exception in the caller while chunks are still compressing / queued for the writer
+    # thread: the thread stops before the file is removed, nothing appears, and the error is
+    # the caller's
+    out = tmp_path / "never.mcap"
+    with pytest.raises(RuntimeError, match="boom"):
+        with McapBulkWriter(out, compression="zstd", chunk_size=8 * 1024, threads=2) as w:
+            ci = w.add_channel("/imu/raw", "insgps.ImuIncrements")
+            for k in range(3):
+                w.write(ci, sample["t_imu"] + k * 10**11, sample["imu"])
+                w.flush()
+            assert w._inflight  # the last flush's chunks are in flight
+            raise RuntimeError("boom")
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_a_pass_hashes_the_whole_file(sample, tmp_path):
