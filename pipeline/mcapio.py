@@ -257,25 +257,36 @@ def _message_sources(counts, offsets, base_address, src, dlen):
 
 
 @nb.njit(cache=True, nogil=True)
-def _build_records(order, chan, seq, logt, pubt, src, dlen, rec_off, s_chan, s_log):
-    """Message records (opcode 0x05) of messages ``order[0], order[1], ...``, back to back.
-
-    Record: opcode u8, length u64 (= 22 + data), channel_id u16, sequence u32, log_time u64,
-    publish_time u64, data (MCAP specification, "Message"). The data of message ``j`` is read
-    from address ``src[j]`` (``dlen[j]`` bytes). Fills ``rec_off (N+1,)`` (record ``i`` is
-    ``out[rec_off[i]:rec_off[i+1]]``) and the channel and log time of every record in file
-    order (``s_chan``, ``s_log``); returns ``out`` (uint8).
-    """
+def _record_layout(order, chan, logt, dlen, rec_off, s_chan, s_log):
+    """Where the message records of messages ``order[0], order[1], ...`` go, back to back:
+    fills ``rec_off (N+1,)`` (record ``i`` is ``[rec_off[i], rec_off[i+1])``; a record is
+    :data:`MESSAGE_HEADER` bytes + the data) and the channel and log time of every record in
+    file order (``s_chan``, ``s_log``)."""
     n = order.shape[0]
     total = 0
     rec_off[0] = 0
     for i in range(n):
-        total += MESSAGE_HEADER + dlen[order[i]]
-        rec_off[i + 1] = total
-    out = np.empty(total, np.uint8)
-    for i in range(n):
         j = order[i]
-        p = rec_off[i]
+        total += MESSAGE_HEADER + dlen[j]
+        rec_off[i + 1] = total
+        s_chan[i] = chan[j]
+        s_log[i] = logt[j]
+
+
+@nb.njit(cache=True, nogil=True)
+def _build_records(order, chan, seq, logt, pubt, src, dlen, rec_off, a, b):
+    """Message records (opcode 0x05) ``a`` to ``b - 1`` of the layout of
+    :func:`_record_layout`, in a new buffer (uint8, from ``rec_off[a]`` to ``rec_off[b]``).
+
+    Record: opcode u8, length u64 (= 22 + data), channel_id u16, sequence u32, log_time u64,
+    publish_time u64, data (MCAP specification, "Message"). The data of message ``j`` is read
+    from address ``src[j]`` (``dlen[j]`` bytes).
+    """
+    base = rec_off[a]
+    out = np.empty(rec_off[b] - base, np.uint8)
+    for i in range(a, b):
+        j = order[i]
+        p = rec_off[i] - base
         ln = dlen[j]
         out[p] = 5
         store_u64(out, p + 1, np.uint64(22 + ln))
@@ -286,8 +297,6 @@ def _build_records(order, chan, seq, logt, pubt, src, dlen, rec_off, s_chan, s_l
         store_u64(out, p + 15, np.uint64(logt[j]))
         store_u64(out, p + 23, np.uint64(pubt[j]))
         memcpy_from_address(out, p + MESSAGE_HEADER, src[j], ln)
-        s_chan[i] = c
-        s_log[i] = logt[j]
     return out
 
 
@@ -847,8 +856,7 @@ class McapBulkWriter:
         rec_off = np.empty(n + 1, np.int64)
         s_chan = np.empty(n, np.int64)
         s_log = np.empty(n, np.int64)
-        out = _build_records(order, chan, seq, logt, pubt, src, dlen, rec_off, s_chan, s_log)
-        del pend, src  # the addresses are not valid beyond the buffers' lifetime
+        _record_layout(order, chan, logt, dlen, rec_off, s_chan, s_log)
         # chunk boundaries: a chunk closes after the record that crosses k * chunk_size
         cs = self._chunk_size
         rec_end = rec_off[1:]
@@ -861,15 +869,20 @@ class McapBulkWriter:
             spans.append((a, b, int(rec_off[a]), int(rec_off[b])))
             start_bytes = spans[-1][3]
             a = b
-        raws = [out[r0:r1] for _a, _b, r0, r1 in spans]
-        if self._threads < 2 or len(raws) < 2:
+        records = (order, chan, seq, logt, pubt, src, dlen, rec_off)
+        if self._threads < 2 or len(spans) < 2:
+            out = _build_records(*records, 0, n)
+            del pend, records, src  # the addresses are not valid beyond the buffers' lifetime
             self._drain()
-            self._write_spans(spans, [self._pack(r) for r in raws], s_chan, s_log, rec_off)
+            self._write_spans(spans, [self._pack(out[r0:r1]) for _a, _b, r0, r1 in spans], s_chan, s_log, rec_off)
             return
-        # threaded: the chunks compress on the pool and are written by the writer thread as
-        # they are ready, while the caller goes on (queuing the next messages); at most one
-        # flush's chunks are in flight (memory), so the previous one's are waited for first
-        futures = self._submit_packs(raws)
+        # threaded: each chunk's records are built, checksummed and compressed on the pool
+        # (the jobs keep the queued buffers alive: ``pend``), and written by the writer
+        # thread as they are ready, while the caller goes on (queuing the next messages); at
+        # most one flush's chunks are in flight (memory), so the previous one's are waited
+        # for first
+        futures = self._submit_packs([(pend, records, a, b) for a, b, _r0, _r1 in spans])
+        del pend, records, src
         self._drain()
         self._later(lambda: self._write_spans(spans, [f.result() for f in futures], s_chan, s_log, rec_off))
 
@@ -918,7 +931,9 @@ class McapBulkWriter:
         compress = compress or self._compress
         return _crc32(raw), (compress(raw) if compress is not None else raw)
 
-    def _pack_threaded(self, raw):
+    def _pack_threaded(self, job):
+        _pend, records, a, b = job
+        raw = _build_records(*records, a, b)
         compress = self._compress
         if self._compression == "zstd":
             local = self._local
@@ -929,9 +944,11 @@ class McapBulkWriter:
                 compress = local.compress = zstandard.ZstdCompressor(level=self._zstd_level).compress
         return self._pack(raw, compress)
 
-    def _submit_packs(self, raws: list) -> list:
-        """Futures of ``(crc, compressed)`` of every chunk, computed on :attr:`_threads`
-        threads (the lz4 / zstd compressors release the GIL; ISA-L's CRC holds it, briefly)."""
+    def _submit_packs(self, jobs: list) -> list:
+        """Futures of ``(crc, compressed)`` of every chunk (``(pend, records, a, b)``: its
+        records ``a`` to ``b - 1``, built by :func:`_build_records`), computed on
+        :attr:`_threads` threads (the record kernel and the lz4 / zstd compressors release
+        the GIL; ISA-L's CRC holds it, briefly)."""
         if self._pool is None:
             from concurrent.futures import ThreadPoolExecutor
 
@@ -940,7 +957,7 @@ class McapBulkWriter:
             self._local = threading.local()
             self._pool = ThreadPoolExecutor(self._threads, thread_name_prefix="insgps-chunk")
             self._stack.callback(self._pool.shutdown)
-        return [self._pool.submit(self._pack_threaded, r) for r in raws]
+        return [self._pool.submit(self._pack_threaded, j) for j in jobs]
 
     def _write_chunk(self, t0: int, t1: int, usize: int, crc: int, compression: str, comp,
                      chan: np.ndarray, logt: np.ndarray, rec_off: np.ndarray) -> None:
