@@ -5,8 +5,9 @@ Builds one hour of 64 Hz data (``simulate long-drive --duration 3600`` -> ``inge
 copies it under 8 names (the work per file is the same as 8 different drives). Every run is
 a fresh ``insgps batch`` subprocess into an empty output directory, so each pays its own
 start-up (interpreter, imports, numba cache load, pool start) as a user does. The
-configurations run interleaved (one of each, then again), so that a change of machine load
-hits them alike; figures are medians over ``--repeats`` runs.
+configurations run interleaved (one of each, then again, in the reverse order every other
+repeat), so that a change of machine load hits them alike; figures are medians over
+``--repeats`` runs.
 
 Configurations
 --------------
@@ -258,8 +259,10 @@ def main() -> int:
         res = {"files": args.files, "duration_s": args.duration, "variants": args.variants or "default",
                "cpus": os.cpu_count(), "repeats": args.repeats, "load_avg_start": os.getloadavg(),
                "fresh_memory_ms_per_mb": fresh, "runs": {n: [] for n in names}}
-        for _ in range(args.repeats):
-            for n in names:
+        for rep in range(args.repeats):
+            # ABBA order: a drift of the machine's speed within a repeat does not favour the
+            # configuration that runs first
+            for n in (names if rep % 2 == 0 else names[::-1]):
                 code, opts = CONFIGS[n]
                 res["runs"][n].append(run_one(code, opts, indir, tmp / f"out-{n}", args.variants))
             if not args.no_ceiling:

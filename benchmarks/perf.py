@@ -441,7 +441,7 @@ def main() -> int:
         R["batch_file_s"] = {}
         child(["process", str(h1), str(tmp / "p.nav.mcap"), "default", "lz4"])  # cache warm
         for rep in range(max(2, args.repeats)):  # alternate the configurations: the load changes over time
-            for jobs in (1, 2):
+            for jobs in ((1, 2) if rep % 2 == 0 else (2, 1)):  # (ABBA: neither always runs first)
                 out = tmp / f"batch-out-{jobs}"
                 shutil.rmtree(out, ignore_errors=True)
                 t = time.perf_counter()
