@@ -34,6 +34,7 @@ import numpy as np
 import pytest
 
 import corpus
+from failing_file import FailingFile
 
 SEED = 2024
 N_PROCESS_KILLS = 4
@@ -215,36 +216,12 @@ def tiny_tmpfs(size: str = "256k"):
         d.rmdir()
 
 
-class _FullFile:
-    """A file object that accepts ``limit`` bytes, then fails with ENOSPC."""
-
-    def __init__(self, f, limit: int):
-        self._f = f
-        self._left = limit
-
-    def write(self, b):
-        n = len(b)
-        if n > self._left:
-            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
-        self._left -= n
-        return self._f.write(b)
-
-    def __getattr__(self, name):
-        return getattr(self._f, name)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *a):
-        return self._f.__exit__(*a)
-
-
 @pytest.fixture
 def injected_enospc(monkeypatch):
     import pipeline.atomic as atomic
 
     real = os.fdopen
-    monkeypatch.setattr(atomic.os, "fdopen", lambda fd, mode="r", *a, **k: _FullFile(real(fd, mode, *a, **k), 64 * 1024))
+    monkeypatch.setattr(atomic.os, "fdopen", lambda fd, mode="r", *a, **k: FailingFile(real(fd, mode, *a, **k), 64 * 1024))
 
 
 def _check_disk_full(rc: int, err: str, out: Path) -> None:

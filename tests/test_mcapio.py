@@ -630,42 +630,13 @@ def test_threaded_chunk_compression_writes_the_same_bytes(sample, tmp_path, comp
     assert meta["between"] == {"k": "v"}
 
 
-class _FailingFile:
-    """A file object whose ``write`` fails with ``err`` once, when it would pass ``limit``
-    bytes (the writes after it succeed: only the error tells that the file is incomplete),
-    recording the threads that wrote."""
-
-    def __init__(self, f, limit: int, err: OSError) -> None:
-        import threading
-
-        self._f, self._left, self._err = f, limit, err
-        self.threads: set[str] = set()
-        self._current = threading.current_thread
-
-    def write(self, b):
-        self.threads.add(self._current().name)
-        if len(b) > self._left:
-            self._left = float("inf")
-            raise self._err
-        self._left -= len(b)
-        return self._f.write(b)
-
-    def __getattr__(self, name):
-        return getattr(self._f, name)
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *a):
-        return self._f.__exit__(*a)
-
-
 @pytest.mark.parametrize("threads", [1, 2])
 def test_write_failure_on_the_writer_thread(sample, tmp_path, monkeypatch, threads):
     # with threads the chunks are written by the writer thread: its ENOSPC reaches the
     # caller as the output's error (naming the file), and nothing is left behind
-    import errno
     import os
+
+    from failing_file import FailingFile
 
     import pipeline.atomic as atomic
     from pipeline.errors import OutputError
@@ -674,7 +645,7 @@ def test_write_failure_on_the_writer_thread(sample, tmp_path, monkeypatch, threa
     real = os.fdopen
 
     def fdopen(fd, mode="r", *a, **k):
-        files.append(_FailingFile(real(fd, mode, *a, **k), 200_000, OSError(errno.ENOSPC, "No space left")))
+        files.append(FailingFile(real(fd, mode, *a, **k), 200_000, once=True))
         return files[-1]
 
     monkeypatch.setattr(atomic.os, "fdopen", fdopen)
