@@ -440,11 +440,12 @@ class McapBulkWriter:
     profile, library : str
         Header fields.
     threads : int
-        Threads compressing (and checksumming) the chunks of a :meth:`flush` side by side;
-        with 2 or more, one more thread writes them to the file as they are ready, while the
-        caller goes on. The chunks are written in order, so the file does not depend on it.
-        (All variants of a 1 h recording, 2 CPUs, against the chunks written by the caller's
-        thread, 10 rounds alternated: first call pairwise 0.973, write phase 0.895.)
+        Threads building, checksumming and compressing the chunks of a :meth:`flush` side
+        by side; with 2 or more, one more thread writes them to the file as they are ready,
+        while the caller goes on. The chunks are written in order, so the file does not
+        depend on it. (All variants of a 1 h recording, 2 CPUs, against the caller's thread
+        building and writing every chunk, 10 rounds alternated: warm pairwise 0.952, the
+        write phase 0.749, the first call unchanged, 0.999.)
     """
 
     def __init__(
