@@ -43,7 +43,11 @@ host that takes time from a guest whose CPUs are both busy, a file is slower bes
 busy CPU; that slowdown bounds what two workers can reach whatever the batch does:
 2 x alone / paired with no start-up at all, and (S + files x alone) / (S + files / 2 x
 paired) with ``--jobs 1``'s start-up S paid once by either. The batch's speed-up is
-printed as a fraction of the latter.
+printed as a fraction of the latter. Where each case's file time went is printed beside:
+the process's CPU time, the main thread's wait for a CPU (runnable, another task on it),
+and the CPU time the host took from the machine meanwhile (``steal``): a file beside a
+second worker that takes the same CPU time as alone, waits no longer for a CPU and is
+slower by about what the host took, was slowed by the host, not by the other worker.
 
 Target (performance issue): jobs 2 >= 1.7x jobs 1 on a 2-core machine.
 
@@ -99,8 +103,8 @@ def loop_child(argv: list[str]) -> int:
     """``--child loop INPUT OUTDIR VARIANTS N READY GO``: process INPUT once untimed (imports,
     numba's cache), create READY, wait for GO to exist, then process it N more times as a
     batch worker does (:func:`pipeline.batch.process_one`, ``force``: never skipped; each
-    into a new output, kept until the end, as in a batch) and print the seconds of each as
-    JSON. The process takes the workers' settings (threads, allocator, outputs' pages
+    into a new output, kept until the end, as in a batch) and print, for each, its
+    seconds and where they went (:func:`_where_time_goes`) as JSON. The process takes the workers' settings (threads, allocator, outputs' pages
     dropped once on disk)."""
     inp, outdir, variants, n, ready, go = argv[0], Path(argv[1]), argv[2], int(argv[3]), argv[4], argv[5]
     from pipeline.allocator import tune
@@ -119,11 +123,36 @@ def loop_child(argv: list[str]) -> int:
     Path(ready).touch()
     while not os.path.exists(go):
         time.sleep(0.002)
-    secs = []
+    rows = []
     for k in range(1, n + 1):  # a new output each time, kept, as in a batch
-        secs.append(process_one(inp, str(outdir / f"loop{k}.nav.mcap"), variants=v, force=True)["seconds"])
-    print(json.dumps(secs))
+        a = _where_time_goes()
+        secs = process_one(inp, str(outdir / f"loop{k}.nav.mcap"), variants=v, force=True)["seconds"]
+        b = _where_time_goes()
+        rows.append({"wall_s": secs, **{key: b[key] - a[key] for key in a}})
+    print(json.dumps(rows))
     return 0
+
+
+def _where_time_goes() -> dict[str, float]:
+    """Counters to subtract around one file (Linux; NaN elsewhere): this process's CPU time,
+    all its threads, ended ones included (getrusage(2)); the main thread's time spent
+    runnable but waiting for a CPU (``/proc/thread-self/schedstat``, second field, ns:
+    sched_stats in the kernel's scheduler documentation); and the machine-wide time the
+    hypervisor took from this guest's CPUs (``steal`` of ``/proc/stat``, all CPUs, clock
+    ticks)."""
+    import resource
+
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    out = {"cpu_s": ru.ru_utime + ru.ru_stime, "runqueue_s": float("nan"), "steal_s": float("nan")}
+    try:
+        with open("/proc/thread-self/schedstat") as f:
+            out["runqueue_s"] = int(f.read().split()[1]) / 1e9
+    except (OSError, IndexError, ValueError):
+        pass
+    c = cpu_times()
+    if c is not None:
+        out["steal_s"] = c["steal"]
+    return out
 
 
 def run_ceiling(rec: Path, tmp: Path, variants: str) -> dict:
@@ -135,7 +164,7 @@ def run_ceiling(rec: Path, tmp: Path, variants: str) -> dict:
     env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     me = str(Path(__file__).resolve())
 
-    def loops(k: int, spin: bool) -> list[list[float]]:
+    def loops(k: int, spin: bool) -> list[list[dict]]:
         d = tmp / "ceiling"
         if d.exists():
             shutil.rmtree(d)
@@ -164,10 +193,14 @@ def run_ceiling(rec: Path, tmp: Path, variants: str) -> dict:
 
     med = statistics.median
     solo = loops(1, spin=False)[0]
-    pair = loops(2, spin=False)
+    pair = [r for p in loops(2, spin=False) for r in p]
     spin = loops(1, spin=True)[0]
-    return {"solo_file_s": med(solo), "pair_file_s": med([s for p in pair for s in p]),
-            "spin_file_s": med(spin)}
+    out = {}
+    for name, rows in (("solo", solo), ("pair", pair), ("spin", spin)):
+        out[f"{name}_file_s"] = med([r["wall_s"] for r in rows])
+        for key in ("cpu_s", "runqueue_s", "steal_s"):
+            out[f"{name}_{key}"] = med([r[key] for r in rows])
+    return out
 
 
 def ceiling_figures(m: dict, files: int) -> dict:
@@ -309,6 +342,11 @@ def main() -> int:
               f"per run, medians):")
         print(f"  alone {mc['solo_file_s']:.3f} s; beside a second worker {mc['pair_file_s']:.3f} s "
               f"({c['pair_slowdown']:.2f}x); beside a busy CPU {mc['spin_file_s']:.3f} s ({c['spin_slowdown']:.2f}x)")
+        print("  where a file's time went (medians per file; what the host took is machine-wide, both CPUs):")
+        for name, label in (("solo", "alone"), ("pair", "beside a second worker"), ("spin", "beside a busy CPU")):
+            print(f"    {label:<24} wall {mc[f'{name}_file_s']:.3f} s, on a CPU {mc[f'{name}_cpu_s']:.3f} CPU-s, "
+                  f"main thread waiting for a CPU {mc[f'{name}_runqueue_s']:.3f} s, "
+                  f"taken by the host {mc[f'{name}_steal_s']:.3f} CPU-s")
         print(f"  jobs2 vs jobs1 at that slowdown: {c['ceiling_no_startup']:.2f}x with no start-up, "
               f"{c['ceiling_with_startup']:.2f}x with jobs1's start-up ({m['jobs1']['startup_s']:.2f} s) paid once; "
               f"the batch reached {res['speedup_jobs2_vs_jobs1'] / c['ceiling_with_startup']:.0%} of the latter")
