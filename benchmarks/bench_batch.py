@@ -104,8 +104,8 @@ def loop_child(argv: list[str]) -> int:
     numba's cache), create READY, wait for GO to exist, then process it N more times as a
     batch worker does (:func:`pipeline.batch.process_one`, ``force``: never skipped; each
     into a new output, kept until the end, as in a batch) and print, for each, its
-    seconds and where they went (:func:`_where_time_goes`) as JSON. The process takes the workers' settings (threads, allocator, outputs' pages
-    dropped once on disk)."""
+    seconds and where they went (:func:`_where_time_goes`) as JSON. The process takes the
+    workers' settings (threads, allocator, outputs' pages dropped once on disk)."""
     inp, outdir, variants, n, ready, go = argv[0], Path(argv[1]), argv[2], int(argv[3]), argv[4], argv[5]
     from pipeline.allocator import tune
     from pipeline.atomic import drop_written

@@ -873,11 +873,11 @@ class McapBulkWriter:
         records = (order, chan, seq, logt, pubt, src, dlen, rec_off)
         if self._threads < 2 or len(spans) < 2:
             # chunk by chunk: each chunk's records are built, checksummed, compressed and
-            # written while they are in the CPU's cache
+            # written while they are in the CPU's cache (``pend`` keeps the buffers that
+            # ``src`` points into alive until then)
             self._drain()
             self._write_spans(spans, (self._pack(_build_records(*records, a, b)) for a, b, _r0, _r1 in spans),
                               s_chan, s_log, rec_off)
-            del pend, records, src  # the addresses are not valid beyond the buffers' lifetime
             return
         # threaded: each chunk's records are built, checksummed and compressed on the pool
         # (the jobs keep the queued buffers alive: ``pend``), and written by the writer
