@@ -239,11 +239,57 @@ CSV_DEFAULTS = {
     "time": 0,  # column name or index
     "gyro": (1, 2, 3),
     "accel": (4, 5, 6),
-    "gyro_unit": "rad/s",  # rad/s | deg/s  (for increments: rad | deg)
-    "accel_unit": "m/s2",  # m/s2 | g       (for increments: m/s | g*s)
+    "gyro_unit": "auto",  # auto | rad/s | deg/s  (for increments: rad | deg)
+    "accel_unit": "auto",  # auto | m/s2 | g       (for increments: m/s | g*s)
     "kind": "rates",  # rates | increments
-    "time_base": "s",  # s (Unix seconds) | ns (Unix ns) | sow (GPS seconds of week, needs a week)
+    "time_base": "auto",  # auto | s (Unix seconds) | ns (Unix ns) | sow (GPS seconds of week, needs a week)
 }
+
+# header names that say what a column holds (case-insensitive, matched on the name's words)
+_SOW_NAME = re.compile(r"(^|_)(gps|gpst|sow|tow|gps_?s|gps_?time|seconds_of_week)(_|$)", re.I)
+_NS_NAME = re.compile(r"(^|_)(ns|nsec|nanosec(ond)?s?)$", re.I)
+_US_NAME = re.compile(r"(^|_)(us|usec|microsec(ond)?s?)$", re.I)
+_MS_NAME = re.compile(r"(^|_)(ms|msec|millisec(ond)?s?)$", re.I)
+_DEG_NAME = re.compile(r"(deg|dps)", re.I)
+_RAD_NAME = re.compile(r"(rad|rps)", re.I)
+_G_NAME = re.compile(r"(^|_|\()g\)?$", re.I)
+_MPS2_NAME = re.compile(r"(mps2|m_?s2|m/s\^?2|ms-2|m_s\^2)", re.I)
+
+
+def _time_base_from(name: str, t: np.ndarray, gps_week: int | None) -> tuple[str, str]:
+    """The time base of a CSV time column, from its header name and then its values.
+
+    Returns ``(base, why)``. ``t_gps_s``, ``sow``, ``gps_tow``, ``gps_time`` ... are GPS
+    seconds of week; names ending ``_ns`` / ``_us`` / ``_ms`` are Unix nano/micro/milliseconds;
+    otherwise values above 1e8 are Unix seconds, and values inside one week (0 <= t < 604800)
+    are seconds of week when a GPS week is known (from ``--gps-week`` or the GPS log's dates).
+    """
+    if _SOW_NAME.search(name):
+        return "sow", f"column {name!r} names GPS time of week"
+    if _NS_NAME.search(name):
+        return "ns", f"column {name!r} names nanoseconds"
+    if _US_NAME.search(name):
+        return "us", f"column {name!r} names microseconds"
+    if _MS_NAME.search(name):
+        return "ms", f"column {name!r} names milliseconds"
+    lo, hi = float(np.min(t)), float(np.max(t))
+    if lo > 1e17:
+        return "ns", "values look like Unix nanoseconds"
+    if lo > 1e8:
+        return "s", "values look like Unix seconds"
+    if lo >= 0 and hi < WEEK_S and gps_week is not None:
+        return "sow", "values inside one GPS week, week known"
+    return "s", "default (Unix seconds)"
+
+
+def _unit_from(names: list[str], kind: str) -> str:
+    if kind == "gyro":
+        if all(_DEG_NAME.search(n) and not _RAD_NAME.search(n) for n in names):
+            return "deg/s"
+        return "rad/s"
+    if all(_G_NAME.search(n) and not _MPS2_NAME.search(n) for n in names):
+        return "g"
+    return "m/s2"
 
 
 def parse_imu_csv(data: bytes, *, path=None, options: dict | None = None, gps_week: int | None = None) -> TextImu:
@@ -257,15 +303,20 @@ def parse_imu_csv(data: bytes, *, path=None, options: dict | None = None, gps_we
         ``g``, 1 g = 9.80665 m/s^2), ``kind`` (``rates``: multiplied by the time since the
         previous sample, the first by the median period; ``increments``: taken as is, with the
         units read as rad/deg and m/s/g*s), ``time_base`` (``s``, ``ns`` since 1970 UTC, or
-        ``sow`` GPS seconds of week). See :data:`CSV_DEFAULTS`.
+        ``sow`` GPS seconds of week; ``auto``, the default, reads the header name and the values:
+        a column ``t_gps_s``, ``sow``, ``gps_tow`` ... holds GPS seconds of week, whose week comes
+        from ``--gps-week`` or the GPS log's dates). ``gyro_unit`` / ``accel_unit`` ``auto``
+        read the units from the column names (``gx_dps``, ``gyro_x_deg_s`` -> deg/s; ``ax_g`` ->
+        g; otherwise rad/s and m/s^2). The report says what was chosen and why. See
+        :data:`CSV_DEFAULTS`.
     """
     opt = dict(CSV_DEFAULTS)
     unknown = set(options or {}) - set(CSV_DEFAULTS)
     if unknown:
         raise ConfigError(f"unknown CSV options: {', '.join(sorted(unknown))}")
     opt.update(options or {})
-    for key, allowed in (("gyro_unit", ("rad/s", "deg/s")), ("accel_unit", ("m/s2", "g")),
-                         ("kind", ("rates", "increments")), ("time_base", ("s", "ns", "sow"))):
+    for key, allowed in (("gyro_unit", ("auto", "rad/s", "deg/s")), ("accel_unit", ("auto", "m/s2", "g")),
+                         ("kind", ("rates", "increments")), ("time_base", ("auto", "s", "ns", "us", "ms", "sow"))):
         if opt[key] not in allowed:
             raise ConfigError(f"CSV option {key}={opt[key]!r}: expected one of {', '.join(allowed)}")
     lines = _lines(data, path)
@@ -308,8 +359,22 @@ def parse_imu_csv(data: bytes, *, path=None, options: dict | None = None, gps_we
     bad = ~(np.all(np.isfinite(a), axis=1) & np.isfinite(t_f))
     if np.any(bad):
         raise InputFormatError("non-finite value", path=path, line=_data_line_number(data, int(np.flatnonzero(bad)[0]) + 1))
+    chosen = {}
+    if opt["time_base"] == "auto":
+        opt["time_base"], chosen["time_base"] = _time_base_from(header[ti], t_f, gps_week)
+    if opt["gyro_unit"] == "auto":
+        opt["gyro_unit"] = _unit_from([header[i] for i in gi], "gyro")
+        chosen["gyro_unit"] = f"from the column names {[header[i] for i in gi]}"
+    if opt["accel_unit"] == "auto":
+        opt["accel_unit"] = _unit_from([header[i] for i in ai], "accel")
+        chosen["accel_unit"] = f"from the column names {[header[i] for i in ai]}"
     if opt["time_base"] == "ns":
         t_ns = np.array([int(float(x)) if ("." in x or "e" in x.lower()) else int(x) for x in t_raw], np.int64)
+    elif opt["time_base"] in ("us", "ms"):
+        scale = 1e3 if opt["time_base"] == "us" else 1e6
+        if np.any(np.abs(t_f) * scale > 9.2e18):
+            raise InputFormatError(f"time in {opt['time_base']} out of range", path=path)
+        t_ns = np.round(t_f * scale).astype(np.int64)
     elif opt["time_base"] == "s":
         if np.any(np.abs(t_f) > 9.2e9):
             raise InputFormatError("time in seconds out of range (use time_base=ns?)", path=path)
@@ -322,5 +387,6 @@ def parse_imu_csv(data: bytes, *, path=None, options: dict | None = None, gps_we
     dt = _with_dt(t_ns)
     if opt["kind"] == "rates":
         g, f = g * dt[:, None], f * dt[:, None]
-    rep.update(format="csv", options={k: (list(v) if isinstance(v, tuple) else v) for k, v in opt.items()})
+    rep.update(format="csv", options={k: (list(v) if isinstance(v, tuple) else v) for k, v in opt.items()},
+               options_detected=chosen)
     return TextImu(t_ns=t_ns, dtheta=g, dv=f, dt_s=dt, report=rep)

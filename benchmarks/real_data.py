@@ -1,0 +1,231 @@
+"""Accuracy on the real IMU + GNSS recordings in ``../shared/data/real/`` (one folder a kit).
+
+Each kit holds a raw IMU CSV (``imu.csv``), the receiver's NMEA (``gnss.nmea``, and
+``gnss_outage.nmea`` with no-fix sentences inside the kit's ``outages.json`` windows), a
+reference trajectory (``reference.txt``), the kit's mounting and lever arm (``meta.json``) and
+KF-GINS's figures on the same data (``kfgins/baseline.json``). For every kit this script does
+what a user does, with the default processing (no ``--config``, no options):
+
+    insgps ingest --imu imu.csv --gps gnss.nmea        --imu-rotation R,P,Y --lever-arm X,Y,Z
+    insgps ingest --imu imu.csv --gps gnss_outage.nmea --imu-rotation R,P,Y --lever-arm X,Y,Z
+    insgps process <each> --variants all
+
+The mounting is the kit's IMU-to-body matrix written as insgps's ``--imu-rotation``
+(roll, pitch, yaw of ``C_vb = Rz(yaw) Ry(pitch) Rx(roll)``, ``docs/config.md``); nothing else
+of ``meta.json`` is given (no time offset, no initial state, no noise). Each variant's
+``/nav/<variant>/state`` (the IMU point) is scored with the kit's own scorer
+``../tools/eval_nav.py`` (imported, not copied), with the kit's lever arm, exactly as the kit's
+README scores KF-GINS:
+
+- ``rms_of_max_h_m``: the RMS over the outage windows of the maximum horizontal error, from
+  the run with the outages;
+- ``h_rms_gnss_m``: the horizontal RMS with GNSS (10 s after each window excluded), from the
+  run with every fix;
+- ``heading_rms_deg`` / ``heading_mean_deg``: yaw minus the reference's velocity course above
+  3 m/s (the scorer's default), from the run with every fix (null where the kit never moves
+  that fast);
+- ``rejected_fraction``: GPS epochs with a rejected innovation / fixes, run with every fix;
+- ``nis_mean`` / ``nis_consistent``: the GNSS position innovations' mean NIS per degree of
+  freedom and whether it is inside its 95 % interval (``process --json``).
+
+``--json`` prints one JSON object ``{"kits": {KIT: {"default_variant": NAME, "kfgins": {...},
+"variants": {NAME: {...}}}}}``. The targets of the real-data work are printed beside the
+figures: default variant ``rms_of_max_h_m`` <= 0.5 x KF-GINS's, ``h_rms_gnss_m`` <= 1.5 x
+KF-GINS's, fixes rejected <= 1 %.
+
+    uv run python benchmarks/real_data.py [--kits DIR] [--variants all] [--json] [--keep DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+DEFAULT_KITS = ROOT.parent / "shared" / "data" / "real"
+
+
+def _scorer(kits: Path):
+    path = kits / "tools" / "eval_nav.py"
+    if not path.is_file():
+        raise SystemExit(f"{path}: the kits' scorer is missing")
+    spec = importlib.util.spec_from_file_location("eval_nav", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def kit_dirs(kits: Path) -> list[Path]:
+    need = ("imu.csv", "gnss.nmea", "gnss_outage.nmea", "outages.json", "reference.txt", "meta.json")
+    return sorted(d for d in kits.iterdir() if d.is_dir() and all((d / n).is_file() for n in need))
+
+
+def kit_mounting(meta: dict) -> tuple[list[float], list[float]]:
+    """(--imu-rotation roll, pitch, yaw in deg, --lever-arm) from a kit's meta.json."""
+    from navcore.rotations import euler_from_dcm
+
+    C = meta.get("imu_to_body_matrix", meta.get("imu_to_body_rotation"))
+    C = np.eye(3) if C is None else np.asarray(C, dtype=np.float64)
+    rpy = [float(np.degrees(x)) for x in euler_from_dcm(C)]
+    lever = [float(x) for x in meta.get("antenna_lever_arm_body_frd_m", [0.0, 0.0, 0.0])]
+    return rpy, lever
+
+
+def _sow(t_ns: np.ndarray, week: int) -> np.ndarray:
+    from pipeline.textlogs import GPS_EPOCH_UNIX_S, WEEK_S, leap_seconds_at_utc
+
+    t_ns = np.asarray(t_ns, np.int64)
+    gps_s = t_ns * 1e-9 + leap_seconds_at_utc(t_ns) - GPS_EPOCH_UNIX_S
+    return gps_s - week * WEEK_S
+
+
+def trajectory(nav_path: Path, variant: str, week: int) -> dict:
+    """A variant's state channel as the scorer's trajectory dict (time in GPS sow)."""
+    from pipeline.frames import read_frame
+
+    s = read_frame(str(nav_path), f"/nav/{variant}/state")
+    t = _sow(s["t_ns"].to_numpy(), week)
+    return dict(t=t, lat=s["lat_deg"].to_numpy(), lon=s["lon_deg"].to_numpy(), h=s["height_m"].to_numpy(),
+                vn=s["vel_n_m_per_s"].to_numpy(), ve=s["vel_e_m_per_s"].to_numpy(),
+                vd=s["vel_d_m_per_s"].to_numpy(), roll=s["roll_deg"].to_numpy(),
+                pitch=s["pitch_deg"].to_numpy(), yaw=s["yaw_deg"].to_numpy(), format="insgps")
+
+
+def run_kit(kit: Path, scorer, variants: str, work: Path, say) -> dict:
+    from pipeline.ingest import ingest_captures
+    from pipeline.process import process_recording
+
+    meta = json.loads((kit / "meta.json").read_text())
+    week = int(meta["gps_week"])
+    rpy, lever = kit_mounting(meta)
+    windows = json.loads((kit / "outages.json").read_text())["windows"]
+    truth = scorer.load_truth(str(kit / "reference.txt"))
+    base = json.loads((kit / "kfgins" / "baseline.json").read_text()) if (kit / "kfgins" / "baseline.json").is_file() else {}
+    runs = {}
+    for name, gnss in (("all", "gnss.nmea"), ("outage", "gnss_outage.nmea")):
+        rec = work / f"{kit.name}.{name}.mcap"
+        nav = work / f"{kit.name}.{name}.nav.mcap"
+        t0 = time.perf_counter()
+        ingest_captures(kit / "imu.csv", kit / gnss, rec, imu_rotation_deg=rpy, lever_arm_m=lever)
+        t1 = time.perf_counter()
+        res = process_recording(rec, nav, variants=variants)
+        t2 = time.perf_counter()
+        say(f"{kit.name} {name}: ingest {t1 - t0:.2f} s, process {t2 - t1:.2f} s")
+        runs[name] = (nav, res)
+    nav_all, res_all = runs["all"]
+    nav_out, res_out = runs["outage"]
+    out = {"default_variant": None, "kfgins": {k: base.get(k) for k in ("rms_of_max_h_m", "h_rms_gnss_m", "heading_rms_deg")},
+           "mounting_rpy_deg": [round(x, 3) for x in rpy], "lever_arm_m": lever, "variants": {}}
+    summaries_all = {v.name: v for v in res_all.variants}
+    details_all = getattr(res_all, "details", {}) or {}
+    for v in res_out.variants:
+        if v.name == "ins_only":
+            continue
+        e_out = scorer.evaluate(truth, trajectory(nav_out, v.name, week), windows, lever)
+        e_all = scorer.evaluate(truth, trajectory(nav_all, v.name, week), windows, lever)
+        sa = summaries_all[v.name]
+        hd = e_all["heading_vs_rtk_course_deg"]["all"]
+        fixes = max(int(res_all.gps_fixes), 1)
+        nis = (details_all.get(v.name) or {}).get("nis", {})
+        out["variants"][v.name] = {
+            "rms_of_max_h_m": e_out["outage_summary"]["rms_of_max_h"],
+            "max_h_per_outage_m": [w["h_max"] for w in e_out["outages"]],
+            "h_rms_gnss_m": e_all["outside_settled"]["h_rms"],
+            "heading_rms_deg": hd["rms"],
+            "heading_mean_deg": hd["mean"],
+            "rejected_fraction": round(sa.fixes_rejected / fixes, 4),
+            "fixes_rejected": int(sa.fixes_rejected),
+            "fixes": int(res_all.gps_fixes),
+            "nis_mean": nis.get("pos_mean_per_dof"),
+            "nis_consistent": nis.get("consistent"),
+        }
+    out["default_variant"] = getattr(res_all, "default_variant", None) or _default_variant()
+    out["estimated"] = getattr(res_all, "estimated", None)
+    return out
+
+
+def _default_variant() -> str:
+    from pipeline.process import DEFAULT_VARIANT
+
+    return DEFAULT_VARIANT
+
+
+def _fmt(x, nd=3):
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "-"
+    if isinstance(x, bool):
+        return "yes" if x else "NO"
+    return f"{x:.{nd}f}" if isinstance(x, float) else str(x)
+
+
+def print_table(kits: dict) -> None:
+    for name, k in kits.items():
+        kf = k["kfgins"]
+        print(f"\n== {name} ==  (default variant: {k['default_variant']}; KF-GINS: RMS of max H "
+              f"{_fmt(kf['rms_of_max_h_m'])} m, H RMS with GNSS {_fmt(kf['h_rms_gnss_m'])} m)")
+        print(f"{'variant':22s} {'rms max H m':>11s} {'x KF-GINS':>9s} {'H rms GNSS m':>12s} {'x KF-GINS':>9s} "
+              f"{'hdg rms':>8s} {'hdg mean':>8s} {'rejected':>9s} {'NIS/dof':>8s} {'consistent':>10s}")
+        for v, r in k["variants"].items():
+            ra = (r["rms_of_max_h_m"] / kf["rms_of_max_h_m"]) if (r["rms_of_max_h_m"] is not None and kf["rms_of_max_h_m"]) else None
+            rb = (r["h_rms_gnss_m"] / kf["h_rms_gnss_m"]) if (r["h_rms_gnss_m"] is not None and kf["h_rms_gnss_m"]) else None
+            print(f"{v:22s} {_fmt(r['rms_of_max_h_m']):>11s} {_fmt(ra, 2):>9s} {_fmt(r['h_rms_gnss_m']):>12s} "
+                  f"{_fmt(rb, 2):>9s} {_fmt(r['heading_rms_deg'], 2):>8s} {_fmt(r['heading_mean_deg'], 2):>8s} "
+                  f"{100 * r['rejected_fraction']:8.1f}% {_fmt(r['nis_mean'], 2):>8s} {_fmt(r['nis_consistent']):>10s}")
+        d = k["variants"].get(k["default_variant"])
+        if d is not None:
+            checks = []
+            if kf["rms_of_max_h_m"]:
+                checks.append(("RMS of max H <= 0.5 x KF-GINS", d["rms_of_max_h_m"] is not None
+                               and d["rms_of_max_h_m"] <= 0.5 * kf["rms_of_max_h_m"]))
+            if kf["h_rms_gnss_m"]:
+                checks.append(("H RMS with GNSS <= 1.5 x KF-GINS", d["h_rms_gnss_m"] is not None
+                               and d["h_rms_gnss_m"] <= 1.5 * kf["h_rms_gnss_m"]))
+            if kf.get("heading_rms_deg"):
+                checks.append(("heading RMS <= KF-GINS", d["heading_rms_deg"] is not None
+                               and d["heading_rms_deg"] <= kf["heading_rms_deg"]))
+            checks.append(("fixes rejected <= 1 %", d["rejected_fraction"] <= 0.01))
+            print("targets (default variant): " + "; ".join(f"{c}: {'met' if ok else 'NOT met'}" for c, ok in checks))
+        if k.get("estimated"):
+            print("estimated: " + json.dumps(k["estimated"]))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--kits", type=Path, default=DEFAULT_KITS, help="folder of kits (default ../shared/data/real)")
+    ap.add_argument("--kit", action="append", help="only these kits (folder names)")
+    ap.add_argument("--variants", default="all")
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--keep", type=Path, help="keep the recordings in this folder")
+    a = ap.parse_args(argv)
+    if not a.kits.is_dir():
+        raise SystemExit(f"{a.kits}: no such folder (the real-data kits)")
+    scorer = _scorer(a.kits)
+    dirs = [d for d in kit_dirs(a.kits) if not a.kit or d.name in a.kit]
+    if not dirs:
+        raise SystemExit(f"{a.kits}: no kit found")
+    say = (lambda s: print(s, file=sys.stderr)) if a.json else print
+    result = {}
+    with tempfile.TemporaryDirectory(prefix="insgps-real-") as tmp:
+        work = a.keep or Path(tmp)
+        work.mkdir(parents=True, exist_ok=True)
+        for d in dirs:
+            result[d.name] = run_kit(d, scorer, a.variants, work, say)
+    if a.json:
+        print(json.dumps({"kits": result}, indent=1))
+    else:
+        print_table(result)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
