@@ -22,8 +22,17 @@ about 60 seconds in order to estimate the deterministic errors")
    are indistinguishable from tilt).
 3. Leveling from the mean specific force ([Groves] eq. 5.101):
    ``roll = atan2(-f_y, -f_z)``, ``pitch = atan2(f_x, sqrt(f_y^2 + f_z^2))``.
-4. Heading: given (``initial['yaw']``), or in-motion from the first reliable GPS course over
-   ground: ``REQUIRED_COG_FIXES`` consecutive fixes above the speed threshold whose courses
+4. Heading: given (``initial['yaw']``); or in-motion by acceleration matching
+   (:func:`_heading_from_acceleration`): the specific force, levelled with the rest
+   period's roll and pitch and turned by the gyros from there (yaw 0 at the rest period),
+   plus gravity, is integrated with the kernel of a second difference of positions and
+   compared with the second differences of the GNSS positions at the same fix times; the
+   yaw that rotates the first onto the second (a 2-D Procrustes fit over a sliding window
+   of fixes) is the heading at the rest period. It needs no velocity from the receiver
+   (position-only receivers), no speed threshold, and gives the IMU's heading whatever the
+   course does (a hand-held device, an aircraft's crab angle, a car's side slip). A window
+   is taken when the GNSS accelerations it holds are well above the fit's residual; else
+   the first reliable GPS course over ground: ``REQUIRED_COG_FIXES`` consecutive fixes above the speed threshold whose courses
    agree (after removing the gyro-measured turn between them) within
    ``COG_AGREEMENT_RAD``. The heading at the rest period is the course minus the heading
    change the gyros measured from the rest period to that fix (body rate integrated as a
@@ -366,6 +375,7 @@ def align(imu: ImuData, gps: GpsData | None, config, mounting: Mounting = Mounti
     b_g = w_mean - (C_lev.T @ np.array([0.0, 0.0, w_ie[2]])) if rest is not None else np.zeros(3)
 
     yaw = np.nan
+    yaw_sigma = np.nan
     source = "none"
     t_hdg = np.nan
     C_vb = np.asarray(mounting.C_vb, dtype=np.float64)
@@ -373,10 +383,16 @@ def align(imu: ImuData, gps: GpsData | None, config, mounting: Mounting = Mounti
         yaw = float(initial["yaw"])
         source = "given"
     elif has_gps:
-        yaw, t_hdg = _heading_from_course(t, dt, dth, b_g, gps, config, C_vb, roll, pitch,
-                                          i1 if rest is not None else 0)
-        if np.isfinite(yaw):
-            source = "gps_course"
+        yaw_sigma = np.nan
+        if rest is not None:
+            yaw, t_hdg, yaw_sigma = _heading_from_acceleration(t, dt, dth, dv, b_g, gps, roll, pitch, i1, lat_e, h_e)
+            if np.isfinite(yaw):
+                source = "acceleration_match"
+        if not np.isfinite(yaw):
+            yaw, t_hdg = _heading_from_course(t, dt, dth, b_g, gps, config, C_vb, roll, pitch,
+                                              i1 if rest is not None else 0)
+            if np.isfinite(yaw):
+                source = "gps_course"
     if rest is not None and np.isfinite(yaw):
         C_nb = dcm_from_euler(roll, pitch, yaw)
         b_g = w_mean - C_nb.T @ w_ie
@@ -394,6 +410,7 @@ def align(imu: ImuData, gps: GpsData | None, config, mounting: Mounting = Mounti
         rest_found=rest is not None,
         heading_source=source,
         heading_time_s=t_hdg,
+        heading_sigma_rad=float(yaw_sigma) if source == "acceleration_match" else np.nan,
         lat_rad=lat,
         lon_rad=lon,
         h_m=h,
@@ -440,3 +457,119 @@ def _heading_from_course(t, dt, dth, b_g, gps: GpsData, config, C_vb, roll, pitc
         if np.all(np.abs(d) < COG_AGREEMENT_RAD):
             return float(wrap_pi(ref + d.mean())), float(gps.t_s[cand[j]])
     return np.nan, np.nan
+
+
+#: Acceleration-matching heading: fixes per window, step between windows (fixes), and the
+#: largest ratio of the fit's residual to the GNSS acceleration signal for a window to count.
+ACCEL_MATCH_FIXES = 15
+ACCEL_MATCH_STEP = 3
+ACCEL_MATCH_MAX_RESIDUAL_RATIO = 0.35
+#: Signal floor: the RMS of the GNSS second differences must exceed this (m) in a window.
+ACCEL_MATCH_MIN_SIGNAL_M = 0.05
+
+
+@njit(cache=True, nogil=True)
+def _accel_second_differences(t, dt, dth, dv, b_g, q0, i0, g, t_fix, T):
+    # For each fix time tj: the integral of the levelled acceleration (yaw 0 at sample i0)
+    # against the triangle kernel T - |s - tj| over |s - tj| < T, i.e. the second difference
+    # p(tj + T) - 2 p(tj) + p(tj - T) the IMU predicts (N, E); NaN where not covered.
+    n_fix = t_fix.shape[0]
+    out = np.full((n_fix, 2), np.nan)
+    q = q0.copy()
+    N = t.shape[0]
+    an = np.empty((N - i0, 2))
+    tm = np.empty(N - i0)
+    for k in range(i0, N):
+        phi = np.empty(3)
+        for i in range(3):
+            phi[i] = dth[k, i] - b_g[i] * dt[k]
+        q_mid = quat_normalize(quat_mult(q, quat_from_rotvec(0.5 * phi)))
+        C = dcm_from_quat(q_mid)
+        for i in range(2):
+            an[k - i0, i] = (C[i, 0] * dv[k, 0] + C[i, 1] * dv[k, 1] + C[i, 2] * dv[k, 2])
+        tm[k - i0] = t[k] - 0.5 * dt[k]
+        q = quat_normalize(quat_mult(q, quat_from_rotvec(phi)))
+    if N - i0 < 2:
+        return out
+    j0 = 0
+    for j in range(n_fix):
+        a = t_fix[j] - T
+        b = t_fix[j] + T
+        if a < tm[0] or b > tm[tm.shape[0] - 1]:
+            continue
+        while j0 < tm.shape[0] and tm[j0] < a:
+            j0 += 1
+        s0 = 0.0
+        s1 = 0.0
+        k = j0
+        while k < tm.shape[0] and tm[k] < b:
+            w = T - abs(tm[k] - t_fix[j])
+            s0 += w * an[k, 0]
+            s1 += w * an[k, 1]
+            k += 1
+        out[j, 0] = s0
+        out[j, 1] = s1
+    return out
+
+
+def _heading_from_acceleration(t, dt, dth, dv, b_g, gps: GpsData, roll, pitch, i_from, lat0, h0):
+    """Heading (rad) at the rest period by acceleration matching (module docstring, step 4).
+
+    Returns ``(yaw, time of the window's first fix, 1-sigma)``; NaNs when no window of
+    :data:`ACCEL_MATCH_FIXES` uniformly spaced fixes after the rest period holds enough
+    acceleration (residual / signal <= :data:`ACCEL_MATCH_MAX_RESIDUAL_RATIO`).
+    """
+    from navcore.earth import meridian_radius, transverse_radius
+
+    gt = np.asarray(gps.t_s, dtype=np.float64)
+    lat = np.asarray(gps.lat_rad, dtype=np.float64)
+    lon = np.asarray(gps.lon_rad, dtype=np.float64)
+    ok = np.isfinite(lat) & np.isfinite(lon)
+    t_rest = t[i_from - 1] if i_from > 0 else t[0] - dt[0]
+    sel = np.flatnonzero(ok & (gt > t_rest))
+    if sel.size < ACCEL_MATCH_FIXES + 2 or i_from >= len(t) - 2:
+        return np.nan, np.nan, np.nan
+    gt, lat, lon = gt[sel], lat[sel], lon[sel]
+    rn = float(meridian_radius(lat0)) + h0
+    re = (float(transverse_radius(lat0)) + h0) * np.cos(lat0)
+    pn = np.stack([(lat - lat[0]) * rn, (lon - lon[0]) * re], axis=1)
+    steps = np.diff(gt)
+    T = float(median(steps))
+    if not T > 0:
+        return np.nan, np.nan, np.nan
+    # second differences of the positions at interior fixes with uniform spacing
+    uni = np.abs(steps - T) <= 0.02 * T
+    mid = np.flatnonzero(uni[:-1] & uni[1:]) + 1
+    if mid.size < ACCEL_MATCH_FIXES:
+        return np.nan, np.nan, np.nan
+    d2_gnss = pn[mid + 1] - 2.0 * pn[mid] + pn[mid - 1]
+    q0 = quat_from_euler(roll, pitch, 0.0)
+    g = float(normal_gravity(lat0, h0))
+    d2_imu = _accel_second_differences(np.ascontiguousarray(t), np.ascontiguousarray(dt), np.ascontiguousarray(dth),
+                                       np.ascontiguousarray(dv), np.asarray(b_g, dtype=np.float64), q0,
+                                       int(i_from), g, np.ascontiguousarray(gt[mid]), T)
+    have = np.all(np.isfinite(d2_imu), axis=1)
+    tm = gt[mid]
+    for w0 in range(0, mid.size - ACCEL_MATCH_FIXES + 1, ACCEL_MATCH_STEP):
+        w = slice(w0, w0 + ACCEL_MATCH_FIXES)
+        if not np.all(have[w]) or tm[w0 + ACCEL_MATCH_FIXES - 1] - tm[w0] > 1.5 * T * (ACCEL_MATCH_FIXES - 1):
+            continue
+        a = d2_imu[w]
+        b = d2_gnss[w]
+        sig = float(np.sqrt(np.mean(np.sum(b * b, axis=1))))
+        if sig < ACCEL_MATCH_MIN_SIGNAL_M:
+            continue
+        # R(psi) a ~ b: psi = atan2(sum a x b, sum a . b)
+        psi = float(np.arctan2(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]),
+                               np.sum(a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1])))
+        c, s = np.cos(psi), np.sin(psi)
+        ra = np.stack([c * a[:, 0] - s * a[:, 1], s * a[:, 0] + c * a[:, 1]], axis=1)
+        res = float(np.sqrt(np.mean(np.sum((ra - b) ** 2, axis=1))))
+        if res > ACCEL_MATCH_MAX_RESIDUAL_RATIO * sig:
+            continue
+        # the fit's angle sigma (residual over the signal, per fix) and the gyro drift since
+        # the rest period (1 deg plus 0.01 deg/s: a consumer gyro's bias left after the rest)
+        sig_fit = res / (sig * np.sqrt(ACCEL_MATCH_FIXES))
+        drift = np.deg2rad(1.0 + 0.01 * max(float(tm[w0] - t_rest), 0.0))
+        return float(wrap_pi(psi)), float(tm[w0]), float(np.hypot(sig_fit, drift))
+    return np.nan, np.nan, np.nan

@@ -566,7 +566,8 @@ def ekf15_kernel(t, dth, dvel, dts,
     tuple of arrays, unpacked by :func:`run_ekf15`.
     """
     N = t.shape[0]
-    K = int(np.ceil((t[N - 1] - (t[0] - dts[0])) / period)) + 2
+    # epochs: every ``period`` and at the IMU sample of each fix (at most one per half period)
+    K = int(np.ceil((t[N - 1] - (t[0] - dts[0])) / (0.5 * period))) + 2
     # nominal trajectory at the IMU rate (row 0 = initial state)
     n_lat = np.empty(N + 1)
     n_lon = np.empty(N + 1)
@@ -723,7 +724,12 @@ def ekf15_kernel(t, dth, dvel, dts,
         if not at_rest[k]:
             rest_all = False
 
+        # an epoch every period, and at the first sample at or after a fix (the fix is then
+        # moved by at most one sample period to the epoch; at most one fix epoch per half
+        # period); the period restarts at each epoch
         is_epoch = t[k] >= next_epoch - 1e-6 * period
+        if not is_epoch and gi < M and gps_t[gi] <= t[k] + 1e-6 and t_acc >= 0.5 * period - 1e-9:
+            is_epoch = True
         if is_epoch and ke < K:
             # --- time update over the interval: F at the interval's mean attitude and
             # specific force (F is linear in both) and the epoch's position and velocity,
@@ -857,11 +863,11 @@ def ekf15_kernel(t, dth, dvel, dts,
                     for i in range(3):
                         H[i, ige + i] = -1.0
                         z[i] += gerr[i]
-                if np.isfinite(gv[0]) and np.isfinite(gv[1]):
-                    z[0] += gv[0] * dtg
-                    z[1] += gv[1] * dtg
-                    if np.isfinite(gv[2]):
-                        z[2] += gv[2] * dtg
+                # the fix moved to the epoch (dtg: at most one sample period, or the
+                # interval when fixes come faster than half a period) with the INS velocity
+                # (z = p_ins - p_gps, NED: the fix at the epoch is p_gps + v dtg)
+                for i in range(3):
+                    z[i] -= v[i] * dtg
                 x_c, P_c, y, S, nis, acc = correct_gated_split(x, P, z, H, R, R_gate, gates[3])
                 assign_state(x, P, (x_c, P_c))
                 if acc:
@@ -1010,8 +1016,7 @@ def ekf15_kernel(t, dth, dvel, dts,
             t_acc = 0.0
             rest_all = True
             gap_in_interval = False
-            while next_epoch <= t[k] + 1e-6 * period:
-                next_epoch += period
+            next_epoch = t[k] + period
         n_lat[k + 1] = lat
         n_lon[k + 1] = lon
         n_h[k + 1] = h

@@ -98,6 +98,47 @@ def calibrate_increments(imu: ImuData, config) -> ImuData:
     return ImuData(t_s=np.asarray(imu.t_s, dtype=np.float64), dtheta_b=out[0], dv_b=out[1], dt_s=dt)
 
 
+def vehicle_mounting(config, mounting: Mounting) -> tuple[np.ndarray, np.ndarray]:
+    """``(C_vb, lever_arm)`` in force: the config's ``[mounting]`` keys where set, else the
+    recording's metadata (``mounting``)."""
+    C_vb = config.C_vb() if np.any(config.imu_rotation_deg != 0.0) else np.asarray(mounting.C_vb, dtype=np.float64)
+    lever = (np.array(config.lever_arm_m, dtype=np.float64) if np.any(config.lever_arm_m != 0.0)
+             else np.asarray(mounting.lever_arm_b, dtype=np.float64))
+    return np.ascontiguousarray(C_vb, dtype=np.float64), lever
+
+
+def to_vehicle(imu_c: ImuData, C_vb: np.ndarray) -> ImuData:
+    """Calibrated increments turned into the vehicle frame, ``x_v = C_vb x_b``.
+
+    The navigation runs in the vehicle frame: the state's attitude is the vehicle's (its
+    roll, pitch and heading, not the sensor case's), the lever arm is given in vehicle axes
+    (forward, right, down) and the non-holonomic constraint holds along its axes. The
+    deterministic calibration is applied before, in the sensor's own axes.
+    """
+    C = np.asarray(C_vb, dtype=np.float64)
+    if np.array_equal(C, np.eye(3)):
+        return imu_c
+    rot = [np.ascontiguousarray(x[:, 0:1] * C[:, 0] + x[:, 1:2] * C[:, 1] + x[:, 2:3] * C[:, 2])
+           for x in (np.asarray(imu_c.dtheta_b), np.asarray(imu_c.dv_b))]
+    return ImuData(t_s=imu_c.t_s, dtheta_b=rot[0], dv_b=rot[1], dt_s=imu_c.dt_s)
+
+
+def vehicle_config(config, C_vb: np.ndarray):
+    """``config`` with its per-axis noise terms turned into the vehicle axes (the variance of
+    axis i is ``sum_j C_ij^2 s_j^2``) and no mounting rotation left (the increments are
+    turned by :func:`to_vehicle`)."""
+    import dataclasses
+
+    from navcore.filter_config import _NOISE_KEYS
+
+    C = np.asarray(C_vb, dtype=np.float64)
+    if np.array_equal(C, np.eye(3)):
+        return config
+    C2 = C * C
+    kw = {k: np.sqrt(C2 @ (np.asarray(getattr(config, k), dtype=np.float64) ** 2)) for k in _NOISE_KEYS}
+    return dataclasses.replace(config, imu_rotation_deg=np.zeros(3), **kw)
+
+
 def slice_imu(imu: ImuData, a: int, b: int) -> ImuData:
     """Samples ``[a, b)`` of ``imu`` (views)."""
     return ImuData(t_s=imu.t_s[a:b], dtheta_b=imu.dtheta_b[a:b], dv_b=imu.dv_b[a:b], dt_s=imu.dt_s[a:b])
@@ -186,9 +227,9 @@ def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, ini
     """Mounting, alignment on the head (:data:`ALIGN_HEAD_S`) and the filters' initial
     values from the calibrated head ``head_c``; ``rest_flag`` left None."""
     initial = {} if initial is None else dict(initial)
-    C_vb = config.C_vb() if np.any(config.imu_rotation_deg != 0.0) else np.asarray(mounting.C_vb, dtype=np.float64)
-    lever = (np.array(config.lever_arm_m, dtype=np.float64) if np.any(config.lever_arm_m != 0.0)
-             else np.asarray(mounting.lever_arm_b, dtype=np.float64))
+    # the increments are in the vehicle frame already (to_vehicle): no rotation is left
+    _C, lever = vehicle_mounting(config, mounting)
+    C_vb = np.eye(3)
     mnt = Mounting(C_vb=C_vb, lever_arm_b=lever)
     n0 = head_length(head_c, ALIGN_HEAD_S[0])
     dt0 = median(head_c.dt_s[:n0])
@@ -199,6 +240,10 @@ def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, ini
         if (np.isfinite(al["yaw_rad"]) or n == len(head_c.t_s) or i == len(ALIGN_HEAD_S) - 1):
             break
     events = [ev]
+    if al["heading_source"] == "acceleration_match":
+        events.append(Event(t_s=float(al["heading_time_s"]), kind="heading_init",
+                            message=f"heading from the GNSS accelerations: {np.degrees(al['yaw_rad']):.2f} deg at the start "
+                                    f"(1-sigma {np.degrees(al['heading_sigma_rad']):.2f} deg)"))
     if al["heading_source"] == "gps_course":
         events.append(Event(t_s=float(al["heading_time_s"]), kind="heading_init",
                             message=f"heading from GPS course over ground: {np.degrees(al['yaw_rad']):.2f} deg at the start"))
@@ -211,6 +256,8 @@ def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, ini
     heading_known = bool(np.isfinite(yaw))
     if al["heading_source"] == "given":
         hdg_sigma = config.heading_sigma_rad
+    elif al["heading_source"] == "acceleration_match":
+        hdg_sigma = float(al["heading_sigma_rad"])
     elif heading_known:
         hdg_sigma = float(np.max(config.gps_vel_sigma_m_per_s[:2])) / config.heading_speed_threshold_m_per_s
     else:
@@ -314,7 +361,9 @@ def prepare(imu: ImuData, gps: GpsData | None, config, mounting: Mounting = Moun
     Prepared
     """
     _check_inputs(imu, gps)
-    imu_c = calibrate_increments(imu, config)
+    C_vb, _lever = vehicle_mounting(config, mounting)
+    imu_c = to_vehicle(calibrate_increments(imu, config), C_vb)
+    config = vehicle_config(config, C_vb)
     prep = _setup(imu_c, gps, config, mounting, initial)
     det = RestDetector(config, prep.dt0, gps, float(imu_c.t_s[0] - imu_c.dt_s[0]))
     m = (len(imu_c.t_s) // det.n) * det.n
@@ -564,10 +613,14 @@ class StreamRun:
         _check_inputs(head, gps)
         self.names = names
         self.config = config
-        self.prep = _setup(calibrate_increments(head, config), gps, config, mounting, initial)
+        self._C_vb, _lever = vehicle_mounting(config, mounting)
+        config = vehicle_config(config, self._C_vb)
+        self.prep = _setup(to_vehicle(calibrate_increments(head, self.config), self._C_vb), gps, config, mounting,
+                           initial)
         t0 = float(head.t_s[0])
         dt0 = float(head.dt_s[0])
         self.rest = RestDetector(config, self.prep.dt0, gps, t0 - dt0)
+        self.config_v = config
         self.paper = {n: _PaperRun(n, self.prep, t0, dt0) for n in names if n in pk.KERNEL_VARIANTS}
         self.prep.imu = None  # the head served the alignment; the samples come through feed()
         self.buffered = [n for n in names if n not in pk.KERNEL_VARIANTS]
@@ -618,7 +671,7 @@ class StreamRun:
         if float(imu.t_s[0]) <= self._t_last:
             raise ValueError("ImuData.t_s must be strictly increasing (across windows)")
         self._t_last = float(imu.t_s[-1])
-        imu_c = concat_imu([self._pending, calibrate_increments(imu, self.config)])
+        imu_c = concat_imu([self._pending, to_vehicle(calibrate_increments(imu, self.config), self._C_vb)])
         m = (len(imu_c.t_s) // self.rest.n) * self.rest.n
         self._pending = slice_imu(imu_c, m, len(imu_c.t_s)) if m < len(imu_c.t_s) else None
         if m == 0:
