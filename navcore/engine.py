@@ -139,6 +139,71 @@ def vehicle_config(config, C_vb: np.ndarray):
     return dataclasses.replace(config, imu_rotation_deg=np.zeros(3), **kw)
 
 
+#: Floors of the white noise measured at rest (rad/sqrt(s), m/s/sqrt(s)): below them the
+#: scatter is the sensor's quantization, not noise a moving vehicle will show.
+REST_NOISE_MIN = (0.1 * np.pi / 180.0 / 60.0, 0.02 / 60.0)
+
+
+def rest_noise(imu: ImuData, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """White-noise densities (gyro rad/sqrt(s), accel m/s/sqrt(s)) per axis from the
+    scatter of the increments over a rest period ``[t0, t1]`` (the standard deviation of
+    the rate samples times the square root of the sample period, which is the Allan
+    deviation at one sample of a white process; [IEEE Std 952-1997] annex C). The mean
+    over the period (bias, gravity) is removed; vibration and hand motion at rest raise
+    the figures, which is the safe side for the filter. None when fewer than 50 samples."""
+    t = np.asarray(imu.t_s)
+    i0, i1 = int(np.searchsorted(t, t0)), int(np.searchsorted(t, t1, side="right"))
+    if i1 - i0 < 50:
+        return None
+    dt = np.asarray(imu.dt_s)[i0:i1]
+    out = []
+    for x, floor in ((np.asarray(imu.dtheta_b)[i0:i1], REST_NOISE_MIN[0]),
+                     (np.asarray(imu.dv_b)[i0:i1], REST_NOISE_MIN[1])):
+        rate = x / dt[:, None]
+        out.append(np.maximum(rate.std(axis=0) * np.sqrt(float(np.median(dt))), floor))
+    return out[0], out[1]
+
+
+#: detect_platform: sustained GNSS speeds (m/s, 90th percentile of the moving fixes) below
+#: which the platform walks, and the climb (m over 10 s) or speed above which it flies.
+PEDESTRIAN_SPEED_P90_M_PER_S = 2.5
+AIRCRAFT_CLIMB_10S_M = 30.0
+AIRCRAFT_SPEED_M_PER_S = 70.0
+
+
+def detect_platform(gps: GpsData | None) -> str:
+    """The platform the GNSS track shows: ``"aircraft"`` (a climb of more than
+    :data:`AIRCRAFT_CLIMB_10S_M` within 10 s, or a speed above :data:`AIRCRAFT_SPEED_M_PER_S`),
+    ``"pedestrian"`` (moving, with 90 % of the moving fixes below
+    :data:`PEDESTRIAN_SPEED_P90_M_PER_S` and none above twice that), ``"car"`` otherwise
+    (also with no or too few fixes). Speeds are the fixes' own velocity where given, else
+    position differences."""
+    if gps is None or len(gps.t_s) < 10:
+        return "car"
+    t = np.asarray(gps.t_s, dtype=np.float64)
+    lat = np.asarray(gps.lat_rad, dtype=np.float64)
+    lon = np.asarray(gps.lon_rad, dtype=np.float64)
+    h = np.asarray(gps.height_m, dtype=np.float64)
+    ok = np.isfinite(lat) & np.isfinite(lon) & np.isfinite(h)
+    t, lat, lon, h = t[ok], lat[ok], lon[ok], h[ok]
+    if t.size < 10:
+        return "car"
+    r = 6.371e6
+    dn = np.diff(lat) * r
+    de = np.diff(lon) * r * np.cos(lat[1:])
+    dt = np.maximum(np.diff(t), 1e-3)
+    sp = np.hypot(dn, de) / dt
+    j = np.searchsorted(t, t + 10.0)
+    climb = np.max(np.abs(h[np.clip(j, 0, t.size - 1)] - h)) if t.size else 0.0
+    if climb > AIRCRAFT_CLIMB_10S_M or np.any((sp > AIRCRAFT_SPEED_M_PER_S) & (dt < 5.0)):
+        return "aircraft"
+    moving = sp[sp > 0.5]
+    if moving.size >= 10 and np.percentile(moving, 90) < PEDESTRIAN_SPEED_P90_M_PER_S \
+            and np.max(moving) < 2.0 * PEDESTRIAN_SPEED_P90_M_PER_S:
+        return "pedestrian"
+    return "car"
+
+
 def slice_imu(imu: ImuData, a: int, b: int) -> ImuData:
     """Samples ``[a, b)`` of ``imu`` (views)."""
     return ImuData(t_s=imu.t_s[a:b], dtheta_b=imu.dtheta_b[a:b], dv_b=imu.dv_b[a:b], dt_s=imu.dt_s[a:b])
@@ -240,6 +305,26 @@ def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, ini
         if (np.isfinite(al["yaw_rad"]) or n == len(head_c.t_s) or i == len(ALIGN_HEAD_S) - 1):
             break
     events = [ev]
+    platform = config.platform if config.platform != "auto" else detect_platform(gps)
+    al["platform"] = platform
+    al["platform_source"] = "config" if config.platform != "auto" else "GNSS track"
+    if config.noise_from_rest and al["rest_found"]:
+        est = rest_noise(head_c, al["rest_start_s"], al["rest_end_s"])
+        if est is not None:
+            g_w = np.maximum(config.gyro_white_noise_rad_per_sqrt_s, est[0])
+            a_w = np.maximum(config.accel_white_noise_m_per_s_per_sqrt_s, est[1])
+            config = config.replace(gyro_white_noise_rad_per_sqrt_s=g_w, accel_white_noise_m_per_s_per_sqrt_s=a_w)
+            al["noise_estimated"] = {"gyro_white_noise_rad_per_sqrt_s": g_w.tolist(),
+                                     "accel_white_noise_m_per_s_per_sqrt_s": a_w.tolist(),
+                                     "source": f"rest period {al['rest_start_s']:.2f}-{al['rest_end_s']:.2f} s"}
+            events.append(Event(t_s=float(al["rest_end_s"]), kind="noise_estimate",
+                                message="white noise from the rest period: gyro "
+                                        f"{np.array2string(g_w * 60.0 / np.pi * 180.0, precision=2)} deg/sqrt(h), "
+                                        f"accel {np.array2string(a_w * 60.0, precision=3)} m/s/sqrt(h)"))
+    events.append(Event(t_s=float(head_c.t_s[0]), kind="platform",
+                        message=f"platform {platform} ({al['platform_source']}): "
+                                + ("non-holonomic and height constraints in outages" if platform == "car"
+                                   else "no vehicle constraints")))
     if al["heading_source"] == "acceleration_match":
         events.append(Event(t_s=float(al["heading_time_s"]), kind="heading_init",
                             message=f"heading from the GNSS accelerations: {np.degrees(al['yaw_rad']):.2f} deg at the start "
@@ -365,7 +450,7 @@ def prepare(imu: ImuData, gps: GpsData | None, config, mounting: Mounting = Moun
     imu_c = to_vehicle(calibrate_increments(imu, config), C_vb)
     config = vehicle_config(config, C_vb)
     prep = _setup(imu_c, gps, config, mounting, initial)
-    det = RestDetector(config, prep.dt0, gps, float(imu_c.t_s[0] - imu_c.dt_s[0]))
+    det = RestDetector(prep.config, prep.dt0, gps, float(imu_c.t_s[0] - imu_c.dt_s[0]))
     m = (len(imu_c.t_s) // det.n) * det.n
     rest = np.zeros(len(imu_c.t_s), dtype=bool)
     rest[:m] = det.flags(slice_imu(imu_c, 0, m))
@@ -537,14 +622,18 @@ def _run_buffered(name: str, prep: Prepared) -> VariantResult:
         ts = float(init["tilt_sigma_rad"])
         sig["att_rad"] = np.array([ts, ts, np.pi])
     init["sigmas"] = sig
+    # the non-holonomic and height constraints hold for a car only (detect_platform)
+    use_constraints = prep.alignment.get("platform", "car") == "car"
     if name == "ekf15":
         from navcore.ekf15 import run_ekf15
 
-        res = run_ekf15(prep.imu, prep.gps, prep.config, prep.mounting, init, at_rest=prep.rest_flag)
+        res = run_ekf15(prep.imu, prep.gps, prep.config, prep.mounting, init, at_rest=prep.rest_flag,
+                        use_constraints=use_constraints)
     else:
         from navcore.smoother import run_smoother
 
-        res = run_smoother(prep.imu, prep.gps, prep.config, prep.mounting, init, at_rest=prep.rest_flag)
+        res = run_smoother(prep.imu, prep.gps, prep.config, prep.mounting, init, at_rest=prep.rest_flag,
+                           use_constraints=use_constraints)
     al = dict(prep.alignment)
     al.update(res.alignment or {})
     events = sorted(list(prep.events) + list(res.events), key=lambda e: e.t_s)
@@ -619,7 +708,7 @@ class StreamRun:
                            initial)
         t0 = float(head.t_s[0])
         dt0 = float(head.dt_s[0])
-        self.rest = RestDetector(config, self.prep.dt0, gps, t0 - dt0)
+        self.rest = RestDetector(self.prep.config, self.prep.dt0, gps, t0 - dt0)
         self.config_v = config
         self.paper = {n: _PaperRun(n, self.prep, t0, dt0) for n in names if n in pk.KERNEL_VARIANTS}
         self.prep.imu = None  # the head served the alignment; the samples come through feed()

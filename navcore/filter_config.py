@@ -53,6 +53,8 @@ __all__ = ["FilterConfig", "SECTIONS", "GPS_ERROR_STATES_CHOICES"]
 #: Values of ``FilterConfig.gps_error_states``: which full-state EKF runs carry the GPS
 #: position error states.
 GPS_ERROR_STATES_CHOICES = ("none", "smoother", "all")
+#: ``platform``: the vehicle, for the constraints that hold for it ("auto": from the GNSS track).
+PLATFORMS = ("auto", "car", "pedestrian", "aircraft", "other")
 
 
 @dataclass(frozen=True, eq=False)
@@ -211,6 +213,8 @@ class FilterConfig:
     mechanization: str = "full"
     height_constraint_grade: float = 0.03
     scale_factor_states: bool = False
+    platform: str = "auto"
+    noise_from_rest: bool = False
     # [mounting]
     imu_rotation_deg: np.ndarray = field(default_factory=lambda: np.zeros(3))
     lever_arm_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -234,9 +238,12 @@ class FilterConfig:
                 if v not in GPS_ERROR_STATES_CHOICES:
                     raise ValueError(f"gps_error_states must be one of "
                                      f"{', '.join(repr(c) for c in GPS_ERROR_STATES_CHOICES)}, got {v!r}")
-            elif f.name == "scale_factor_states":
+            elif f.name == "platform":
+                if v not in PLATFORMS:
+                    raise ValueError(f"platform must be one of {', '.join(repr(c) for c in PLATFORMS)}, got {v!r}")
+            elif f.name in ("scale_factor_states", "noise_from_rest"):
                 if not isinstance(v, (bool, np.bool_)):
-                    raise ValueError(f"scale_factor_states must be true or false, got {v!r}")
+                    raise ValueError(f"{f.name} must be true or false, got {v!r}")
                 object.__setattr__(self, f.name, bool(v))
             else:
                 fv = float(v)
@@ -248,11 +255,12 @@ class FilterConfig:
                 raise ValueError(f"{name} must be >= 0")
         for name in ("kf_period_s", "bias_correlation_time_s", "height_constraint_sigma_m",
                      "zupt_sigma_m_per_s", "zaru_sigma_rad_per_s", "static_detect_window_s", "outage_threshold_s",
-                     "gps_error_correlation_time_s",
                      "heading_sigma_rad", "gyro_bias_sigma_rad_per_s", "accel_bias_sigma_m_per_s2",
                      "gyro_scale_sigma_ppm", "accel_scale_sigma_ppm"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0")
+        if self.gps_error_correlation_time_s < 0.0:
+            raise ValueError("gps_error_correlation_time_s must be >= 0 (0: white GPS errors)")
         if self.nhc_correlation_time_s < 0.0:
             raise ValueError("nhc_correlation_time_s must be >= 0")
         if self.height_constraint_grade < 0.0:
@@ -314,6 +322,61 @@ class FilterConfig:
         off = ~np.eye(3, dtype=bool)
         vals["gyro_misalignment_sigma_rad"] = rms(np.asarray(profile.gyro_misalignment_rad)[off])
         vals["accel_misalignment_sigma_rad"] = rms(np.asarray(profile.accel_misalignment_rad)[off])
+        vals.update(overrides)
+        return cls(**vals)
+
+    @classmethod
+    def generic_mems(cls, **overrides) -> "FilterConfig":
+        """The defaults for an IMU the recording does not name: a consumer-grade MEMS unit.
+
+        What a recording from an unknown logger needs, sized for the consumer MEMS parts
+        people carry (phones, hobby and automotive boards, the ADIS/BMI/ICM/MPU classes):
+
+        - white noise 0.5 deg/sqrt(h) (gyro) and 0.1 m/s/sqrt(h) (accelerometer) as a floor,
+          raised per axis to what the recording's own initial rest period shows
+          (``noise_from_rest``: the scatter of its increments, :func:`navcore.engine.
+          rest_noise`);
+        - bias instability 50 deg/h and 2 mg (20 mm/s^2) over one hour: the generic
+          consumer-MEMS values of KF-GINS's example configurations (i2Nav-WHU);
+        - turn-on biases up to 1 deg/s and 0.3 m/s^2, scale factors to 1 %,
+          misalignments to 1 mrad (initial sigmas; the rest period measures the gyro bias);
+        - GNSS errors white at the receiver's own sigma (no correlation time): a fix's
+          reported or quality-derived sigma (``/gps/fix`` covariance, set by ingest from the
+          receiver's accuracy fields or fix quality) already holds its error, and an
+          averaging model of correlated errors deweights RTK fixes by an order of magnitude;
+        - ``platform = "auto"``: the constraints that hold for the platform the GNSS track
+          shows (:func:`navcore.engine.detect_platform`).
+
+        ``insgps process`` uses these when neither a configuration nor the recording names
+        the IMU (a BP3010 capture takes the paper's ``table2`` profile).
+        """
+        deg = DEG_TO_RAD
+        vals = cls.from_profile("table2")._values()
+        vals.update(
+            gyro_quantization_rad=np.zeros(3),
+            gyro_white_noise_rad_per_sqrt_s=np.full(3, 0.5 * deg / 60.0),
+            gyro_bias_instability_rad_per_s=np.full(3, 50.0 * deg / 3600.0),
+            gyro_rate_random_walk_rad_per_s_per_sqrt_s=np.zeros(3),
+            gyro_rate_ramp_rad_per_s2=np.zeros(3),
+            accel_quantization_m_per_s=np.zeros(3),
+            accel_white_noise_m_per_s_per_sqrt_s=np.full(3, 0.1 / 60.0),
+            accel_bias_instability_m_per_s2=np.full(3, 0.02),
+            accel_random_walk_m_per_s2_per_sqrt_s=np.zeros(3),
+            accel_rate_ramp_m_per_s3=np.zeros(3),
+            bias_correlation_time_s=3600.0,
+            noise_from_rest=True,
+            gyro_bias_sigma_rad_per_s=1.0 * deg,
+            accel_bias_sigma_m_per_s2=0.3,
+            gyro_scale_sigma_ppm=10000.0,
+            accel_scale_sigma_ppm=10000.0,
+            gyro_misalignment_sigma_rad=1.0e-3,
+            accel_misalignment_sigma_rad=1.0e-3,
+            gps_pos_sigma_m=np.array([2.5, 2.5, 5.0]),
+            gps_vel_sigma_m_per_s=np.array([0.1, 0.1, 0.2]),
+            gps_error_correlation_time_s=0.0,
+            gps_error_states="none",
+            platform="auto",
+        )
         vals.update(overrides)
         return cls(**vals)
 
@@ -453,6 +516,8 @@ class FilterConfig:
         covariance at the level of the correlated error: ``2 sigma^2 / tau`` is the driving
         PSD of a Gauss-Markov process of sigma ``sigma`` and time constant ``tau``.
         """
+        if self.gps_error_correlation_time_s <= 0.0:
+            return np.zeros(3)
         return 2.0 * self.gps_pos_sigma_m**2 / self.gps_error_correlation_time_s
 
     def gyro_increment_variance(self, dt: float) -> np.ndarray:
@@ -506,7 +571,7 @@ _NOISE_KEYS = _GYRO_TERMS + _ACCEL_TERMS
 
 #: TOML sections and their keys (``docs/config.md``).
 SECTIONS: dict[str, tuple[str, ...]] = {
-    "noise": _NOISE_KEYS + ("bias_correlation_time_s",),
+    "noise": _NOISE_KEYS + ("bias_correlation_time_s", "noise_from_rest"),
     "calibration": (
         "gyro_bias_rad_per_s",
         "gyro_scale_ppm",
@@ -542,6 +607,7 @@ SECTIONS: dict[str, tuple[str, ...]] = {
         "mechanization",
         "height_constraint_grade",
         "scale_factor_states",
+        "platform",
     ),
     "mounting": ("imu_rotation_deg", "lever_arm_m"),
 }

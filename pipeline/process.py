@@ -198,11 +198,32 @@ def load_config(path: str | Path | None) -> tuple[dict, str]:
     return doc, text
 
 
-def _filter_config(doc: dict, path: str | Path | None):
+#: IMU formats whose part the file names: their profile is the default configuration's base.
+_NAMED_IMU_PROFILES = {"bp3010": "table2"}
+
+
+def base_config(metadata: dict[str, dict[str, str]] | None):
+    """The configuration that missing keys take, from what the recording says of its IMU:
+    a BP3010 capture (``insgps.sources`` ``imu_format``) the paper's ``table2`` profile;
+    any other IMU the generic consumer-MEMS defaults with the white noise measured at rest
+    and the platform from the GNSS track (:meth:`navcore.filter_config.FilterConfig.
+    generic_mems`)."""
+    from navcore.filter_config import FilterConfig
+
+    fmt = ((metadata or {}).get("insgps.sources") or {}).get("imu_format", "")
+    if fmt in _NAMED_IMU_PROFILES:
+        return FilterConfig.from_profile(_NAMED_IMU_PROFILES[fmt])
+    if not metadata or "insgps.sources" not in metadata:
+        # not an insgps recording (a test's or another tool's): the library's default
+        return FilterConfig.from_profile("table2")
+    return FilterConfig.generic_mems()
+
+
+def _filter_config(doc: dict, path: str | Path | None, metadata: dict | None = None):
     from navcore.filter_config import FilterConfig
 
     try:
-        return FilterConfig.from_dict(doc)
+        return FilterConfig.from_dict(doc, base=base_config(metadata))
     except (ValueError, TypeError) as e:
         raise ConfigError(f"configuration: {e}", path=path) from e
 
@@ -1439,6 +1460,12 @@ def default_output(input_path: str | Path) -> Path:
 def read_provenance(path: str | Path) -> dict[str, str] | None:
     """The ``insgps.provenance`` metadata of a recording, or None (missing, unreadable or
     damaged file, or no such record)."""
+    return read_metadata_record(path, PROVENANCE)
+
+
+def read_metadata_record(path: str | Path, name: str) -> dict[str, str] | None:
+    """The last metadata record ``name`` of a recording, or None (missing, unreadable or
+    damaged file, or no such record)."""
     # the metadata index in the summary gives the record without decompressing any chunk
     from mcap.reader import make_reader
 
@@ -1446,7 +1473,7 @@ def read_provenance(path: str | Path) -> dict[str, str] | None:
         with open(path, "rb") as f:
             found = None
             for m in make_reader(f, validate_crcs=True).iter_metadata():
-                if m.name == PROVENANCE:
+                if m.name == name:
                     found = dict(m.metadata)
             return found
     except Exception:  # noqa: BLE001 - any damage means "not a usable output"
@@ -1468,7 +1495,9 @@ def up_to_date(input_path: str | Path, output_path: str | Path, *, config_path: 
     doc, _ = load_config(config_path)
     if prov.get("variants") != ",".join(resolve_variants(variants)):
         return False, "variants differ"
-    if prov.get("config_sha256") != config_digest(_filter_config(doc, config_path)):
+    sources = read_metadata_record(input_path, "insgps.sources")
+    md = {"insgps.sources": sources} if sources is not None else {}
+    if prov.get("config_sha256") != config_digest(_filter_config(doc, config_path, md)):
         return False, "configuration differs"
     if prov.get("input_sha256") != file_sha256(input_path):
         return False, "input changed"
@@ -1552,7 +1581,7 @@ def process_recording(
     inputs, recording, scan = read_stream_inputs(input_path, doc)
     sha = scan.sha256 or file_sha256(input_path)  # the first pass hashed what it read
     # the mounting of the recording's metadata, overridden by [mounting], is in inputs.mounting
-    config = _filter_config(doc, config_path)
+    config = _filter_config(doc, config_path, recording.metadata)
     t_read = time.perf_counter()
 
     say("run")
@@ -1597,7 +1626,7 @@ def process_recording(
         "version": package_version(),
         "variants": ",".join(names),
         "config_toml": text,
-        "config_sha256": config_digest(_filter_config(doc, config_path)),
+        "config_sha256": config_digest(config),
         "input_name": input_path.name,
         "input_sha256": sha,
         "t0_ns": str(inputs.t0_ns),
