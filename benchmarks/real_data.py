@@ -127,7 +127,6 @@ def run_kit(kit: Path, scorer, variants: str, work: Path, say) -> dict:
     out = {"default_variant": None, "kfgins": {k: base.get(k) for k in ("rms_of_max_h_m", "h_rms_gnss_m", "heading_rms_deg")},
            "mounting_rpy_deg": [round(x, 3) for x in rpy], "lever_arm_m": lever, "variants": {}}
     summaries_all = {v.name: v for v in res_all.variants}
-    details_all = getattr(res_all, "details", {}) or {}
     for v in res_out.variants:
         if v.name == "ins_only":
             continue
@@ -136,7 +135,6 @@ def run_kit(kit: Path, scorer, variants: str, work: Path, say) -> dict:
         sa = summaries_all[v.name]
         hd = e_all["heading_vs_rtk_course_deg"]["all"]
         fixes = max(int(res_all.gps_fixes), 1)
-        nis = (details_all.get(v.name) or {}).get("nis", {})
         out["variants"][v.name] = {
             "rms_of_max_h_m": e_out["outage_summary"]["rms_of_max_h"],
             "max_h_per_outage_m": [w["h_max"] for w in e_out["outages"]],
@@ -146,12 +144,23 @@ def run_kit(kit: Path, scorer, variants: str, work: Path, say) -> dict:
             "rejected_fraction": round(sa.fixes_rejected / fixes, 4),
             "fixes_rejected": int(sa.fixes_rejected),
             "fixes": int(res_all.gps_fixes),
-            "nis_mean": nis.get("pos_mean_per_dof"),
-            "nis_consistent": nis.get("consistent"),
+            "nis_mean": None if not sa.gps_pos_nis_count else round(sa.gps_pos_nis_mean, 3),
+            "nis_consistent": sa.nis_consistent,
         }
-    out["default_variant"] = getattr(res_all, "default_variant", None) or _default_variant()
-    out["estimated"] = getattr(res_all, "estimated", None)
+    out["default_variant"] = _default_variant()
+    out["estimated"] = _estimated(nav_all)
     return out
+
+
+def _estimated(nav: Path) -> dict:
+    """What the default processing estimated from the data (the alignment event's text,
+    the platform and the noise), from the output's events."""
+    from pipeline.frames import read_frame
+
+    ev = read_frame(str(nav), f"/nav/{_default_variant()}/events")
+    keep = ("alignment", "platform", "noise_estimate", "heading_init")
+    return {n.split("/", 1)[1]: m for n, m in zip(ev["name"].to_list(), ev["message"].to_list())
+            if n.split("/", 1)[-1] in keep}
 
 
 def _default_variant() -> str:
@@ -195,8 +204,8 @@ def print_table(kits: dict) -> None:
                                and d["heading_rms_deg"] <= kf["heading_rms_deg"]))
             checks.append(("fixes rejected <= 1 %", d["rejected_fraction"] <= 0.01))
             print("targets (default variant): " + "; ".join(f"{c}: {'met' if ok else 'NOT met'}" for c, ok in checks))
-        if k.get("estimated"):
-            print("estimated: " + json.dumps(k["estimated"]))
+        for key, msg in (k.get("estimated") or {}).items():
+            print(f"  {key}: {msg}")
 
 
 def main(argv=None) -> int:

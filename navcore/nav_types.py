@@ -37,7 +37,7 @@ VARIANTS = (
     "ekf15",
     "smoother",
 )
-DEFAULT_VARIANT = "combined_constrained"
+DEFAULT_VARIANT = "ekf15"
 
 
 @dataclass(frozen=True)

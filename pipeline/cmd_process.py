@@ -67,12 +67,20 @@ def process(
     t = res.timing
     table = Table(title=f"{res.output}  ({res.imu_samples} IMU samples, {res.gps_fixes} GPS fixes, "
                         f"{t['total_s']:.2f} s)")
-    for col in ("variant", "states", "filter epochs", "fixes rejected", "outages", "mode switches", "events"):
+    for col in ("variant", "states", "filter epochs", "fixes rejected", "outages", "mode switches", "events",
+                "GPS NIS/dof"):
         table.add_column(col, justify="left" if col == "variant" else "right")
+    flagged = []
     for v in res.variants:
+        nis = "-" if not v.gps_pos_nis_count else f"{v.gps_pos_nis_mean:.2f}" + ("" if v.nis_consistent else " !")
+        if v.gps_pos_nis_count and not v.nis_consistent:
+            flagged.append(v.name)
         table.add_row(v.name, str(v.states), str(v.epochs), str(v.fixes_rejected), str(v.outages),
-                      str(v.mode_switches), str(v.events))
+                      str(v.mode_switches), str(v.events), nis)
     out.print(table)
+    if flagged:
+        out.print(f"inconsistent (mean GPS position NIS per degree of freedom outside 0.5-2; the noise model does "
+                  f"not match these data): {', '.join(flagged)}")
     out.print(f"time: read {t['read_s']:.2f} s, mechanization + filters {t['run_s']:.2f} s, "
               f"write {t['write_s']:.2f} s" + (f", verify {t['verify_s']:.2f} s" if "verify_s" in t else ""))
     if rrd_summary is not None:

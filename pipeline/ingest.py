@@ -148,10 +148,15 @@ class GpsStream:
     vdop: np.ndarray
     pdop: np.ndarray
     sigma_llh_m: np.ndarray  # (N, 3) lat, lon, alt sigmas for /gps/quality
+    # (N,) bool: sigma_enu_m derived from the fix quality (covariance type APPROXIMATED)
+    sigma_approximated: np.ndarray | None = None
 
     @staticmethod
     def concat(parts: Sequence["GpsStream"]) -> "GpsStream":
         names = GpsStream.__dataclass_fields__.keys()
+        for p in parts:
+            if p.sigma_approximated is None:
+                p.sigma_approximated = np.zeros(p.t_ns.size, dtype=bool)
         cat = {k: np.concatenate([getattr(p, k) for p in parts]) for k in names}
         order = np.argsort(cat["t_ns"], kind="stable")
         return GpsStream(**{k: v[order] for k, v in cat.items()})
@@ -162,6 +167,42 @@ def _imu_from_bp3010(d) -> ImuStream:
                      counter=(d.counter % 256).astype(np.uint32), status=d.status.astype(np.uint32))
 
 
+#: 1-sigma position error per GGA fix quality when the receiver reports none (no GST):
+#: (horizontal per axis, vertical) in metres, and whether they scale with the HDOP. Typical
+#: figures of each positioning mode: autonomous code positioning about 1.5 m per horizontal
+#: axis at HDOP 1 (a user range error of ~1.5 m; Kaplan & Hegarty, *Understanding GPS/GNSS*,
+#: 3rd ed., ch. 7), SBAS / code differential a few decimetres to a metre, RTK fixed
+#: centimetres, RTK float decimetres (the ambiguities not resolved), dead reckoning metres
+#: and growing. Vertical twice the horizontal (VDOP is typically 1.5-2 x HDOP).
+GGA_QUALITY_SIGMA_M = {
+    1: (1.5, 3.0, True),     # autonomous GNSS (SPS)
+    2: (0.7, 1.4, True),     # differential (DGPS, SBAS)
+    3: (1.5, 3.0, True),     # PPS
+    4: (0.02, 0.04, False),  # RTK fixed
+    5: (0.30, 0.60, False),  # RTK float
+    6: (10.0, 20.0, False),  # dead reckoning
+    7: (1.0, 2.0, False),    # manual input
+    8: (1.5, 3.0, True),     # simulator
+    9: (0.7, 1.4, True),     # SBAS (NMEA 4.11)
+}
+
+
+def sigma_from_quality(quality: np.ndarray, hdop: np.ndarray) -> np.ndarray:
+    """(N, 3) 1-sigma E, N, U (m) from the GGA fix quality and HDOP
+    (:data:`GGA_QUALITY_SIGMA_M`); NaN for an unknown quality. An unknown HDOP counts as 1,
+    and HDOP is clipped to [0.5, 20]; RTK sigmas are scaled by max(1, HDOP)."""
+    q = np.asarray(quality, dtype=np.int64)
+    hd = np.asarray(hdop, dtype=np.float64)
+    hd = np.clip(np.where(np.isfinite(hd), hd, 1.0), 0.5, 20.0)
+    out = np.full((q.size, 3), np.nan)
+    for code, (sh, sv, by_dop) in GGA_QUALITY_SIGMA_M.items():
+        m = q == code
+        k = hd[m] if by_dop else np.maximum(hd[m], 1.0)
+        out[m, 0] = out[m, 1] = sh * k
+        out[m, 2] = sv * k
+    return out
+
+
 def _gps_from_nmea(d) -> GpsStream:
     f = d.fixes
     n = f["t_ns"].size
@@ -170,13 +211,17 @@ def _gps_from_nmea(d) -> GpsStream:
     fix_type = np.where(fix_type < 0, from_q, fix_type)
     sig_llh = np.stack([f["sigma_lat_m"], f["sigma_lon_m"], f["sigma_alt_m"]], axis=1)
     sig_enu = sig_llh[:, [1, 0, 2]]
+    # no GST: the sigmas of the fix quality (RTK fixed, float, DGPS, SPS ...) and HDOP
+    approx = ~np.all(np.isfinite(sig_enu), axis=1)
+    sig_enu = np.where(approx[:, None], sigma_from_quality(f["quality"], f["hdop"]), sig_enu)
+    approx &= np.all(np.isfinite(sig_enu), axis=1)
     vel = np.stack([f["vel_n_m_s"], f["vel_e_m_s"], np.full(n, np.nan)], axis=1)
     height = np.where(np.isfinite(f["height_m"]), f["height_m"], np.nan)
     return GpsStream(t_ns=f["t_ns"], lat_deg=f["lat_deg"], lon_deg=f["lon_deg"], height_m=height,
                      sigma_enu_m=sig_enu, vel_ned=vel, speed_m_s=f["speed_m_s"], course_deg=f["track_deg"],
                      sigma_speed_m_s=np.full(n, np.nan), fix_type=fix_type.astype(np.uint32),
                      num_sv=np.clip(f["num_sv"], 0, None).astype(np.uint32), hdop=f["hdop"], vdop=f["vdop"],
-                     pdop=f["pdop"], sigma_llh_m=sig_llh)
+                     pdop=f["pdop"], sigma_llh_m=sig_llh, sigma_approximated=approx)
 
 
 def _stream_report(t_ns: np.ndarray, nominal_ns: int | None = None) -> dict:
@@ -384,7 +429,10 @@ def ingest_captures(
     cov[known, 0] = g.sigma_enu_m[known, 0] ** 2
     cov[known, 4] = g.sigma_enu_m[known, 1] ** 2
     cov[known, 8] = g.sigma_enu_m[known, 2] ** 2
-    cov_type = np.where(known, 2, 0).astype(np.uint32)
+    approx = g.sigma_approximated if g.sigma_approximated is not None else np.zeros(n, dtype=bool)
+    # LocationFix covariance type: 2 DIAGONAL_KNOWN (the receiver's own figures), 1
+    # APPROXIMATED (from the fix quality, GGA_QUALITY_SIGMA_M), 0 UNKNOWN
+    cov_type = np.where(known, np.where(approx, 1, 2), 0).astype(np.uint32)
     has_pos = np.isfinite(g.lat_deg) & np.isfinite(g.lon_deg) & np.isfinite(g.height_m)
     report["gps_fixes_without_height"] = int(np.count_nonzero(np.isfinite(g.lat_deg) & ~np.isfinite(g.height_m)))
     # chunks compressed on two threads where there are two CPUs (the file is the same)

@@ -281,6 +281,11 @@ class VariantSummary:
 
     states : navigation states written (IMU rate); epochs : filter epochs;
     fixes_rejected : GPS epochs with a rejected position or velocity innovation;
+    gps_pos_nis_mean : mean normalized innovation squared of the GPS positions per degree
+        of freedom (1 for a filter whose covariance matches its errors; NaN without fixes),
+        over ``gps_pos_nis_count`` fixes; ``nis_consistent``: the mean inside
+        :data:`NIS_CONSISTENT_BAND` (a factor of two either way in variance), None without
+        fixes;
     outages : GPS outages detected; mode_switches : feedback <-> feed-forward switches;
     events : events written.
     """
@@ -292,6 +297,24 @@ class VariantSummary:
     outages: int
     mode_switches: int
     events: int
+    gps_pos_nis_mean: float = float("nan")
+    gps_pos_nis_count: int = 0
+    nis_consistent: bool | None = None
+
+    def add_nis(self, mean: float, count: int) -> None:
+        """Merge the GPS-position NIS of ``count`` more fixes with mean ``mean``."""
+        if count <= 0:
+            return
+        n = self.gps_pos_nis_count
+        self.gps_pos_nis_mean = mean if n == 0 else (self.gps_pos_nis_mean * n + mean * count) / (n + count)
+        self.gps_pos_nis_count = n + count
+        lo, hi = NIS_CONSISTENT_BAND
+        self.nis_consistent = bool(lo <= self.gps_pos_nis_mean <= hi)
+
+
+#: Band of the mean GPS-position NIS per degree of freedom inside which a variant is called
+#: consistent: its covariance within a factor of two of its innovations' scatter.
+NIS_CONSISTENT_BAND = (0.5, 2.0)
 
 
 @dataclass
@@ -1101,6 +1124,7 @@ class _VariantOut:
         acc.states = self.counts[f"{NAV_PREFIX}{self.name}/state"]
         acc.epochs += s.epochs
         acc.fixes_rejected += s.fixes_rejected
+        acc.add_nis(s.gps_pos_nis_mean, s.gps_pos_nis_count)
 
     def _events(self, events) -> None:
         if not events:
@@ -1141,7 +1165,12 @@ def summarize_variant(res: VariantResult, state_rate_hz: float | None = None) ->
     kind = np.asarray(inn.kind)
     rej = ~np.asarray(inn.accepted, dtype=bool) & isin(kind, (MEAS_GPS_POS, MEAS_GPS_VEL))
     kinds = [e.kind for e in res.events]
-    return VariantSummary(
+    pos = kind == MEAS_GPS_POS
+    z = np.asarray(inn.z, dtype=np.float64).reshape(-1, 3)[pos]
+    dof = np.maximum(np.count_nonzero(np.isfinite(z), axis=1), 1)
+    nis = np.asarray(inn.nis, dtype=np.float64)[pos] / dof
+    nis = nis[np.isfinite(nis)]
+    out = VariantSummary(
         name=res.name,
         states=int(np.asarray(res.nav.t_s).shape[0]) if state_rate_hz is None
         else int(_decimate(_t_ns(0, res.nav.t_s), state_rate_hz).shape[0]),
@@ -1151,6 +1180,8 @@ def summarize_variant(res: VariantResult, state_rate_hz: float | None = None) ->
         mode_switches=kinds.count("mode_switch"),
         events=len(kinds),
     )
+    out.add_nis(float(nis.mean()) if nis.size else float("nan"), int(nis.size))
+    return out
 
 
 def _replaced(topic: str, prefixes: Sequence[str]) -> bool:
