@@ -31,9 +31,10 @@ about 60 seconds in order to estimate the deterministic errors")
    of fixes) is the heading at the rest period. It needs no velocity from the receiver
    (position-only receivers), no speed threshold, and gives the IMU's heading whatever the
    course does (a hand-held device, an aircraft's crab angle, a car's side slip). A window
-   is taken when the GNSS accelerations it holds are well above the fit's residual; else
-   the first reliable GPS course over ground: ``REQUIRED_COG_FIXES`` consecutive fixes above the speed threshold whose courses
-   agree (after removing the gyro-measured turn between them) within
+   is taken when the GNSS accelerations it holds are well above the fit's residual. It is
+   used when the receiver gives no reliable course over ground (position-only receivers,
+   walking speeds); the course comes first: ``REQUIRED_COG_FIXES`` consecutive fixes above
+   the speed threshold whose courses agree (after removing the gyro-measured turn between them) within
    ``COG_AGREEMENT_RAD``. The heading at the rest period is the course minus the heading
    change the gyros measured from the rest period to that fix (body rate integrated as a
    quaternion, Earth and transport rate neglected over those seconds), through the mounting
@@ -383,16 +384,14 @@ def align(imu: ImuData, gps: GpsData | None, config, mounting: Mounting = Mounti
         yaw = float(initial["yaw"])
         source = "given"
     elif has_gps:
-        yaw_sigma = np.nan
-        if rest is not None:
+        yaw, t_hdg = _heading_from_course(t, dt, dth, b_g, gps, config, C_vb, roll, pitch,
+                                          i1 if rest is not None else 0)
+        if np.isfinite(yaw):
+            source = "gps_course"
+        elif rest is not None:
             yaw, t_hdg, yaw_sigma = _heading_from_acceleration(t, dt, dth, dv, b_g, gps, roll, pitch, i1, lat_e, h_e)
             if np.isfinite(yaw):
                 source = "acceleration_match"
-        if not np.isfinite(yaw):
-            yaw, t_hdg = _heading_from_course(t, dt, dth, b_g, gps, config, C_vb, roll, pitch,
-                                              i1 if rest is not None else 0)
-            if np.isfinite(yaw):
-                source = "gps_course"
     if rest is not None and np.isfinite(yaw):
         C_nb = dcm_from_euler(roll, pitch, yaw)
         b_g = w_mean - C_nb.T @ w_ie
@@ -463,6 +462,7 @@ def _heading_from_course(t, dt, dth, b_g, gps: GpsData, config, C_vb, roll, pitc
 #: largest ratio of the fit's residual to the GNSS acceleration signal for a window to count.
 ACCEL_MATCH_FIXES = 15
 ACCEL_MATCH_STEP = 3
+ACCEL_MATCH_STRIDES = (1, 2, 4, 8)
 ACCEL_MATCH_MAX_RESIDUAL_RATIO = 0.35
 #: Signal floor: the RMS of the GNSS second differences must exceed this (m) in a window.
 ACCEL_MATCH_MIN_SIGNAL_M = 0.05
@@ -534,9 +534,55 @@ def _heading_from_acceleration(t, dt, dth, dv, b_g, gps: GpsData, roll, pitch, i
     re = (float(transverse_radius(lat0)) + h0) * np.cos(lat0)
     pn = np.stack([(lat - lat[0]) * rn, (lon - lon[0]) * re], axis=1)
     steps = np.diff(gt)
-    T = float(median(steps))
-    if not T > 0:
+    T0 = float(median(steps))
+    if not T0 > 0:
         return np.nan, np.nan, np.nan
+    uni = np.abs(steps - T0) <= 0.02 * T0
+    cum_bad = np.concatenate([[0], np.cumsum(~uni)])  # non-uniform steps before each fix
+    q0 = quat_from_euler(roll, pitch, 0.0)
+    g = float(normal_gravity(lat0, h0))
+    # strides of 1, 2, 4, 8 fix intervals: the signal of a second difference grows with the
+    # square of its baseline, its noise (sqrt(6) sigma of a white fix error) does not
+    for stride in ACCEL_MATCH_STRIDES:
+        T = stride * T0
+        idx = np.arange(stride, pn.shape[0] - stride)
+        if idx.size < ACCEL_MATCH_FIXES:
+            break
+        # uniform spacing over [idx - stride, idx + stride]
+        idx = idx[cum_bad[idx + stride] - cum_bad[idx - stride] == 0]
+        if idx.size < ACCEL_MATCH_FIXES:
+            continue
+        d2_gnss = pn[idx + stride] - 2.0 * pn[idx] + pn[idx - stride]
+        tm = gt[idx]
+        d2_imu = _accel_second_differences(np.ascontiguousarray(t), np.ascontiguousarray(dt), np.ascontiguousarray(dth),
+                                           np.ascontiguousarray(dv), np.asarray(b_g, dtype=np.float64), q0,
+                                           int(i_from), g, np.ascontiguousarray(tm), T)
+        have = np.all(np.isfinite(d2_imu), axis=1)
+        for w0 in range(0, idx.size - ACCEL_MATCH_FIXES + 1, ACCEL_MATCH_STEP):
+            w = slice(w0, w0 + ACCEL_MATCH_FIXES)
+            if not np.all(have[w]) or tm[w0 + ACCEL_MATCH_FIXES - 1] - tm[w0] > 1.5 * T0 * (ACCEL_MATCH_FIXES - 1):
+                continue
+            a = d2_imu[w]
+            b = d2_gnss[w]
+            sig = float(np.sqrt(np.mean(np.sum(b * b, axis=1))))
+            if sig < ACCEL_MATCH_MIN_SIGNAL_M:
+                continue
+            # R(psi) a ~ b: psi = atan2(sum a x b, sum a . b)
+            psi = float(np.arctan2(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]),
+                                   np.sum(a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1])))
+            c, s_ = np.cos(psi), np.sin(psi)
+            ra = np.stack([c * a[:, 0] - s_ * a[:, 1], s_ * a[:, 0] + c * a[:, 1]], axis=1)
+            res = float(np.sqrt(np.mean(np.sum((ra - b) ** 2, axis=1))))
+            if res > ACCEL_MATCH_MAX_RESIDUAL_RATIO * sig:
+                continue
+            # the fit's angle sigma (residual over the signal, per independent difference)
+            # and the gyro drift since the rest period (1 deg plus 0.01 deg/s: a consumer
+            # gyro's bias left after the rest)
+            n_ind = max(ACCEL_MATCH_FIXES / stride, 1.0)
+            sig_fit = res / (sig * np.sqrt(n_ind))
+            drift = np.deg2rad(1.0 + 0.01 * max(float(tm[w0] - t_rest), 0.0))
+            return float(wrap_pi(psi)), float(tm[w0]), float(np.hypot(sig_fit, drift))
+    return np.nan, np.nan, np.nan
     # second differences of the positions at interior fixes with uniform spacing
     uni = np.abs(steps - T) <= 0.02 * T
     mid = np.flatnonzero(uni[:-1] & uni[1:]) + 1
