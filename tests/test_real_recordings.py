@@ -1,0 +1,228 @@
+"""What real recordings need: receiver sigmas from the fix quality, headers that say their
+time base, position-only heading, the platform from the GNSS track, the defaults for an
+IMU the file does not name, and the accuracy on the real kits in ../shared/data/real."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from navcore.alignment import align
+from navcore.engine import detect_platform, rest_noise
+from navcore.filter_config import FilterConfig
+from navcore.nav_types import GpsData, ImuData
+from navcore.sim import simulate
+from pipeline.ingest import GGA_QUALITY_SIGMA_M, sigma_from_quality
+from pipeline.textlogs import gps_to_utc_ns, parse_imu_csv
+
+ROOT = Path(__file__).resolve().parents[1]
+KITS = ROOT.parent / "shared" / "data" / "real"
+
+
+# ------------------------------------------------------------------ fix quality -> sigma
+@pytest.mark.parametrize("quality, hdop, h, v", [
+    (1, 1.0, 1.5, 3.0),     # SPS at HDOP 1
+    (1, 2.0, 3.0, 6.0),     # SPS scales with HDOP
+    (2, 1.0, 0.7, 1.4),     # DGPS
+    (9, 3.0, 2.1, 4.2),     # SBAS (NMEA 4.11) scales with HDOP
+    (3, 1.0, 1.5, 3.0),     # PPS
+    (4, 0.6, 0.02, 0.04),   # RTK fixed: centimetres, never below the table at HDOP < 1
+    (4, 2.0, 0.04, 0.08),   # RTK fixed at a poor HDOP
+    (5, 1.0, 0.30, 0.60),   # RTK float: decimetres
+    (6, 1.0, 10.0, 20.0),   # dead reckoning
+    (7, 1.0, 1.0, 2.0),     # manual input
+    (8, 1.0, 1.5, 3.0),     # simulator
+])
+def test_every_gga_quality_has_a_sigma(quality, hdop, h, v):
+    s = sigma_from_quality(np.array([quality]), np.array([hdop]))
+    assert s.shape == (1, 3)
+    assert s[0] == pytest.approx([h, h, v])
+
+
+def test_unknown_quality_and_hdop():
+    s = sigma_from_quality(np.array([0, 42, 1]), np.array([1.0, 1.0, np.nan]))
+    assert np.all(np.isnan(s[:2]))
+    assert s[2] == pytest.approx([1.5, 1.5, 3.0])  # an unknown HDOP counts as 1
+    assert set(GGA_QUALITY_SIGMA_M) == set(range(1, 10))
+
+
+def _nmea(body: str) -> bytes:
+    c = 0
+    for ch in body.encode():
+        c ^= ch
+    return f"${body}*{c:02X}\r\n".encode()
+
+
+def test_ingest_rtk_fixed_gives_centimetre_covariance(tmp_path):
+    from pipeline.frames import read_frame
+    from pipeline.ingest import ingest_captures
+
+    lines = []
+    for k in range(20):
+        hh, mm, ss = 12, 0, k
+        q = 4 if k < 10 else 5
+        lines.append(_nmea(f"GNGGA,{hh:02d}{mm:02d}{ss:02d}.00,4005.8014960,N,10508.8299900,W,{q},25,0.9,"
+                           f"1601.435,M,-21.387,M,,"))
+        lines.append(_nmea(f"GNRMC,{hh:02d}{mm:02d}{ss:02d}.00,A,4005.8014960,N,10508.8299900,W,0.010,,280825,,,R"))
+    (tmp_path / "g.nmea").write_bytes(b"".join(lines))
+    # GPS seconds of week of 2025-08-28 12:00:00 UTC (Thursday, week 2381) and 18 leap seconds
+    sow0 = 4 * 86400 + 12 * 3600 + 18
+    t = sow0 - 1.0 + 0.01 * np.arange(2300)
+    rows = "\n".join(f"{x:.3f},0,0,0,0,0,-9.8" for x in t)
+    (tmp_path / "imu.csv").write_text("t_gps_s,gx_radps,gy_radps,gz_radps,ax_mps2,ay_mps2,az_mps2\n" + rows + "\n")
+    rep = ingest_captures(tmp_path / "imu.csv", tmp_path / "g.nmea", tmp_path / "r.mcap")
+    assert rep["overlap"] is True  # t_gps_s read as GPS seconds of week, the week from the RMC date
+    fix = read_frame(str(tmp_path / "r.mcap"), "/gps/fix")
+    cov = np.stack([fix[f"position_covariance_{i}_m2"].to_numpy() for i in range(9)], axis=1)
+    types = fix["position_covariance_type"].to_numpy()
+    assert np.all(types == 1)  # APPROXIMATED: from the fix quality, not the receiver's own figure
+    assert np.sqrt(cov[:10, 0]) == pytest.approx(0.02) and np.sqrt(cov[:10, 8]) == pytest.approx(0.04)
+    assert np.sqrt(cov[10:, 0]) == pytest.approx(0.30) and np.sqrt(cov[10:, 8]) == pytest.approx(0.60)
+
+
+# ------------------------------------------------------------------ CSV headers
+def test_csv_t_gps_s_is_gps_seconds_of_week():
+    text = b"t_gps_s,gx_radps,gy_radps,gz_radps,ax_mps2,ay_mps2,az_mps2\n408640.5,0,0,0,0,0,0\n408640.51,0,0,0,0,0,0\n"
+    d = parse_imu_csv(text, gps_week=2381)
+    assert d.t_ns[0] == gps_to_utc_ns(2381, np.array([408640.5]))[0]
+    assert d.report["options"]["time_base"] == "sow"
+    with pytest.raises(Exception, match="week"):
+        parse_imu_csv(text)  # seconds of week without a week is an error, not 1970
+
+
+def test_csv_units_from_column_names():
+    text = b"time_ns,gx_dps,gy_dps,gz_dps,ax_g,ay_g,az_g\n1000000000,1,0,0,0,0,-1\n1010000000,1,0,0,0,0,-1\n"
+    d = parse_imu_csv(text)
+    assert d.report["options"]["gyro_unit"] == "deg/s" and d.report["options"]["accel_unit"] == "g"
+    assert d.dtheta[1, 0] == pytest.approx(np.radians(1.0) * 0.01)
+    assert d.dv[1, 2] == pytest.approx(-9.80665 * 0.01)
+    assert d.t_ns[0] == 1_000_000_000
+
+
+# ------------------------------------------------------------------ platform
+def _track(speed, climb_rate=0.0, n=120, dt=1.0):
+    t = np.arange(n) * dt
+    lat0 = np.radians(45.0)
+    north = speed * t
+    return GpsData(t_s=t, lat_rad=lat0 + north / 6.371e6, lon_rad=np.full(n, -1.6), height_m=100.0 + climb_rate * t,
+                   vel_n=np.full((n, 3), np.nan), sigma_pos_ned_m=np.full((n, 3), np.nan),
+                   sigma_vel_ned_m_per_s=np.full((n, 3), np.nan))
+
+
+def test_platform_from_the_gnss_track():
+    assert detect_platform(_track(1.3)) == "pedestrian"
+    assert detect_platform(_track(15.0)) == "car"
+    assert detect_platform(_track(20.0, climb_rate=5.0)) == "aircraft"
+    assert detect_platform(_track(90.0)) == "aircraft"
+    assert detect_platform(None) == "car"
+
+
+# ------------------------------------------------------------------ heading without velocity
+@pytest.mark.parametrize("scenario", ["straight", "figure-eight"])
+def test_position_only_receiver_heading_from_acceleration(scenario):
+    s = simulate(scenario, duration_s=120.0, seed=1)
+    g = s.gps_data()
+    g = dataclasses.replace(g, vel_n=np.full_like(np.asarray(g.vel_n), np.nan))
+    al, _ = align(s.imu_data(), g, FilterConfig.from_profile())
+    assert al["heading_source"] == "acceleration_match"
+    err = np.degrees(np.angle(np.exp(1j * (al["yaw_rad"] - s.truth_yaw[0]))))
+    assert abs(err) < 3.0
+    # the reported sigma covers the error
+    assert abs(err) < 3.0 * np.degrees(al["heading_sigma_rad"])
+
+
+def test_rest_noise_recovers_a_white_noise_density():
+    rng = np.random.default_rng(3)
+    n, dt = 20000, 0.01
+    N_g, N_a = 2e-4, 3e-3  # rad/sqrt(s), m/s/sqrt(s)
+    dth = rng.normal(0.0, N_g * np.sqrt(dt), (n, 3))
+    dv = rng.normal(0.0, N_a * np.sqrt(dt), (n, 3)) + np.array([0.0, 0.0, -9.8 * dt])
+    imu = ImuData(t_s=dt * (1 + np.arange(n)), dtheta_b=dth, dv_b=dv, dt_s=np.full(n, dt))
+    g, a = rest_noise(imu, 0.0, n * dt)
+    assert g == pytest.approx(np.full(3, N_g), rel=0.03)
+    assert a == pytest.approx(np.full(3, N_a), rel=0.03)
+
+
+def test_generic_defaults_do_not_assume_a_bp3010():
+    from pipeline.process import base_config
+
+    bp = base_config({"insgps.sources": {"imu_format": "bp3010"}})
+    gen = base_config({"insgps.sources": {"imu_format": "csv"}})
+    t2 = FilterConfig.from_profile("table2")
+    assert np.array_equal(bp.gyro_white_noise_rad_per_sqrt_s, t2.gyro_white_noise_rad_per_sqrt_s)
+    # the generic consumer-MEMS floor is an order of magnitude above the BP3010's Table II
+    assert np.all(gen.gyro_white_noise_rad_per_sqrt_s > 5 * t2.gyro_white_noise_rad_per_sqrt_s)
+    assert gen.noise_from_rest and gen.platform == "auto" and gen.gps_error_correlation_time_s == 0.0
+    assert gen.gyro_bias_sigma_rad_per_s >= np.radians(1.0) and gen.accel_bias_sigma_m_per_s2 >= 0.3
+
+
+# ------------------------------------------------------------------ the real kits
+def _kit(name):
+    d = KITS / name
+    if not d.is_dir():
+        pytest.skip(f"{d} is missing (the real-data kits of ../shared/data/real)")
+    return d
+
+
+@pytest.fixture(scope="module")
+def walk_run(tmp_path_factory):
+    """The walk kit with every fix, ingested and processed as a user would (the kit's
+    mounting and lever arm only)."""
+    kit = _kit("walk-0827")
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import real_data
+
+    from pipeline.ingest import ingest_captures
+    from pipeline.process import process_recording
+
+    meta = json.loads((kit / "meta.json").read_text())
+    rpy, lever = real_data.kit_mounting(meta)
+    tmp = tmp_path_factory.mktemp("walk")
+    ingest_captures(kit / "imu.csv", kit / "gnss.nmea", tmp / "w.mcap", imu_rotation_deg=rpy, lever_arm_m=lever)
+    res = process_recording(tmp / "w.mcap", tmp / "w.nav.mcap", variants="ekf15,smoother")
+    scorer = real_data._scorer(KITS)
+    truth = scorer.load_truth(str(kit / "reference.txt"))
+    windows = json.loads((kit / "outages.json").read_text())["windows"]
+    scores = {v: scorer.evaluate(truth, real_data.trajectory(tmp / "w.nav.mcap", v, int(meta["gps_week"])), windows,
+                                 lever) for v in ("ekf15", "smoother")}
+    return res, scores
+
+
+def test_walk_kit_rtk_fixes_are_followed_and_none_rejected(walk_run):
+    res, scores = walk_run
+    by = {v.name: v for v in res.variants}
+    # RTK fixed at 1 Hz: centimetres (before the fix moved to the epoch with the right sign
+    # and the RTK sigma from GGA quality 4, this was 1-2 m)
+    assert scores["ekf15"]["outside_settled"]["h_rms"] < 0.06
+    assert scores["smoother"]["outside_settled"]["h_rms"] < 0.03
+    assert by["ekf15"].fixes_rejected <= 0.01 * res.gps_fixes
+    assert by["ekf15"].gps_pos_nis_count > 100 and np.isfinite(by["ekf15"].gps_pos_nis_mean)
+
+
+def test_walk_kit_heading_and_platform_from_the_data(tmp_path):
+    kit = _kit("walk-0827")
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import real_data
+
+    from pipeline.frames import read_frame
+    from pipeline.ingest import ingest_captures
+    from pipeline.process import process_recording
+
+    meta = json.loads((kit / "meta.json").read_text())
+    rpy, lever = real_data.kit_mounting(meta)
+    ingest_captures(kit / "imu.csv", kit / "gnss_outage.nmea", tmp_path / "w.mcap", imu_rotation_deg=rpy,
+                    lever_arm_m=lever)
+    process_recording(tmp_path / "w.mcap", tmp_path / "w.nav.mcap", variants="ekf15")
+    ev = read_frame(str(tmp_path / "w.nav.mcap"), "/nav/ekf15/events")
+    msgs = dict(zip(ev["name"].to_list(), ev["message"].to_list()))
+    assert msgs["ekf15/platform"].startswith("platform pedestrian")
+    # the kit's acceleration-consistent device heading is 158.5 deg (its README, 4.11)
+    import re
+
+    yaw = float(re.search(r"(-?[\d.]+) deg at the start", msgs["ekf15/heading_init"]).group(1))
+    assert abs(((yaw - 158.54) + 180) % 360 - 180) < 6.0
