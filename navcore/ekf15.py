@@ -54,7 +54,9 @@ Processing loop (one numba kernel, :func:`ekf15_kernel`)
 1. Every IMU sample: subtract the running bias estimates from the increments, one
    full mechanization step (:mod:`navcore.strapdown`), and accumulate the time-weighted
    attitude quaternion and the NED velocity increment ``C_nb dv``.
-2. Every ``kf_period_s`` (filter epoch, on an IMU sample time): ``F`` at the interval's
+2. Every ``kf_period_s`` and at the first IMU sample at or after each GPS fix (filter
+   epoch, on an IMU sample time; at most one fix epoch per half period, the period restarts
+   at each epoch): ``F`` at the interval's
    mean attitude (normalized mean quaternion) and mean specific force (``F`` is linear in
    both, so this equals the mean of ``F`` over the interval to second order in the turn
    within it) with the epoch's position and velocity; ``Phi, Qd`` by the truncated Taylor
@@ -62,7 +64,7 @@ Processing loop (one numba kernel, :func:`ekf15_kernel`)
    and ``P- = Phi P+ Phi^T + Qd`` (``x- = Phi x+ = 0`` in closed loop).
 3. Measurements, each gated by a chi-square test on its NIS (:func:`navcore.kalman.
    correct_gated`): GPS position and velocity with lever arm (the latest fix of the
-   interval, moved to the epoch with the GPS velocity); vehicle heading from GPS course
+   interval, moved to the epoch, at most one sample period later, with the INS velocity); vehicle heading from GPS course
    once at start (in-motion heading initialization, a hard reset of yaw); during a GPS
    outage the non-holonomic constraint (white-equivalent sigma of a constraint error
    correlated over ``nhc_correlation_time_s``, :func:`nhc_white_equivalent_sigma`) and a
