@@ -215,6 +215,7 @@ class FilterConfig:
     scale_factor_states: bool = False
     platform: str = "auto"
     noise_from_rest: bool = False
+    gps_quality_sigmas: bool = False
     # [mounting]
     imu_rotation_deg: np.ndarray = field(default_factory=lambda: np.zeros(3))
     lever_arm_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -241,7 +242,7 @@ class FilterConfig:
             elif f.name == "platform":
                 if v not in PLATFORMS:
                     raise ValueError(f"platform must be one of {', '.join(repr(c) for c in PLATFORMS)}, got {v!r}")
-            elif f.name in ("scale_factor_states", "noise_from_rest"):
+            elif f.name in ("scale_factor_states", "noise_from_rest", "gps_quality_sigmas"):
                 if not isinstance(v, (bool, np.bool_)):
                     raise ValueError(f"{f.name} must be true or false, got {v!r}")
                 object.__setattr__(self, f.name, bool(v))
@@ -344,6 +345,8 @@ class FilterConfig:
           reported or quality-derived sigma (``/gps/fix`` covariance, set by ingest from the
           receiver's accuracy fields or fix quality) already holds its error, and an
           averaging model of correlated errors deweights RTK fixes by an order of magnitude;
+        - the fix-quality sigmas of ingest (RTK fixed centimetres ...; ``gps_quality_sigmas``)
+          where the receiver reports none;
         - ``platform = "auto"``: the constraints that hold for the platform the GNSS track
           shows (:func:`navcore.engine.detect_platform`).
 
@@ -376,6 +379,7 @@ class FilterConfig:
             gps_error_correlation_time_s=0.0,
             gps_error_states="none",
             platform="auto",
+            gps_quality_sigmas=True,
         )
         vals.update(overrides)
         return cls(**vals)
@@ -608,6 +612,7 @@ SECTIONS: dict[str, tuple[str, ...]] = {
         "height_constraint_grade",
         "scale_factor_states",
         "platform",
+        "gps_quality_sigmas",
     ),
     "mounting": ("imu_rotation_deg", "lever_arm_m"),
 }

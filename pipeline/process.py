@@ -474,7 +474,10 @@ def engine_inputs(recording, doc: dict | None = None, *, imu: tuple[int, ImuData
     ctype = f.get("position_covariance_type")
     if cov is not None and ctype is not None:
         cov = np.asarray(cov, dtype=np.float64)[fo]
-        known = np.asarray(ctype)[fo] > 0
+        # type 1 (APPROXIMATED: from the fix quality, pipeline.ingest.GGA_QUALITY_SIGMA_M)
+        # counts when the configuration takes the quality sigmas (gps_quality_sigmas)
+        use_q = (doc.get("filter") or {}).get("gps_quality_sigmas", base_config(recording.metadata).gps_quality_sigmas)
+        known = np.asarray(ctype)[fo] >= (1 if use_q is True else 2)
         with np.errstate(invalid="ignore"):
             enu_diag = np.sqrt(np.where(cov[:, [4, 0, 8]] >= 0, cov[:, [4, 0, 8]], np.nan))
         sig_pos[known] = enu_diag[known]

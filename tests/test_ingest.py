@@ -84,7 +84,11 @@ def test_simulated_capture_round_trips_bit_for_bit(capture, tmp_path):
     np.testing.assert_array_equal([m.latitude for _, m in fix], _nmea_degrees(res.gps_lat[ok]))
     np.testing.assert_array_equal([m.longitude for _, m in fix], _nmea_degrees(res.gps_lon[ok]))
     np.testing.assert_allclose([m.altitude for _, m in fix], res.gps_h[ok], rtol=0, atol=1e-9)
-    assert all(m.position_covariance_type == 0 for _, m in fix)  # no GST in the simulated log
+    # no GST in the simulated log: the sigmas of its fix quality (1 = GPS SPS: 1.5 m x HDOP per
+    # horizontal axis), stored as APPROXIMATED
+    assert all(m.position_covariance_type == 1 for _, m in fix)
+    hd = np.clip(res.gps_hdop[ok], 0.5, 20.0)
+    np.testing.assert_allclose([m.position_covariance[0] for _, m in fix], (1.5 * hd) ** 2, rtol=1e-12)
     vel = msgs["/gps/velocity"]
     np.testing.assert_allclose([m.speed_m_per_s for _, m in vel if np.isfinite(m.speed_m_per_s)],
                                res.gps_speed[ok], rtol=0, atol=1e-12)
