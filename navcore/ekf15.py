@@ -497,6 +497,32 @@ def _motion_nis(v_n, P, zupt_sig):
     return (d * v_n[0] * v_n[0] - 2.0 * b * v_n[0] * v_n[1] + a * v_n[1] * v_n[1]) / det
 
 
+#: Samples of INS velocity kept for the receiver's velocity latency (0.5 s at 2 kHz).
+VEL_HISTORY = 1024
+
+
+@njit(cache=True)
+def _velocity_at(rb_t, rb_v, rb_i, tt, v_now, t_now, out):
+    # INS velocity at time tt from the history ring (linear between samples); the current
+    # velocity at or after t_now, the oldest kept before the history
+    if tt >= t_now:
+        for i in range(3):
+            out[i] = v_now[i]
+        return
+    R = rb_t.shape[0]
+    j = (rb_i - 1) % R  # newest
+    for _n in range(R - 1):
+        jp = (j - 1) % R
+        if rb_t[jp] <= tt:
+            w = (tt - rb_t[jp]) / (rb_t[j] - rb_t[jp]) if rb_t[j] > rb_t[jp] else 0.0
+            for i in range(3):
+                out[i] = rb_v[jp, i] + w * (rb_v[j, i] - rb_v[jp, i])
+            return
+        j = jp
+    for i in range(3):
+        out[i] = rb_v[j, i]
+
+
 @njit(cache=True)
 def _push_event(ev_code, ev_t, ne, code, t):
     # the buffer is sized for every epoch event; only IMU-gap events can exhaust it, and
@@ -516,7 +542,7 @@ def ekf15_kernel(t, dth, dvel, dts,
                  def_pos_sig, def_vel_sig, nhc_sig, height_sig, zupt_sig, at_rest,
                  outage_thr, heading_thr, heading_init_needed, use_constraints, gps_corr_s,
                  layout, sg0, sa0, height_grade, motion_gate, zaru_sig, use_zaru, rest_speed,
-                 sensor_sig, maneuver_T, ige, gps_frac):
+                 sensor_sig, maneuver_T, ige, gps_frac, vel_lag):
     """The whole EKF run, 15 or 21 states (see the module doc for the steps).
 
     Parameters
@@ -562,6 +588,9 @@ def ekf15_kernel(t, dth, dvel, dts,
         states), -1 without them (module doc, "GPS position error states").
     gps_frac : float, fraction of each fix's variance that is time-correlated (the GPS
         error states' share); the rest is the white noise of the update.
+    vel_lag : float, latency of the receiver's velocity behind its position (s): a fix's
+        velocity is compared with the INS velocity at the fix time minus ``vel_lag``
+        (kept for the last :data:`VEL_HISTORY` samples, corrected with each feedback).
 
     Returns
     -------
@@ -680,6 +709,11 @@ def ekf15_kernel(t, dth, dvel, dts,
     w_T = np.empty((nx, nx))
     w_Tt = np.empty((nx, nx))
     w_C = np.empty((nx, nx))
+    # INS velocity history for the receiver's velocity latency
+    rb_t = np.full(VEL_HISTORY, -np.inf)
+    rb_v = np.zeros((VEL_HISTORY, 3))
+    rb_i = 0
+    v_use = np.zeros(3)
 
     for k in range(N):
         dt_nom = dts[k]
@@ -723,6 +757,10 @@ def ekf15_kernel(t, dth, dvel, dts,
         for i in range(4):
             acc_q[i] += 0.5 * q[i] * dt_m
         t_acc += dt_m
+        rb_t[rb_i] = t[k]
+        for i in range(3):
+            rb_v[rb_i, i] = v[i]
+        rb_i = (rb_i + 1) % VEL_HISTORY
         if not at_rest[k]:
             rest_all = False
 
@@ -895,7 +933,9 @@ def ekf15_kernel(t, dth, dvel, dts,
                 if not acc:
                     ne = _push_event(ev_code, ev_t, ne, _EV_FIX_REJECTED, te)
                 if np.isfinite(gv[0]) and np.isfinite(gv[1]):
-                    z, H, R = gps_velocity_meas(layout, v, C_nb, omega_b, lever_b, gv, sv)
+                    # the INS velocity at the time the receiver's velocity refers to
+                    _velocity_at(rb_t, rb_v, rb_i, gps_t[fix] - vel_lag, v, te, v_use)
+                    z, H, R = gps_velocity_meas(layout, v_use, C_nb, omega_b, lever_b, gv, sv)
                     m = 3 if np.isfinite(gv[2]) else 2
                     z = z[:m].copy()
                     H = H[:m].copy()
@@ -989,6 +1029,9 @@ def ekf15_kernel(t, dth, dvel, dts,
             e_Pp[ke] = P
             e_flags[ke] = flags
             lat, lon, h = apply_correction_into(lat, lon, h, v, q, x, v, q)
+            for j in range(VEL_HISTORY):
+                for i in range(3):
+                    rb_v[j, i] -= x[IV + i]
             for _i in range(3):
                 bg[_i] += x[IG + _i]
             for _i in range(3):
@@ -1202,6 +1245,7 @@ def run_ekf15_full(
     use_zaru: bool = True,
     bias_random_walk: bool = True,
     gps_error_states: bool | None = None,
+    gps_velocity_lag_s: float | None = None,
 ) -> Ekf15Run:
     """Run the 15-state EKF and keep everything (see :class:`Ekf15Run`).
 
@@ -1235,6 +1279,9 @@ def run_ekf15_full(
         Carry the GPS position error states (module doc); default
         :func:`uses_gps_error_states` of the configuration for ``ekf15``. Ignored
         (no states) when the correlation time is 0.
+    gps_velocity_lag_s : float, optional
+        Latency of the receiver's velocity behind its positions (s); default
+        ``initial["gps_velocity_lag_s"]`` or 0 (:func:`navcore.engine.gnss_velocity_lag`).
     use_zaru : bool
         Zero angular rate update with every accepted ZUPT.
     bias_random_walk : bool
@@ -1274,6 +1321,8 @@ def run_ekf15_full(
         z0 = np.zeros(0)
         gps = GpsData(t_s=z0, lat_rad=z0, lon_rad=z0, height_m=z0, vel_n=np.zeros((0, 3)),
                       sigma_pos_ned_m=np.zeros((0, 3)), sigma_vel_ned_m_per_s=np.zeros((0, 3)))
+    if gps_velocity_lag_s is None:
+        gps_velocity_lag_s = float(_attr(initial, "gps_velocity_lag_s", default=0.0))
     if gps_pos_correlation_s is None:
         gps_pos_correlation_s = float(config.gps_error_correlation_time_s)
     if gps_error_states is None:
@@ -1311,7 +1360,7 @@ def run_ekf15_full(
         np.ascontiguousarray(config.zaru_sigma(float(config.kf_period_s)), dtype=float), bool(use_zaru),
         float(ZUPT_INS_SPEED_M_PER_S),
         sensor_error_sigmas(config), float(config.maneuver_correlation_time_s),
-        int(ige), float(config.gps_error_correlated_fraction),
+        int(ige), float(config.gps_error_correlated_fraction), float(gps_velocity_lag_s),
     )
     (n_lat, n_lon, n_h, n_v, n_q, s_pos, s_vel, s_eul, e_t, e_row, e_flags, e_x, e_Pm, e_Pp,
      e_Phi, e_bias, e_gerr, i_t, i_kind, i_z, i_sig, i_nis, i_thr, i_acc, ev_code, ev_t) = out

@@ -204,6 +204,70 @@ def detect_platform(gps: GpsData | None) -> str:
     return "car"
 
 
+#: gnss_velocity_lag: lags searched (s), and the least relative gain of the best lag's
+#: residual over the residual at zero for the lag to count.
+VEL_LAG_SEARCH_S = 0.5
+VEL_LAG_MIN_GAIN = 0.1
+
+
+def gnss_velocity_lag(gps: GpsData | None) -> tuple[float, dict]:
+    """Latency (s) of the receiver's velocity behind its positions, from the fixes alone.
+
+    A receiver's velocity (Doppler, often filtered) can refer to an earlier instant than its
+    position: ``v_gnss(t) = v(t - L)``. The position differences of consecutive fixes give
+    the velocity at the midpoints of the fix intervals; the lag ``L`` in
+    ``[-VEL_LAG_SEARCH_S, VEL_LAG_SEARCH_S]`` (5 ms steps, parabolic refinement) that
+    minimizes the RMS of ``v_gnss(t_j) - v_pd(t_j - L)`` over the moving fixes is the
+    estimate. 0 when the fixes carry no velocity, are fewer than 30 moving ones, or the best
+    lag improves the RMS at zero by less than :data:`VEL_LAG_MIN_GAIN`. Returns
+    ``(lag, details)``.
+    """
+    info = {"lag_s": 0.0, "used": 0}
+    if gps is None or len(gps.t_s) < 32:
+        return 0.0, info
+    t = np.asarray(gps.t_s, dtype=np.float64)
+    lat = np.asarray(gps.lat_rad, dtype=np.float64)
+    lon = np.asarray(gps.lon_rad, dtype=np.float64)
+    v = np.asarray(gps.vel_n, dtype=np.float64)[:, :2]
+    ok = np.isfinite(lat) & np.isfinite(lon)
+    t, lat, lon, v = t[ok], lat[ok], lon[ok], v[ok]
+    if t.size < 32:
+        return 0.0, info
+    r = 6.371e6
+    dt = np.diff(t)
+    T = float(median(dt))
+    good = np.abs(dt - T) <= 0.05 * T
+    vm = np.stack([np.diff(lat) * r, np.diff(lon) * r * np.cos(lat[1:])], axis=1) / dt[:, None]
+    tm = 0.5 * (t[1:] + t[:-1])
+    tm, vm = tm[good], vm[good]
+    moving = np.all(np.isfinite(v), axis=1) & (np.hypot(v[:, 0], v[:, 1]) > 0.5)
+    idx = np.flatnonzero(moving & (t > tm[0] + VEL_LAG_SEARCH_S) & (t < tm[-1] - VEL_LAG_SEARCH_S)) if tm.size else []
+    if len(idx) < 30:
+        return 0.0, info
+    lags = np.arange(-VEL_LAG_SEARCH_S, VEL_LAG_SEARCH_S + 1e-9, 0.005)
+    # the midpoint velocities interpolated at t - L, only between adjacent good intervals
+    cost = np.empty(lags.size)
+    for i, L in enumerate(lags):
+        tt = t[idx] - L
+        e0 = np.interp(tt, tm, vm[:, 0]) - v[idx, 0]
+        e1 = np.interp(tt, tm, vm[:, 1]) - v[idx, 1]
+        cost[i] = np.sqrt(np.mean(e0 * e0 + e1 * e1))
+    j = int(np.argmin(cost))
+    L = float(lags[j])
+    if 0 < j < lags.size - 1:
+        c0, c1, c2 = cost[j - 1], cost[j], cost[j + 1]
+        den = c0 - 2.0 * c1 + c2
+        if den > 0:
+            L += 0.005 * 0.5 * (c0 - c2) / den
+    c_zero = float(cost[int(np.argmin(np.abs(lags)))])
+    info = {"lag_s": 0.0, "best_lag_s": L, "rms_at_best_m_per_s": float(cost[j]), "rms_at_zero_m_per_s": c_zero,
+            "used": int(len(idx))}
+    if c_zero <= 0 or (c_zero - cost[j]) / c_zero < VEL_LAG_MIN_GAIN:
+        return 0.0, info
+    info["lag_s"] = L
+    return L, info
+
+
 def slice_imu(imu: ImuData, a: int, b: int) -> ImuData:
     """Samples ``[a, b)`` of ``imu`` (views)."""
     return ImuData(t_s=imu.t_s[a:b], dtheta_b=imu.dtheta_b[a:b], dv_b=imu.dv_b[a:b], dt_s=imu.dt_s[a:b])
@@ -321,6 +385,14 @@ def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, ini
                                 message="white noise from the rest period: gyro "
                                         f"{np.array2string(g_w * 60.0 / np.pi * 180.0, precision=2)} deg/sqrt(h), "
                                         f"accel {np.array2string(a_w * 60.0, precision=3)} m/s/sqrt(h)"))
+    vel_lag, lag_info = gnss_velocity_lag(gps)
+    al["gps_velocity_lag_s"] = vel_lag
+    al["gps_velocity_lag"] = lag_info
+    if vel_lag != 0.0:
+        events.append(Event(t_s=float(head_c.t_s[0]), kind="velocity_lag",
+                            message=f"GNSS velocity {vel_lag * 1e3:.0f} ms behind its positions "
+                                    f"(velocity residual {lag_info['rms_at_zero_m_per_s']:.3f} -> "
+                                    f"{lag_info['rms_at_best_m_per_s']:.3f} m/s)"))
     events.append(Event(t_s=float(head_c.t_s[0]), kind="platform",
                         message=f"platform {platform} ({al['platform_source']}): "
                                 + ("non-holonomic and height constraints in outages" if platform == "car"
@@ -361,6 +433,7 @@ def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, ini
         gyro_bias_rad_per_s=np.asarray(al["gyro_bias_rad_per_s"], dtype=np.float64),
         accel_bias_m_per_s2=np.asarray(al["accel_bias_m_per_s2"], dtype=np.float64),
         heading_known=heading_known, heading_sigma_rad=float(hdg_sigma),
+        gps_velocity_lag_s=float(al.get("gps_velocity_lag_s", 0.0)),
     )
     for key in ("gyro_bias_sigma_rad_per_s", "tilt_sigma_rad"):
         if key in initial:

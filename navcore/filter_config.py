@@ -341,6 +341,8 @@ class FilterConfig:
           consumer-MEMS values of KF-GINS's example configurations (i2Nav-WHU);
         - turn-on biases up to 1 deg/s and 0.3 m/s^2, scale factors to 1 %,
           misalignments to 1 mrad (initial sigmas; the rest period measures the gyro bias);
+          the scale factors carried as states by ``ekf15`` / ``smoother`` (21 states: a 1 %
+          gyro scale error is 3.6 deg of heading per full turn);
         - GNSS errors white at the receiver's own sigma (no correlation time): a fix's
           reported or quality-derived sigma (``/gps/fix`` covariance, set by ingest from the
           receiver's accuracy fields or fix quality) already holds its error, and an
@@ -380,6 +382,7 @@ class FilterConfig:
             gps_error_states="none",
             platform="auto",
             gps_quality_sigmas=True,
+            scale_factor_states=True,
         )
         vals.update(overrides)
         return cls(**vals)

@@ -187,6 +187,15 @@ GGA_QUALITY_SIGMA_M = {
 }
 
 
+#: 1-sigma horizontal velocity error per axis (m/s) of a receiver that reports none, by GGA
+#: fix quality: Doppler velocity is good to a few cm/s at RTK-grade receivers, about 0.1 m/s
+#: for modern autonomous receivers and 0.2-0.5 m/s for older ones and in dynamics; the
+#: larger value is taken for autonomous fixes (an unknown receiver), 0.1 m/s where the fix
+#: quality says the receiver tracks carrier phase (the antenna's own sway on a hand-held or
+#: vibrating mount, and the velocity's filtering, stay in the error).
+GGA_QUALITY_VELOCITY_SIGMA_M_PER_S = {1: 0.3, 2: 0.2, 3: 0.3, 4: 0.1, 5: 0.15, 6: 1.0, 7: 1.0, 8: 0.3, 9: 0.2}
+
+
 def sigma_from_quality(quality: np.ndarray, hdop: np.ndarray) -> np.ndarray:
     """(N, 3) 1-sigma E, N, U (m) from the GGA fix quality and HDOP
     (:data:`GGA_QUALITY_SIGMA_M`); NaN for an unknown quality. An unknown HDOP counts as 1,
@@ -215,11 +224,15 @@ def _gps_from_nmea(d) -> GpsStream:
     approx = ~np.all(np.isfinite(sig_enu), axis=1)
     sig_enu = np.where(approx[:, None], sigma_from_quality(f["quality"], f["hdop"]), sig_enu)
     approx &= np.all(np.isfinite(sig_enu), axis=1)
+    q = np.asarray(f["quality"], dtype=np.int64)
+    sig_speed = np.full(n, np.nan)
+    for code, sv in GGA_QUALITY_VELOCITY_SIGMA_M_PER_S.items():
+        sig_speed[approx & (q == code)] = sv
     vel = np.stack([f["vel_n_m_s"], f["vel_e_m_s"], np.full(n, np.nan)], axis=1)
     height = np.where(np.isfinite(f["height_m"]), f["height_m"], np.nan)
     return GpsStream(t_ns=f["t_ns"], lat_deg=f["lat_deg"], lon_deg=f["lon_deg"], height_m=height,
                      sigma_enu_m=sig_enu, vel_ned=vel, speed_m_s=f["speed_m_s"], course_deg=f["track_deg"],
-                     sigma_speed_m_s=np.full(n, np.nan), fix_type=fix_type.astype(np.uint32),
+                     sigma_speed_m_s=sig_speed, fix_type=fix_type.astype(np.uint32),
                      num_sv=np.clip(f["num_sv"], 0, None).astype(np.uint32), hdop=f["hdop"], vdop=f["vdop"],
                      pdop=f["pdop"], sigma_llh_m=sig_llh, sigma_approximated=approx)
 

@@ -472,11 +472,14 @@ def engine_inputs(recording, doc: dict | None = None, *, imu: tuple[int, ImuData
     sig_pos = np.full((m, 3), np.nan)
     cov = f.get("position_covariance")
     ctype = f.get("position_covariance_type")
+    # type 1 (APPROXIMATED: from the fix quality, pipeline.ingest.GGA_QUALITY_SIGMA_M) counts
+    # when the configuration takes the quality sigmas (gps_quality_sigmas); so do the
+    # velocity sigmas ingest derived from the same quality
+    use_q = (doc.get("filter") or {}).get("gps_quality_sigmas", base_config(recording.metadata).gps_quality_sigmas)
+    approx = np.zeros(m, dtype=bool)
     if cov is not None and ctype is not None:
         cov = np.asarray(cov, dtype=np.float64)[fo]
-        # type 1 (APPROXIMATED: from the fix quality, pipeline.ingest.GGA_QUALITY_SIGMA_M)
-        # counts when the configuration takes the quality sigmas (gps_quality_sigmas)
-        use_q = (doc.get("filter") or {}).get("gps_quality_sigmas", base_config(recording.metadata).gps_quality_sigmas)
+        approx = np.asarray(ctype)[fo] == 1
         known = np.asarray(ctype)[fo] >= (1 if use_q is True else 2)
         with np.errstate(invalid="ignore"):
             enu_diag = np.sqrt(np.where(cov[:, [4, 0, 8]] >= 0, cov[:, [4, 0, 8]], np.nan))
@@ -505,6 +508,8 @@ def engine_inputs(recording, doc: dict | None = None, *, imu: tuple[int, ImuData
             vel[ok] = vv[nearest[ok]]
             if "sigma_speed_m_per_s" in v:
                 ss = np.asarray(v["sigma_speed_m_per_s"], dtype=np.float64)[vo][nearest]
+                if use_q is not True:
+                    ss = np.where(approx, np.nan, ss)
                 sig_vel[ok, 0] = ss[ok]
                 sig_vel[ok, 1] = ss[ok]
     gps = GpsData(
