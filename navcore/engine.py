@@ -333,6 +333,7 @@ class Prepared:
         self.events = events
         self.rest_flag = rest_flag
         self.initial = initial
+        self.time_offset_s = 0.0
         self.dt0 = median(imu.dt_s) if dt0 is None else float(dt0)
         self._gps_arrays = None
 
@@ -352,7 +353,81 @@ def _gps_until(gps: GpsData | None, t_end: float) -> GpsData | None:
                    sigma_vel_ned_m_per_s=gps.sigma_vel_ned_m_per_s[:m])
 
 
+#: Time offset estimation: passes at most, the correction below which it stops (s), and
+#: the largest 1-sigma (s) of an offset that is applied (navcore.timing).
+TIME_OFFSET_PASSES = 3
+TIME_OFFSET_TOL_S = 0.003
+TIME_OFFSET_MAX_SIGMA_S = 0.02
+
+
+def shift_imu(imu: ImuData, offset_s: float) -> ImuData:
+    """``imu`` with ``offset_s`` added to its sample times (the IMU-to-GNSS time offset)."""
+    if offset_s == 0.0:
+        return imu
+    return ImuData(t_s=np.asarray(imu.t_s, dtype=np.float64) + offset_s, dtheta_b=imu.dtheta_b, dv_b=imu.dv_b,
+                   dt_s=imu.dt_s)
+
+
 def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, initial: dict | None) -> Prepared:
+    """:func:`_setup_once` with the IMU-to-GNSS time offset: ``config.imu_time_offset_s``
+    when set, else (``config.estimate_time_offset``) the offset a first ``ekf15`` pass over
+    the head shows (:func:`navcore.timing.imu_time_offset`). The samples are shifted by it
+    (``Prepared.time_offset_s``; every later window too)."""
+    off = float(config.imu_time_offset_s)
+    info = None
+    if off == 0.0 and config.estimate_time_offset and gps is not None and len(gps.t_s) >= 30:
+        # the first pass's attitude carries the offset's error: estimate again on the
+        # shifted samples until the correction is below TIME_OFFSET_TOL_S
+        est = 0.0
+        for _ in range(TIME_OFFSET_PASSES):
+            prep0 = _setup_once(shift_imu(head_c, est), gps, config, mounting, initial)
+            d, info = _estimate_time_offset(prep0)
+            if not np.isfinite(info.get("estimate_s", np.nan)):
+                break
+            est += float(info["estimate_s"])
+            if abs(float(info["estimate_s"])) < TIME_OFFSET_TOL_S:
+                break
+        info = dict(info, estimate_s=est, passes=_ + 1)
+        info["applied"] = bool(np.isfinite(info.get("sigma_s", np.nan)) and info["sigma_s"] <= TIME_OFFSET_MAX_SIGMA_S
+                               and abs(est) >= max(TIME_OFFSET_TOL_S, info["sigma_s"]) and not info["at_search_edge"])
+        off = est if info["applied"] else 0.0
+    prep = _setup_once(shift_imu(head_c, off), gps, config, mounting, initial)
+    prep.time_offset_s = off
+    prep.alignment["imu_time_offset_s"] = off
+    if info is not None:
+        prep.alignment["imu_time_offset"] = info
+        est = info.get("estimate_s", float("nan"))
+        msg = (f"IMU time offset {off * 1e3:+.1f} ms applied (acceleration consistency over {info['fixes']} fixes: "
+               f"residual {info['residual_at_zero_m']:.3f} -> {info['residual_m']:.3f} m)" if info["applied"]
+               else f"IMU time offset: none applied (estimate {est * 1e3:+.1f} ms, not significant)"
+               if np.isfinite(est) else "IMU time offset: not observable (too few fixes or no dynamics)")
+        prep.events.append(Event(t_s=float(head_c.t_s[0]), kind="time_offset", message=msg))
+    elif off != 0.0:
+        prep.events.append(Event(t_s=float(head_c.t_s[0]), kind="time_offset",
+                                 message=f"IMU time offset {off * 1e3:+.1f} ms (configuration)"))
+    return prep
+
+
+def _estimate_time_offset(prep0: Prepared) -> tuple[float, dict]:
+    """The time offset from a first ``ekf15`` pass over the prepared head."""
+    from navcore.ekf15 import run_ekf15_full
+    from navcore.timing import imu_time_offset
+
+    init = dict(prep0.initial)
+    sig = dict(init.get("sigmas", {}) or {})
+    sig.setdefault("gyro_bias_rad_per_s", np.maximum(gyro_bias_sigma(prep0), EKF_GYRO_BIAS_SIGMA_MIN_RAD_PER_S))
+    init["sigmas"] = sig
+    try:
+        run = run_ekf15_full(prep0.imu, prep0.gps, prep0.config, prep0.mounting, init,
+                             use_constraints=prep0.alignment.get("platform", "car") == "car")
+    except (ValueError, ZeroDivisionError):
+        return 0.0, {"applied": False, "estimate_s": float("nan"), "fixes": 0}
+    imu = prep0.imu
+    g = prep0.gps
+    return imu_time_offset(imu.t_s, imu.dt_s, imu.dv_b, run.nav.q_nb, g.t_s, g.lat_rad, g.lon_rad)
+
+
+def _setup_once(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, initial: dict | None) -> Prepared:
     """Mounting, alignment on the head (:data:`ALIGN_HEAD_S`) and the filters' initial
     values from the calibrated head ``head_c``; ``rest_flag`` left None."""
     initial = {} if initial is None else dict(initial)
@@ -523,6 +598,7 @@ def prepare(imu: ImuData, gps: GpsData | None, config, mounting: Mounting = Moun
     imu_c = to_vehicle(calibrate_increments(imu, config), C_vb)
     config = vehicle_config(config, C_vb)
     prep = _setup(imu_c, gps, config, mounting, initial)
+    imu_c = shift_imu(imu_c, prep.time_offset_s)
     det = RestDetector(prep.config, prep.dt0, gps, float(imu_c.t_s[0] - imu_c.dt_s[0]))
     m = (len(imu_c.t_s) // det.n) * det.n
     rest = np.zeros(len(imu_c.t_s), dtype=bool)
@@ -779,7 +855,8 @@ class StreamRun:
         config = vehicle_config(config, self._C_vb)
         self.prep = _setup(to_vehicle(calibrate_increments(head, self.config), self._C_vb), gps, config, mounting,
                            initial)
-        t0 = float(head.t_s[0])
+        self.time_offset_s = self.prep.time_offset_s
+        t0 = float(head.t_s[0]) + self.time_offset_s
         dt0 = float(head.dt_s[0])
         self.rest = RestDetector(self.prep.config, self.prep.dt0, gps, t0 - dt0)
         self.config_v = config
@@ -833,7 +910,8 @@ class StreamRun:
         if float(imu.t_s[0]) <= self._t_last:
             raise ValueError("ImuData.t_s must be strictly increasing (across windows)")
         self._t_last = float(imu.t_s[-1])
-        imu_c = concat_imu([self._pending, to_vehicle(calibrate_increments(imu, self.config), self._C_vb)])
+        imu_c = concat_imu([self._pending, shift_imu(to_vehicle(calibrate_increments(imu, self.config), self._C_vb),
+                                                     self.time_offset_s)])
         m = (len(imu_c.t_s) // self.rest.n) * self.rest.n
         self._pending = slice_imu(imu_c, m, len(imu_c.t_s)) if m < len(imu_c.t_s) else None
         if m == 0:

@@ -216,6 +216,8 @@ class FilterConfig:
     platform: str = "auto"
     noise_from_rest: bool = False
     gps_quality_sigmas: bool = False
+    imu_time_offset_s: float = 0.0
+    estimate_time_offset: bool = False
     # [mounting]
     imu_rotation_deg: np.ndarray = field(default_factory=lambda: np.zeros(3))
     lever_arm_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -242,7 +244,7 @@ class FilterConfig:
             elif f.name == "platform":
                 if v not in PLATFORMS:
                     raise ValueError(f"platform must be one of {', '.join(repr(c) for c in PLATFORMS)}, got {v!r}")
-            elif f.name in ("scale_factor_states", "noise_from_rest", "gps_quality_sigmas"):
+            elif f.name in ("scale_factor_states", "noise_from_rest", "gps_quality_sigmas", "estimate_time_offset"):
                 if not isinstance(v, (bool, np.bool_)):
                     raise ValueError(f"{f.name} must be true or false, got {v!r}")
                 object.__setattr__(self, f.name, bool(v))
@@ -262,6 +264,8 @@ class FilterConfig:
                 raise ValueError(f"{name} must be > 0")
         if self.gps_error_correlation_time_s < 0.0:
             raise ValueError("gps_error_correlation_time_s must be >= 0 (0: white GPS errors)")
+        if abs(self.imu_time_offset_s) > 10.0:
+            raise ValueError("imu_time_offset_s must be within +-10 s")
         if self.nhc_correlation_time_s < 0.0:
             raise ValueError("nhc_correlation_time_s must be >= 0")
         if self.height_constraint_grade < 0.0:
@@ -349,6 +353,8 @@ class FilterConfig:
           averaging model of correlated errors deweights RTK fixes by an order of magnitude;
         - the fix-quality sigmas of ingest (RTK fixed centimetres ...; ``gps_quality_sigmas``)
           where the receiver reports none;
+        - the IMU-to-GNSS time offset estimated from the data (``estimate_time_offset``,
+          :mod:`navcore.timing`) and applied;
         - ``platform = "auto"``: the constraints that hold for the platform the GNSS track
           shows (:func:`navcore.engine.detect_platform`).
 
@@ -383,6 +389,7 @@ class FilterConfig:
             platform="auto",
             gps_quality_sigmas=True,
             scale_factor_states=True,
+            estimate_time_offset=True,
         )
         vals.update(overrides)
         return cls(**vals)
@@ -616,6 +623,8 @@ SECTIONS: dict[str, tuple[str, ...]] = {
         "scale_factor_states",
         "platform",
         "gps_quality_sigmas",
+        "imu_time_offset_s",
+        "estimate_time_offset",
     ),
     "mounting": ("imu_rotation_deg", "lever_arm_m"),
 }

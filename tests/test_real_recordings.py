@@ -226,3 +226,56 @@ def test_walk_kit_heading_and_platform_from_the_data(tmp_path):
 
     yaw = float(re.search(r"(-?[\d.]+) deg at the start", msgs["ekf15/heading_init"]).group(1))
     assert abs(((yaw - 158.54) + 180) % 360 - 180) < 6.0
+
+
+# ------------------------------------------------------------------ timing
+def _rtk_gps(s, sigma_m=0.02, seed=0):
+    """1 Hz fixes of the simulator's truth with a white error of ``sigma_m`` (an RTK receiver)."""
+    rng = np.random.default_rng(seed)
+    tg = np.arange(1.0, float(s.truth_t_s[-1]) - 1.0, 1.0)
+    k = np.searchsorted(s.truth_t_s, tg)
+    n = k.size
+    return GpsData(t_s=tg, lat_rad=s.truth_lat[k] + rng.normal(0.0, sigma_m / 6.37e6, n),
+                   lon_rad=s.truth_lon[k] + rng.normal(0.0, sigma_m / 6.37e6, n),
+                   height_m=s.truth_h[k] + rng.normal(0.0, 2 * sigma_m, n), vel_n=np.full((n, 3), np.nan),
+                   sigma_pos_ned_m=np.tile([sigma_m, sigma_m, 2 * sigma_m], (n, 1)),
+                   sigma_vel_ned_m_per_s=np.full((n, 3), np.nan))
+
+
+@pytest.mark.parametrize("late_s", [0.25, -0.1])
+def test_imu_time_offset_recovered(late_s):
+    from navcore.engine import StreamRun
+
+    s = simulate("paper-drive", duration_s=300.0, seed=2)
+    imu = s.imu_data()
+    late = ImuData(t_s=np.asarray(imu.t_s) + late_s, dtheta_b=imu.dtheta_b, dv_b=imu.dv_b, dt_s=imu.dt_s)
+    run = StreamRun(["ekf15"], late, _rtk_gps(s), FilterConfig.generic_mems(platform="car"))
+    info = run.prep.alignment["imu_time_offset"]
+    assert info["applied"]
+    # the offset is what to add to the IMU's stamps: -late
+    assert run.prep.time_offset_s == pytest.approx(-late_s, abs=0.010)
+    assert info["sigma_s"] < 0.02
+
+
+def test_no_time_offset_from_noise():
+    """SPS-grade fixes (2 m) do not determine the offset: none is applied."""
+    from navcore.engine import StreamRun
+
+    s = simulate("paper-drive", duration_s=300.0, seed=2)
+    run = StreamRun(["ekf15"], s.imu_data(), s.gps_data(), FilterConfig.generic_mems(platform="car"))
+    assert run.prep.time_offset_s == 0.0
+    assert not run.prep.alignment["imu_time_offset"]["applied"]
+
+
+def test_gnss_velocity_lag_recovered():
+    from navcore.engine import gnss_velocity_lag
+
+    s = simulate("figure-eight", duration_s=300.0, seed=1)
+    g = _rtk_gps(s, sigma_m=0.01)
+    # the receiver's velocity 0.15 s behind its positions
+    k = np.searchsorted(s.truth_t_s, g.t_s - 0.15)
+    g = dataclasses.replace(g, vel_n=s.truth_vel_n[k])
+    lag, info = gnss_velocity_lag(g)
+    assert lag == pytest.approx(0.15, abs=0.01)
+    g0 = dataclasses.replace(g, vel_n=s.truth_vel_n[np.searchsorted(s.truth_t_s, g.t_s)])
+    assert abs(gnss_velocity_lag(g0)[0]) < 0.01
