@@ -513,6 +513,8 @@ def _velocity_at(rb_t, rb_v, rb_i, tt, v_now, t_now, out):
     j = (rb_i - 1) % R  # newest
     for _n in range(R - 1):
         jp = (j - 1) % R
+        if rb_t[jp] == -np.inf:
+            break  # no older sample kept: the oldest one
         if rb_t[jp] <= tt:
             w = (tt - rb_t[jp]) / (rb_t[j] - rb_t[jp]) if rb_t[j] > rb_t[jp] else 0.0
             for i in range(3):

@@ -334,6 +334,7 @@ class Prepared:
         self.rest_flag = rest_flag
         self.initial = initial
         self.time_offset_s = 0.0
+        self.mounting_residual = None
         self.dt0 = median(imu.dt_s) if dt0 is None else float(dt0)
         self._gps_arrays = None
 
@@ -391,8 +392,42 @@ def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, ini
         info["applied"] = bool(np.isfinite(info.get("sigma_s", np.nan)) and info["sigma_s"] <= TIME_OFFSET_MAX_SIGMA_S
                                and abs(est) >= max(TIME_OFFSET_TOL_S, info["sigma_s"]) and not info["at_search_edge"])
         off = est if info["applied"] else 0.0
+    C_res, m_info = None, None
+    if config.estimate_mounting and gps is not None and len(gps.t_s) >= 30:
+        # the first pass's heading comes from the course through the mounting in force, so
+        # it carries part of the residual: estimate again in the corrected frame
+        total = np.eye(3)
+        for n_pass in range(MOUNT_PASSES):
+            prep0 = _setup_once(shift_imu(to_vehicle(head_c, total), off), gps, config, mounting, initial)
+            if prep0.alignment.get("platform") != "car":
+                break
+            run = _first_pass(prep0)
+            if run is None:
+                break
+            C_step, info_step = mounting_residual(run, prep0.imu)
+            m_info = info_step if m_info is None else dict(info_step, applied=m_info["applied"] or info_step["applied"])
+            if C_step is None:
+                break
+            total = C_step @ total
+        if m_info is not None and not np.array_equal(total, np.eye(3)):
+            C_res = total
+            u = total[0]  # the vehicle's forward axis in the IMU's processing frame
+            m_info.update(applied=True, passes=n_pass + 1, yaw_deg=float(np.degrees(np.arctan2(u[1], u[0]))),
+                          pitch_deg=float(np.degrees(np.arctan2(-u[2], np.hypot(u[0], u[1])))))
+    if C_res is not None:
+        head_c = to_vehicle(head_c, C_res)
     prep = _setup_once(shift_imu(head_c, off), gps, config, mounting, initial)
     prep.time_offset_s = off
+    prep.mounting_residual = C_res
+    if m_info is not None:
+        prep.alignment["mounting_residual"] = m_info
+        prep.events.append(Event(
+            t_s=float(head_c.t_s[0]), kind="mounting",
+            message=(f"residual mounting yaw {m_info['yaw_deg']:+.2f} deg, pitch {m_info['pitch_deg']:+.2f} deg "
+                     f"from {m_info['seconds']:.0f} s of straight driving: applied" if m_info["applied"] else
+                     f"residual mounting: none applied ({m_info['seconds']:.0f} s of straight driving"
+                     + (f", yaw {m_info['yaw_deg']:+.2f} deg, pitch {m_info['pitch_deg']:+.2f} deg)"
+                        if "yaw_deg" in m_info else ")"))))
     prep.alignment["imu_time_offset_s"] = off
     if info is not None:
         prep.alignment["imu_time_offset"] = info
@@ -408,19 +443,78 @@ def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, ini
     return prep
 
 
-def _estimate_time_offset(prep0: Prepared) -> tuple[float, dict]:
-    """The time offset from a first ``ekf15`` pass over the prepared head."""
+def _first_pass(prep0: Prepared):
+    """An ``ekf15`` pass over the prepared head (for the time offset and the mounting), or
+    None when it cannot run."""
     from navcore.ekf15 import run_ekf15_full
-    from navcore.timing import imu_time_offset
 
     init = dict(prep0.initial)
     sig = dict(init.get("sigmas", {}) or {})
     sig.setdefault("gyro_bias_rad_per_s", np.maximum(gyro_bias_sigma(prep0), EKF_GYRO_BIAS_SIGMA_MIN_RAD_PER_S))
     init["sigmas"] = sig
     try:
-        run = run_ekf15_full(prep0.imu, prep0.gps, prep0.config, prep0.mounting, init,
-                             use_constraints=prep0.alignment.get("platform", "car") == "car")
+        return run_ekf15_full(prep0.imu, prep0.gps, prep0.config, prep0.mounting, init,
+                              use_constraints=prep0.alignment.get("platform", "car") == "car")
     except (ValueError, ZeroDivisionError):
+        return None
+
+
+#: Mounting residual (car): slowest speed (m/s) and largest yaw rate (rad/s) of the samples
+#: used, least time of them (s), and the smallest residual angle applied (rad).
+MOUNT_MIN_SPEED_M_PER_S = 5.0
+MOUNT_MAX_YAW_RATE_RAD_PER_S = np.deg2rad(3.0)
+MOUNT_MIN_TIME_S = 20.0
+MOUNT_MIN_ANGLE_RAD = np.deg2rad(0.1)
+MOUNT_PASSES = 3
+
+
+def mounting_residual(run, imu: ImuData) -> tuple[np.ndarray | None, dict]:
+    """The rotation ``C_res`` (3, 3) from the processing frame to the frame in which a car's
+    velocity is along x (the non-holonomic constraint's frame), from a filter pass: the mean
+    direction ``u`` of the body-frame velocity ``C_bn v_n`` while driving straight
+    (speed above :data:`MOUNT_MIN_SPEED_M_PER_S`, yaw rate below
+    :data:`MOUNT_MAX_YAW_RATE_RAD_PER_S`) is the vehicle's forward axis; its yaw
+    ``atan2(u_y, u_x)`` and pitch ``atan2(-u_z, |u_xy|)`` are the residual mounting angles
+    (roll does not move the velocity and stays). None when fewer than
+    :data:`MOUNT_MIN_TIME_S` of such driving or both angles below
+    :data:`MOUNT_MIN_ANGLE_RAD`."""
+    from navcore.rotations import dcm_from_quat_batch
+
+    info = {"applied": False, "seconds": 0.0}
+    nav = run.nav
+    v = np.asarray(nav.vel_n)[1:]
+    q = np.asarray(nav.q_nb)[1:]
+    dt = np.asarray(imu.dt_s)
+    wz = np.asarray(imu.dtheta_b)[:, 2] / dt
+    sp = np.hypot(v[:, 0], v[:, 1])
+    use = (sp > MOUNT_MIN_SPEED_M_PER_S) & (np.abs(wz) < MOUNT_MAX_YAW_RATE_RAD_PER_S)
+    info["seconds"] = float(dt[use].sum())
+    if info["seconds"] < MOUNT_MIN_TIME_S:
+        return None, info
+    C = dcm_from_quat_batch(q[use])
+    vb = np.einsum("nji,nj->ni", C, v[use])  # C_bn v_n = C_nb^T v_n
+    u = (vb / np.linalg.norm(vb, axis=1)[:, None] * dt[use, None]).sum(axis=0)
+    u /= np.linalg.norm(u)
+    yaw = float(np.arctan2(u[1], u[0]))
+    pitch = float(np.arctan2(-u[2], np.hypot(u[0], u[1])))
+    info.update(yaw_deg=float(np.degrees(yaw)), pitch_deg=float(np.degrees(pitch)))
+    if max(abs(yaw), abs(pitch)) < MOUNT_MIN_ANGLE_RAD:
+        return None, info
+    # vehicle axes in the processing frame: x along u, y horizontal-ish, z completing
+    x = u
+    y = np.cross(np.array([0.0, 0.0, 1.0]), x)
+    y /= np.linalg.norm(y)
+    z = np.cross(x, y)
+    info["applied"] = True
+    return np.stack([x, y, z]), info  # rows: C_res maps processing-frame vectors to vehicle axes
+
+
+def _estimate_time_offset(prep0: Prepared) -> tuple[float, dict]:
+    """The time offset from a first ``ekf15`` pass over the prepared head."""
+    from navcore.timing import imu_time_offset
+
+    run = _first_pass(prep0)
+    if run is None:
         return 0.0, {"applied": False, "estimate_s": float("nan"), "fixes": 0}
     imu = prep0.imu
     g = prep0.gps
@@ -598,6 +692,8 @@ def prepare(imu: ImuData, gps: GpsData | None, config, mounting: Mounting = Moun
     imu_c = to_vehicle(calibrate_increments(imu, config), C_vb)
     config = vehicle_config(config, C_vb)
     prep = _setup(imu_c, gps, config, mounting, initial)
+    if prep.mounting_residual is not None:
+        imu_c = to_vehicle(imu_c, prep.mounting_residual)
     imu_c = shift_imu(imu_c, prep.time_offset_s)
     det = RestDetector(prep.config, prep.dt0, gps, float(imu_c.t_s[0] - imu_c.dt_s[0]))
     m = (len(imu_c.t_s) // det.n) * det.n
@@ -856,6 +952,8 @@ class StreamRun:
         self.prep = _setup(to_vehicle(calibrate_increments(head, self.config), self._C_vb), gps, config, mounting,
                            initial)
         self.time_offset_s = self.prep.time_offset_s
+        if self.prep.mounting_residual is not None:
+            self._C_vb = self.prep.mounting_residual @ self._C_vb
         t0 = float(head.t_s[0]) + self.time_offset_s
         dt0 = float(head.dt_s[0])
         self.rest = RestDetector(self.prep.config, self.prep.dt0, gps, t0 - dt0)

@@ -218,6 +218,7 @@ class FilterConfig:
     gps_quality_sigmas: bool = False
     imu_time_offset_s: float = 0.0
     estimate_time_offset: bool = False
+    estimate_mounting: bool = False
     # [mounting]
     imu_rotation_deg: np.ndarray = field(default_factory=lambda: np.zeros(3))
     lever_arm_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -244,7 +245,8 @@ class FilterConfig:
             elif f.name == "platform":
                 if v not in PLATFORMS:
                     raise ValueError(f"platform must be one of {', '.join(repr(c) for c in PLATFORMS)}, got {v!r}")
-            elif f.name in ("scale_factor_states", "noise_from_rest", "gps_quality_sigmas", "estimate_time_offset"):
+            elif f.name in ("scale_factor_states", "noise_from_rest", "gps_quality_sigmas", "estimate_time_offset",
+                            "estimate_mounting"):
                 if not isinstance(v, (bool, np.bool_)):
                     raise ValueError(f"{f.name} must be true or false, got {v!r}")
                 object.__setattr__(self, f.name, bool(v))
@@ -355,6 +357,8 @@ class FilterConfig:
           where the receiver reports none;
         - the IMU-to-GNSS time offset estimated from the data (``estimate_time_offset``,
           :mod:`navcore.timing`) and applied;
+        - a car's residual mounting yaw and pitch estimated from the data
+          (``estimate_mounting``, :func:`navcore.engine.mounting_residual`) and applied;
         - ``platform = "auto"``: the constraints that hold for the platform the GNSS track
           shows (:func:`navcore.engine.detect_platform`).
 
@@ -390,6 +394,7 @@ class FilterConfig:
             gps_quality_sigmas=True,
             scale_factor_states=True,
             estimate_time_offset=True,
+            estimate_mounting=True,
         )
         vals.update(overrides)
         return cls(**vals)
@@ -625,6 +630,7 @@ SECTIONS: dict[str, tuple[str, ...]] = {
         "gps_quality_sigmas",
         "imu_time_offset_s",
         "estimate_time_offset",
+        "estimate_mounting",
     ),
     "mounting": ("imu_rotation_deg", "lever_arm_m"),
 }

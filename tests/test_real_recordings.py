@@ -279,3 +279,26 @@ def test_gnss_velocity_lag_recovered():
     assert lag == pytest.approx(0.15, abs=0.01)
     g0 = dataclasses.replace(g, vel_n=s.truth_vel_n[np.searchsorted(s.truth_t_s, g.t_s)])
     assert abs(gnss_velocity_lag(g0)[0]) < 0.01
+
+
+@pytest.mark.parametrize("yaw_deg, pitch_deg", [(2.0, 1.5), (-3.0, 0.0)])
+def test_car_mounting_residual_recovered(yaw_deg, pitch_deg):
+    """An IMU turned in the car by a yaw and pitch nobody told the pipeline: the vehicle
+    frame of the non-holonomic constraint comes out of the data."""
+    from navcore.engine import StreamRun
+    from navcore.rotations import dcm_from_euler
+
+    s = simulate("paper-drive", duration_s=400.0, seed=2)
+    imu = s.imu_data()
+    C_vb = dcm_from_euler(0.0, np.radians(pitch_deg), np.radians(yaw_deg))  # the IMU in the car
+    C_bv = C_vb.T
+    rot = ImuData(t_s=imu.t_s, dtheta_b=np.asarray(imu.dtheta_b) @ C_bv.T, dv_b=np.asarray(imu.dv_b) @ C_bv.T,
+                  dt_s=imu.dt_s)
+    run = StreamRun(["ekf15"], rot, s.gps_data(), FilterConfig.generic_mems(platform="car"))
+    info = run.prep.alignment["mounting_residual"]
+    assert info["applied"]
+    # the vehicle's forward axis seen from the IMU: yaw -yaw_deg, pitch -pitch_deg
+    assert info["yaw_deg"] == pytest.approx(-yaw_deg, abs=0.25)
+    assert info["pitch_deg"] == pytest.approx(-pitch_deg, abs=0.25)
+    # and the processing frame is the car's: its corrected mounting undoes the rotation
+    np.testing.assert_allclose(run.prep.mounting_residual @ C_bv, np.eye(3), atol=np.radians(0.3))
