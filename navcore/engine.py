@@ -160,7 +160,7 @@ def rest_noise(imu: ImuData, t0: float, t1: float) -> tuple[np.ndarray, np.ndarr
     for x, floor in ((np.asarray(imu.dtheta_b)[i0:i1], REST_NOISE_MIN[0]),
                      (np.asarray(imu.dv_b)[i0:i1], REST_NOISE_MIN[1])):
         rate = x / dt[:, None]
-        out.append(np.maximum(rate.std(axis=0) * np.sqrt(float(np.median(dt))), floor))
+        out.append(np.maximum(rate.std(axis=0) * np.sqrt(median(dt)), floor))
     return out[0], out[1]
 
 
@@ -198,7 +198,7 @@ def detect_platform(gps: GpsData | None) -> str:
     if climb > AIRCRAFT_CLIMB_10S_M or np.any((sp > AIRCRAFT_SPEED_M_PER_S) & (dt < 5.0)):
         return "aircraft"
     moving = sp[sp > 0.5]
-    if moving.size >= 10 and np.percentile(moving, 90) < PEDESTRIAN_SPEED_P90_M_PER_S \
+    if moving.size >= 10 and np.sort(moving)[int(0.9 * (moving.size - 1))] < PEDESTRIAN_SPEED_P90_M_PER_S \
             and np.max(moving) < 2.0 * PEDESTRIAN_SPEED_P90_M_PER_S:
         return "pedestrian"
     return "car"

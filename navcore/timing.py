@@ -163,8 +163,10 @@ def imu_time_offset(t, dt, dv_b, q_nb, gps_t, gps_lat, gps_lon) -> tuple[float, 
         # per segment, the rotation about the vertical and the constant that best map the
         # IMU's onto the GNSS's (a heading error of the first pass; tilt and bias leakage)
         ss = 0.0
-        for k in np.unique(sg):
+        for k in range(int(sg[-1]) + 1):
             w = sg == k
+            if not np.any(w):
+                continue
             ac = a[w] - a[w].mean(axis=0)
             bc = b[w] - b[w].mean(axis=0)
             psi = np.arctan2(np.sum(ac[:, 0] * bc[:, 1] - ac[:, 1] * bc[:, 0]), np.sum(ac[:, 0] * bc[:, 0] + ac[:, 1] * bc[:, 1]))

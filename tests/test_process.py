@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from navcore.nav_types import DEFAULT_VARIANT
+
 from navcore.units import RAD_TO_DEG
 from pipeline.errors import ConfigError, MissingChannelError
 
@@ -421,7 +423,7 @@ def test_in_place_replaces_input_after_verification(recording, tmp_path):
     after = _mcap_messages(p)
     for t, msgs in before.items():
         assert after[t] == msgs
-    assert "/nav/combined_constrained/state" in after
+    assert f"/nav/{DEFAULT_VARIANT}/state" in after
     assert sorted(x.name for x in tmp_path.iterdir()) == ["inplace.mcap"]  # no temporary left
 
 
@@ -458,7 +460,7 @@ def test_variant_resolution():
     from navcore.nav_types import VARIANTS
     from pipeline.process import resolve_variants
 
-    assert resolve_variants(None) == ("combined_constrained", "ins_only")
+    assert resolve_variants(None) == ("ekf15", "ins_only")  # the default: the full-state EKF
     assert resolve_variants("all") == tuple(VARIANTS)
     assert resolve_variants("ekf15, feedback,ekf15") == ("ekf15", "feedback", "ins_only")
     with pytest.raises(ConfigError, match="unknown variant 'kf3'"):
