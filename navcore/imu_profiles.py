@@ -295,7 +295,28 @@ _DATASHEET = ImuProfile(
 
 assert abs(_DATASHEET.accel[0].Q - 200e-6 * G0_M_PER_S2) < 1e-15
 
-PROFILES: dict[str, ImuProfile] = {p.name: p for p in (_TABLE2, _DATASHEET)}
+#: The ``consumer`` profile: a consumer-grade MEMS unit (phone, hobby or automotive board)
+#: at the limits the real-data work names: turn-on biases up to ~1 deg/s and ~0.3 m/s^2,
+#: scale factors up to ~1 %, misalignments ~1 mrad; white noise 0.3 deg/sqrt(h) and
+#: 0.1 m/s/sqrt(h) (MPU/ICM/BMI-class data sheets: 0.005-0.01 deg/s/sqrt(Hz), 100-300
+#: ug/sqrt(Hz)), bias instability 20 deg/h and 0.5 mg over 300 s. The simulator adds the
+#: engine vibration of its scenarios on top.
+_CONSUMER = ImuProfile(
+    name="consumer",
+    gyro=tuple(AllanCoeffs(Qz=None, Q=0.3 * DEG_TO_RAD / 60.0, B=20.0 * DEG_TO_RAD / 3600.0, K=None, R=None)
+               for _ in range(3)),
+    accel=tuple(AllanCoeffs(Qz=None, Q=0.1 / 60.0, B=0.5 * MG_TO_M_PER_S2, K=None, R=None) for _ in range(3)),
+    gyro_bias_rad_per_s=np.array([0.8, -1.0, 0.6]) * DEG_TO_RAD,
+    accel_bias_m_per_s2=np.array([0.25, -0.3, 0.2]),
+    gyro_scale_ppm=np.array([8000.0, -10000.0, 6000.0]),
+    accel_scale_ppm=np.array([7000.0, -9000.0, 10000.0]),
+    gyro_misalignment_rad=np.array([[0.0, 1.0e-3, -0.8e-3], [-0.9e-3, 0.0, 1.0e-3], [0.7e-3, -1.0e-3, 0.0]]),
+    accel_misalignment_rad=np.array([[0.0, -1.0e-3, 0.6e-3], [0.8e-3, 0.0, -0.9e-3], [-1.0e-3, 0.9e-3, 0.0]]),
+    bias_instability_tau_s=300.0,
+    description="consumer MEMS at the real-data limits: 1 deg/s and 0.3 m/s^2 turn-on biases, 1 % scale factors",
+)
+
+PROFILES: dict[str, ImuProfile] = {p.name: p for p in (_TABLE2, _DATASHEET, _CONSUMER)}
 
 
 def get_profile(name: str) -> ImuProfile:
@@ -304,7 +325,7 @@ def get_profile(name: str) -> ImuProfile:
     Parameters
     ----------
     name : str
-        One of the keys of :data:`PROFILES` (``"table2"``, ``"datasheet"``).
+        One of the keys of :data:`PROFILES` (``"table2"``, ``"datasheet"``, ``"consumer"``).
 
     Raises
     ------

@@ -302,3 +302,28 @@ def test_car_mounting_residual_recovered(yaw_deg, pitch_deg):
     assert info["pitch_deg"] == pytest.approx(-pitch_deg, abs=0.25)
     # and the processing frame is the car's: its corrected mounting undoes the rotation
     np.testing.assert_allclose(run.prep.mounting_residual @ C_bv, np.eye(3), atol=np.radians(0.3))
+
+
+def test_no_cascade_of_rejections_on_a_consumer_mems_drive():
+    """The paper's drive with a consumer-grade IMU at the limits (1 deg/s, 0.3 m/s^2 turn-on
+    biases, 1 % scale factors; ``consumer`` profile) and engine vibration: the generic
+    defaults keep every fix; the BP3010's Table II noise model loses the GPS in cascades."""
+    from navcore.engine import _run_buffered, prepare
+    from navcore.nav_types import MEAS_GPS_POS, MEAS_GPS_VEL
+
+    s = simulate("paper-drive", seed=3, imu_profile="consumer")
+
+    def run(cfg):
+        r = _run_buffered("ekf15", prepare(s.imu_data(), s.gps_data(), cfg))
+        k = np.asarray(r.innovations.kind)
+        gps = (k == MEAS_GPS_POS) | (k == MEAS_GPS_VEL)
+        rej = np.unique(np.asarray(r.innovations.t_s)[~np.asarray(r.innovations.accepted) & gps]).size
+        e = np.hypot((r.nav.lat_rad - s.truth_lat) * 6.371e6,
+                     (r.nav.lon_rad - s.truth_lon) * 6.371e6 * np.cos(s.truth_lat))
+        return rej / int(np.count_nonzero(k == MEAS_GPS_POS)), float(np.sqrt(np.mean(e**2)))
+
+    rej, h_rms = run(FilterConfig.generic_mems())
+    assert rej <= 0.01
+    assert h_rms < 10.0  # 2 m fixes, a 100 s outage
+    rej_t2, h_rms_t2 = run(FilterConfig.from_profile("table2"))
+    assert rej_t2 > 0.2 and h_rms_t2 > 5 * h_rms
