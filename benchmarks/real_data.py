@@ -122,6 +122,8 @@ def run_kit(kit: Path, scorer, variants: str, work: Path, say) -> dict:
         t2 = time.perf_counter()
         say(f"{kit.name} {name}: ingest {t1 - t0:.2f} s, process {t2 - t1:.2f} s")
         runs[name] = (nav, res)
+        if name == "all":
+            rec_all = rec
     nav_all, res_all = runs["all"]
     nav_out, res_out = runs["outage"]
     out = {"default_variant": None, "kfgins": {k: base.get(k) for k in ("rms_of_max_h_m", "h_rms_gnss_m", "heading_rms_deg")},
@@ -147,26 +149,27 @@ def run_kit(kit: Path, scorer, variants: str, work: Path, say) -> dict:
             "nis_mean": None if not sa.gps_pos_nis_count else round(sa.gps_pos_nis_mean, 3),
             "nis_consistent": sa.nis_consistent,
         }
-    out["default_variant"] = _default_variant()
-    out["estimated"] = _estimated(nav_all)
+    out["default_variant"] = _default_variant(rec_all)
+    out["estimated"] = _estimated(nav_all, out["default_variant"])
     return out
 
 
-def _estimated(nav: Path) -> dict:
+def _estimated(nav: Path, variant: str) -> dict:
     """What the default processing estimated from the data (the alignment event's text,
     the platform and the noise), from the output's events."""
     from pipeline.frames import read_frame
 
-    ev = read_frame(str(nav), f"/nav/{_default_variant()}/events")
-    keep = ("alignment", "platform", "noise_estimate", "heading_init")
+    ev = read_frame(str(nav), f"/nav/{variant}/events")
+    keep = ("alignment", "platform", "noise_estimate", "heading_init", "velocity_lag", "time_offset", "mounting")
     return {n.split("/", 1)[1]: m for n, m in zip(ev["name"].to_list(), ev["message"].to_list())
             if n.split("/", 1)[-1] in keep}
 
 
-def _default_variant() -> str:
-    from pipeline.process import DEFAULT_VARIANT
+def _default_variant(recording: Path) -> str:
+    """The variant ``insgps process`` runs on this recording without ``--variants``."""
+    from pipeline.process import default_variant, read_metadata_record
 
-    return DEFAULT_VARIANT
+    return default_variant({"insgps.sources": read_metadata_record(recording, "insgps.sources") or {}})
 
 
 def _fmt(x, nd=3):

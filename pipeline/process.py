@@ -111,10 +111,26 @@ _WARNING_EVENTS = {"outage_start", "fix_rejected", "imu_gap", "bad_sample", "fil
 # Configuration and variants
 
 
-def resolve_variants(spec: str | Sequence[str] | None) -> tuple[str, ...]:
+#: The default variant of a recording whose IMU the file names as the paper's BP3010 (and of
+#: a recording that says nothing of its sources): the paper's structure, streamed in bounded
+#: memory. Any other IMU gets :data:`navcore.nav_types.DEFAULT_VARIANT`, the full-state EKF
+#: (the most accurate causal variant on the real recordings, README "Real recordings").
+PAPER_DEFAULT_VARIANT = "combined_constrained"
+
+
+def default_variant(metadata: dict[str, dict[str, str]] | None) -> str:
+    """The default variant for a recording with this metadata (see
+    :data:`PAPER_DEFAULT_VARIANT`)."""
+    sources = (metadata or {}).get("insgps.sources")
+    if not sources or sources.get("imu_format", "") in _NAMED_IMU_PROFILES:
+        return PAPER_DEFAULT_VARIANT
+    return DEFAULT_VARIANT
+
+
+def resolve_variants(spec: str | Sequence[str] | None, metadata: dict | None = None) -> tuple[str, ...]:
     """The variant names to run.
 
-    ``None`` -> ``(DEFAULT_VARIANT, "ins_only")``; ``"all"`` -> every name of
+    ``None`` -> ``(default_variant(metadata), "ins_only")``; ``"all"`` -> every name of
     :data:`navcore.nav_types.VARIANTS`; a comma list (or a sequence) -> those names in that
     order, duplicates removed, ``ins_only`` appended when absent (the heading-drift
     reference).
@@ -125,7 +141,7 @@ def resolve_variants(spec: str | Sequence[str] | None) -> tuple[str, ...]:
         Unknown variant name (the message lists the known ones).
     """
     if spec is None:
-        names = [DEFAULT_VARIANT]
+        names = [default_variant(metadata)]
     elif isinstance(spec, str):
         if spec.strip() == "all":
             return tuple(VARIANTS)
@@ -1532,10 +1548,10 @@ def up_to_date(input_path: str | Path, output_path: str | Path, *, config_path: 
     if prov is None:
         return False, "output unreadable or without provenance"
     doc, _ = load_config(config_path)
-    if prov.get("variants") != ",".join(resolve_variants(variants)):
-        return False, "variants differ"
     sources = read_metadata_record(input_path, "insgps.sources")
     md = {"insgps.sources": sources} if sources is not None else {}
+    if prov.get("variants") != ",".join(resolve_variants(variants, md)):
+        return False, "variants differ"
     if prov.get("config_sha256") != config_digest(_filter_config(doc, config_path, md)):
         return False, "configuration differs"
     if prov.get("input_sha256") != file_sha256(input_path):
@@ -1601,7 +1617,7 @@ def process_recording(
     t_start = time.perf_counter()
     say = progress or (lambda _phase: None)
     input_path = Path(input_path)
-    names = resolve_variants(variants)
+    resolve_variants(variants)  # an unknown name fails before any reading
     doc, text = load_config(config_path)
     if in_place:
         output_path = input_path.with_name(f".{input_path.name}.processing")
@@ -1621,6 +1637,7 @@ def process_recording(
     sha = scan.sha256 or file_sha256(input_path)  # the first pass hashed what it read
     # the mounting of the recording's metadata, overridden by [mounting], is in inputs.mounting
     config = _filter_config(doc, config_path, recording.metadata)
+    names = resolve_variants(variants, recording.metadata)
     t_read = time.perf_counter()
 
     say("run")

@@ -423,7 +423,7 @@ def test_in_place_replaces_input_after_verification(recording, tmp_path):
     after = _mcap_messages(p)
     for t, msgs in before.items():
         assert after[t] == msgs
-    assert f"/nav/{DEFAULT_VARIANT}/state" in after
+    assert "/nav/combined_constrained/state" in after  # no IMU source named: the paper's default
     assert sorted(x.name for x in tmp_path.iterdir()) == ["inplace.mcap"]  # no temporary left
 
 
@@ -460,7 +460,12 @@ def test_variant_resolution():
     from navcore.nav_types import VARIANTS
     from pipeline.process import resolve_variants
 
-    assert resolve_variants(None) == ("ekf15", "ins_only")  # the default: the full-state EKF
+    # the default follows what the recording says of its IMU: the paper's structure for a
+    # BP3010 (or nothing said), the full-state EKF for any other IMU
+    assert resolve_variants(None) == ("combined_constrained", "ins_only")
+    assert resolve_variants(None, {"insgps.sources": {"imu_format": "bp3010"}}) == ("combined_constrained", "ins_only")
+    assert resolve_variants(None, {"insgps.sources": {"imu_format": "csv"}}) == (DEFAULT_VARIANT, "ins_only")
+    assert DEFAULT_VARIANT == "ekf15"
     assert resolve_variants("all") == tuple(VARIANTS)
     assert resolve_variants("ekf15, feedback,ekf15") == ("ekf15", "feedback", "ins_only")
     with pytest.raises(ConfigError, match="unknown variant 'kf3'"):

@@ -132,6 +132,6 @@ def test_process_and_batch_write_rrd_beside_outputs(tmp_path):
                               with_foreign=False)
     assert main(["process", str(rec), "-o", str(tmp_path / "p.nav.mcap"), "--rrd", "auto"]) == 0
     paths = {str(c.entity_path) for c in RrdReader(str(tmp_path / "p.nav.rrd")).stream().to_chunks()}
-    assert "/heading/ekf15" in paths  # the default variant
+    assert "/heading/combined_constrained" in paths  # the default variant of a simulated BP3010
     assert main(["batch", str(tmp_path / "in"), "-o", str(tmp_path / "out"), "--rrd"]) == 0
     assert (tmp_path / "out" / "a.nav.rrd").stat().st_size > 0
