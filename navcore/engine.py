@@ -525,6 +525,9 @@ def _setup_once(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting
     """Mounting, alignment on the head (:data:`ALIGN_HEAD_S`) and the filters' initial
     values from the calibrated head ``head_c``; ``rest_flag`` left None."""
     initial = {} if initial is None else dict(initial)
+    if np.isfinite(config.initial_heading_deg) and "yaw" not in initial:
+        # a known heading of the vehicle at the start (config / --heading)
+        initial["yaw"] = float(np.radians(config.initial_heading_deg))
     # the increments are in the vehicle frame already (to_vehicle): no rotation is left
     _C, lever = vehicle_mounting(config, mounting)
     C_vb = np.eye(3)

@@ -219,6 +219,7 @@ class FilterConfig:
     imu_time_offset_s: float = 0.0
     estimate_time_offset: bool = False
     estimate_mounting: bool = False
+    initial_heading_deg: float = float("nan")
     # [mounting]
     imu_rotation_deg: np.ndarray = field(default_factory=lambda: np.zeros(3))
     lever_arm_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -250,6 +251,13 @@ class FilterConfig:
                 if not isinstance(v, (bool, np.bool_)):
                     raise ValueError(f"{f.name} must be true or false, got {v!r}")
                 object.__setattr__(self, f.name, bool(v))
+            elif f.name == "initial_heading_deg":
+                if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)):
+                    raise ValueError(f"initial_heading_deg must be a number of degrees, got {v!r}")
+                fv = float(v)
+                if not (math.isnan(fv) or -360.0 <= fv <= 360.0):
+                    raise ValueError("initial_heading_deg must be within [-360, 360] (or nan: unknown)")
+                object.__setattr__(self, f.name, fv)
             else:
                 fv = float(v)
                 if not math.isfinite(fv):
@@ -631,6 +639,7 @@ SECTIONS: dict[str, tuple[str, ...]] = {
         "imu_time_offset_s",
         "estimate_time_offset",
         "estimate_mounting",
+        "initial_heading_deg",
     ),
     "mounting": ("imu_rotation_deg", "lever_arm_m"),
 }

@@ -16,7 +16,9 @@ def process(
     recording: str = typer.Argument(..., help="Input recording (.mcap with /imu/raw and /gps/fix)."),
     output: Optional[str] = typer.Option(None, "--output", "-o", help="Output recording (default: <stem>.nav.mcap beside the input)."),
     config: Optional[str] = typer.Option(None, "--config", help="Processing configuration (TOML, see docs/config.md)."),
-    variants: Optional[str] = typer.Option(None, "--variants", help="Comma list of variants, or 'all' (default: combined_constrained; ins_only is always added)."),
+    variants: Optional[str] = typer.Option(None, "--variants", help="Comma list of variants, or 'all' (default: combined_constrained for a BP3010 capture, ekf15 for any other IMU; ins_only is always added)."),
+    platform: Optional[str] = typer.Option(None, "--platform", help="car | pedestrian | aircraft | other | auto (default: the config's, else auto: from the GNSS track)."),
+    heading: Optional[float] = typer.Option(None, "--heading", help="Known initial heading of the vehicle, degrees from north."),
     in_place: bool = typer.Option(False, "--in-place", help="Replace the input after the new file has been verified."),
     rrd: Optional[str] = typer.Option(None, "--rrd", help="Also write the Rerun recording to this .rrd ('auto': beside the output)."),
     as_json: bool = typer.Option(False, "--json", help="Print a machine-readable summary."),
@@ -45,8 +47,14 @@ def process(
         def fraction(f: float) -> None:
             bar.update(task, completed=f)
 
+        flt = {}
+        if platform is not None:
+            flt["platform"] = platform
+        if heading is not None:
+            flt["initial_heading_deg"] = float(heading)
         res = process_recording(recording, output, config_path=config, variants=variants,
-                                in_place=in_place, progress=progress, on_progress=fraction)
+                                in_place=in_place, progress=progress, on_progress=fraction,
+                                overrides={"filter": flt} if flt else None)
     rrd_summary = None
     if rrd is not None:
         from pathlib import Path

@@ -1582,6 +1582,7 @@ def process_recording(
     compression: str = OUTPUT_COMPRESSION,
     on_progress: Callable[[float], None] | None = None,
     workers: int | None = None,
+    overrides: dict[str, dict] | None = None,
 ) -> ProcessResult:
     """Process one recording (see the module docstring).
 
@@ -1602,6 +1603,8 @@ def process_recording(
         :data:`OUTPUT_COMPRESSION`).
     on_progress : called with the fraction of the recording processed (0..1) after each
         input chunk.
+    overrides : ``{section: {key: value}}`` set over the configuration file's keys (the
+        command line's ``--platform`` and ``--heading``); checked like the file's.
     workers : threads running the variants side by side (see
         :class:`navcore.engine.StreamRun`); None = the CPUs available to the process, 1 = in
         turn. The output does not depend on it.
@@ -1619,6 +1622,11 @@ def process_recording(
     input_path = Path(input_path)
     resolve_variants(variants)  # an unknown name fails before any reading
     doc, text = load_config(config_path)
+    if overrides:
+        doc = {k: dict(v) for k, v in doc.items()}
+        for section, body in overrides.items():
+            doc.setdefault(section, {}).update(body)
+        _filter_config(doc, config_path)
     if in_place:
         output_path = input_path.with_name(f".{input_path.name}.processing")
     else:
@@ -1682,6 +1690,7 @@ def process_recording(
         "version": package_version(),
         "variants": ",".join(names),
         "config_toml": text,
+        "config_overrides": json.dumps(overrides or {}, sort_keys=True),
         "config_sha256": config_digest(config),
         "input_name": input_path.name,
         "input_sha256": sha,

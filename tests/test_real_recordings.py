@@ -327,3 +327,22 @@ def test_no_cascade_of_rejections_on_a_consumer_mems_drive():
     assert h_rms < 10.0  # 2 m fixes, a 100 s outage
     rej_t2, h_rms_t2 = run(FilterConfig.from_profile("table2"))
     assert rej_t2 > 0.2 and h_rms_t2 > 5 * h_rms
+
+
+def test_process_platform_and_heading_options(tmp_path):
+    from pipeline.cli import main
+    from pipeline.frames import read_frame
+    from pipeline.process import read_provenance
+    from test_process import write_sim_recording
+
+    rec = write_sim_recording(tmp_path / "in.mcap", duration_s=120.0, seed=1, with_foreign=False)
+    out = tmp_path / "o.mcap"
+    assert main(["process", str(rec), "-o", str(out), "--variants", "ekf15", "--platform", "aircraft",
+                 "--heading", "12.5"]) == 0
+    ev = read_frame(str(out), "/nav/ekf15/events")
+    msgs = dict(zip(ev["name"].to_list(), ev["message"].to_list()))
+    assert msgs["ekf15/platform"].startswith("platform aircraft (config)")
+    assert "heading given 12.50 deg" in msgs["ekf15/alignment"]
+    assert json.loads(read_provenance(out)["config_overrides"]) == {
+        "filter": {"initial_heading_deg": 12.5, "platform": "aircraft"}}
+    assert main(["process", str(rec), "-o", str(tmp_path / "bad.mcap"), "--platform", "boat"]) != 0
