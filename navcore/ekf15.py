@@ -91,7 +91,8 @@ Processing loop (one numba kernel, :func:`ekf15_kernel`)
    :data:`navcore.kalman.GATE_RECOVERY_FIXES` consecutive rejected GPS positions
    (velocities) the position (velocity) covariance is inflated by the innovation and the
    fix is taken (a ``filter_reset`` event): the filter re-acquires the GPS after an outage
-   whose error grew beyond the model.
+   whose error grew beyond the model; the first :data:`REACQUIRE_FIXES` fixes after an
+   outage are taken that way at once.
 4. Feedback: position, velocity and attitude corrected with ``x+``, ``x+`` of the biases
    added to the running bias estimates, ``x <- 0``.
 
@@ -497,6 +498,10 @@ def _motion_nis(v_n, P, zupt_sig):
     return (d * v_n[0] * v_n[0] - 2.0 * b * v_n[0] * v_n[1] + a * v_n[1] * v_n[1]) / det
 
 
+#: Fixes after an outage that re-acquire the GPS at once when the gate rejects them (the
+#: INS error grew in the outage; the covariance is inflated by the innovation, as after
+#: GATE_RECOVERY_FIXES rejections in a row).
+REACQUIRE_FIXES = 2
 #: Samples of INS velocity kept for the receiver's velocity latency (0.5 s at 2 kHz).
 VEL_HISTORY = 1024
 
@@ -703,6 +708,7 @@ def ekf15_kernel(t, dth, dvel, dts,
     dist_outage = 0.0
     n_rej_pos = 0
     n_rej_vel = 0
+    reacquire = 0  # fixes after an outage that are taken at once when the gate rejects them
     acc_q = np.zeros(4)
     acc_dvn = np.zeros(3)
     acc_dth = np.zeros(3)
@@ -845,6 +851,7 @@ def ekf15_kernel(t, dth, dvel, dts,
                 last_fix_h = gps_h[fix]
                 if in_outage:
                     in_outage = False
+                    reacquire = REACQUIRE_FIXES
                     ne = _push_event(ev_code, ev_t, ne, _EV_OUTAGE_END, te)
                 dtg = te - gps_t[fix]
                 gv = gps_vel[fix]
@@ -916,7 +923,7 @@ def ekf15_kernel(t, dth, dvel, dts,
                     n_rej_pos = 0
                 else:
                     n_rej_pos += 1
-                    if n_rej_pos >= GATE_RECOVERY_FIXES:
+                    if n_rej_pos >= GATE_RECOVERY_FIXES or reacquire > 0:
                         # the filter lost the GPS (an error beyond the model grew in an
                         # outage): inflate the position covariance by the innovation and
                         # take this fix
@@ -948,7 +955,7 @@ def ekf15_kernel(t, dth, dvel, dts,
                         n_rej_vel = 0
                     else:
                         n_rej_vel += 1
-                        if n_rej_vel >= GATE_RECOVERY_FIXES:
+                        if n_rej_vel >= GATE_RECOVERY_FIXES or reacquire > 0:
                             for i in range(m):
                                 P[IV + i, IV + i] += y[i] * y[i]
                                 e_Pm[ke, IV + i, IV + i] += y[i] * y[i]
@@ -959,6 +966,8 @@ def ekf15_kernel(t, dth, dvel, dts,
                             ne = _push_event(ev_code, ev_t, ne, _EV_FILTER_RESET, te)
                     jn = record_innovation(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc, jn,
                                  te, MEAS_GPS_VEL, y, S, nis, gates[m], acc)
+                if reacquire > 0:
+                    reacquire -= 1
             else:
                 if have_fix and not in_outage and te - last_fix_t > outage_thr:
                     in_outage = True

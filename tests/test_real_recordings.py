@@ -346,3 +346,21 @@ def test_process_platform_and_heading_options(tmp_path):
     assert json.loads(read_provenance(out)["config_overrides"]) == {
         "filter": {"initial_heading_deg": 12.5, "platform": "aircraft"}}
     assert main(["process", str(rec), "-o", str(tmp_path / "bad.mcap"), "--platform", "boat"]) != 0
+
+
+def test_gnss_reacquired_at_the_first_fix_after_an_outage():
+    """An IMU far worse than its noise model (Table II noise on a consumer unit): after the
+    paper drive's 100 s outage the first fixes are taken, not rejected until three in a row."""
+    from navcore.engine import _run_buffered, prepare
+    from navcore.nav_types import MEAS_GPS_POS
+
+    s = simulate("paper-drive", seed=3, imu_profile="consumer")
+    r = _run_buffered("ekf15", prepare(s.imu_data(), s.gps_data(), FilterConfig.from_profile("table2")))
+    ends = [e.t_s for e in r.events if e.kind == "outage_end"]
+    assert ends
+    inn = r.innovations
+    t = np.asarray(inn.t_s)
+    pos = np.asarray(inn.kind) == MEAS_GPS_POS
+    for te in ends:
+        first = np.flatnonzero(pos & (t >= te - 1e-6))[:2]
+        assert np.all(np.asarray(inn.accepted)[first])
