@@ -237,10 +237,10 @@ def child_main(argv: list[str]) -> int:
         # mechanization alone (ins_only) and mechanization + filters (default variant)
         from navcore import engine
         from navcore.filter_config import FilterConfig
-        from navcore.nav_types import DEFAULT_VARIANT
-        from pipeline.process import read_engine_inputs
+        from pipeline.process import default_variant, read_engine_inputs
 
-        inp, _ = read_engine_inputs(argv[1])
+        inp, recording = read_engine_inputs(argv[1])
+        DEFAULT_VARIANT = default_variant(recording.metadata)  # the recording's (a BP3010: the paper's)
         cfg = FilterConfig.from_dict({})
         res = {}
         for rep in range(2):  # first pass loads numba's cache; the second is reported

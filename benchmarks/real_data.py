@@ -33,7 +33,10 @@ README scores KF-GINS:
 figures: default variant ``rms_of_max_h_m`` <= 0.5 x KF-GINS's, ``h_rms_gnss_m`` <= 1.5 x
 KF-GINS's, fixes rejected <= 1 %.
 
-    uv run python benchmarks/real_data.py [--kits DIR] [--variants all] [--json] [--keep DIR]
+    uv run python benchmarks/real_data.py [--kits DIR] [--variants all] [--json] [--keep DIR] [--tune]
+
+``--tune`` also runs ``insgps tune`` on each kit's recording with the outages (what a user
+has) and processes both runs with the tuned configuration: the rows "KIT (tuned)".
 """
 
 from __future__ import annotations
@@ -101,7 +104,7 @@ def trajectory(nav_path: Path, variant: str, week: int) -> dict:
                 pitch=s["pitch_deg"].to_numpy(), yaw=s["yaw_deg"].to_numpy(), format="insgps")
 
 
-def run_kit(kit: Path, scorer, variants: str, work: Path, say) -> dict:
+def run_kit(kit: Path, scorer, variants: str, work: Path, say, tune: bool = False) -> dict:
     from pipeline.ingest import ingest_captures
     from pipeline.process import process_recording
 
@@ -112,13 +115,25 @@ def run_kit(kit: Path, scorer, variants: str, work: Path, say) -> dict:
     truth = scorer.load_truth(str(kit / "reference.txt"))
     base = json.loads((kit / "kfgins" / "baseline.json").read_text()) if (kit / "kfgins" / "baseline.json").is_file() else {}
     runs = {}
-    for name, gnss in (("all", "gnss.nmea"), ("outage", "gnss_outage.nmea")):
+    cfg_path = None
+    tune_info = None
+    for name, gnss in (("outage", "gnss_outage.nmea"), ("all", "gnss.nmea")):
         rec = work / f"{kit.name}.{name}.mcap"
         nav = work / f"{kit.name}.{name}.nav.mcap"
         t0 = time.perf_counter()
         ingest_captures(kit / "imu.csv", kit / gnss, rec, imu_rotation_deg=rpy, lever_arm_m=lever)
+        if tune and name == "outage":
+            # tuned on the recording a user has (the outage windows' fixes are not in it)
+            from pipeline.tune import config_toml, tune_recording
+
+            tr = tune_recording(rec)
+            cfg_path = work / f"{kit.name}.tuned.toml"
+            cfg_path.write_text(config_toml(tr))
+            tune_info = {"scales": tr.scales, "cv_before": tr.before, "cv_after": tr.after, "seconds": tr.seconds,
+                         "runs": tr.runs}
+            say(f"{kit.name}: tuned in {tr.seconds:.1f} s ({tr.runs} runs): {tr.scales}")
         t1 = time.perf_counter()
-        res = process_recording(rec, nav, variants=variants)
+        res = process_recording(rec, nav, variants=variants, config_path=cfg_path)
         t2 = time.perf_counter()
         say(f"{kit.name} {name}: ingest {t1 - t0:.2f} s, process {t2 - t1:.2f} s")
         runs[name] = (nav, res)
@@ -149,6 +164,8 @@ def run_kit(kit: Path, scorer, variants: str, work: Path, say) -> dict:
             "nis_mean": None if not sa.gps_pos_nis_count else round(sa.gps_pos_nis_mean, 3),
             "nis_consistent": sa.nis_consistent,
         }
+    if tune_info is not None:
+        out["tune"] = tune_info
     out["default_variant"] = _default_variant(rec_all)
     out["estimated"] = _estimated(nav_all, out["default_variant"])
     return out
@@ -218,6 +235,9 @@ def main(argv=None) -> int:
     ap.add_argument("--variants", default="all")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--keep", type=Path, help="keep the recordings in this folder")
+    ap.add_argument("--tune", action="store_true",
+                    help="also tune each kit (insgps tune on its recording with the outages) and score the tuned "
+                         "configuration beside the default")
     a = ap.parse_args(argv)
     if not a.kits.is_dir():
         raise SystemExit(f"{a.kits}: no such folder (the real-data kits)")
@@ -230,10 +250,13 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="insgps-real-") as tmp:
         work = a.keep or Path(tmp)
         work.mkdir(parents=True, exist_ok=True)
+        (work / "tuned").mkdir(exist_ok=True)
         for d in dirs:
             result[d.name] = run_kit(d, scorer, a.variants, work, say)
+            if a.tune:
+                result[d.name + " (tuned)"] = run_kit(d, scorer, a.variants, work / "tuned", say, tune=True)
     if a.json:
-        print(json.dumps({"kits": result}, indent=1))
+        print(json.dumps({"kits": result}, indent=1, default=float))
     else:
         print_table(result)
     return 0

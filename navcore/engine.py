@@ -361,6 +361,31 @@ TIME_OFFSET_TOL_S = 0.003
 TIME_OFFSET_MAX_SIGMA_S = 0.02
 
 
+def scale_gps_sigmas(gps: GpsData | None, config, factor: float | None = None) -> GpsData | None:
+    """``gps`` with its position sigmas times ``factor`` (default ``config.gps_sigma_scale``);
+    fixes without a sigma get ``config.gps_pos_sigma_m`` times the factor."""
+    f = float(config.gps_sigma_scale if factor is None else factor)
+    if gps is None or f == 1.0:
+        return gps
+    sp = np.asarray(gps.sigma_pos_ned_m, dtype=np.float64)
+    sp = np.where(np.isfinite(sp), sp, np.asarray(config.gps_pos_sigma_m)[None, :]) * f
+    return GpsData(t_s=gps.t_s, lat_rad=gps.lat_rad, lon_rad=gps.lon_rad, height_m=gps.height_m, vel_n=gps.vel_n,
+                   sigma_pos_ned_m=sp, sigma_vel_ned_m_per_s=gps.sigma_vel_ned_m_per_s)
+
+
+def run_prepared_with(name: str, prep: Prepared, *, config=None, gps: GpsData | None = None) -> VariantResult:
+    """``ekf15`` or ``smoother`` over a prepared recording with another configuration's noise
+    terms (``config``, same alignment) and/or other fixes (``gps``, e.g. some withheld):
+    what :mod:`pipeline.tune` varies. The prepared object is not changed."""
+    cfg = prep.config if config is None else config
+    g = prep.gps if gps is None else gps
+    if cfg.gps_sigma_scale != prep.config.gps_sigma_scale:
+        g = scale_gps_sigmas(g, prep.config, cfg.gps_sigma_scale / prep.config.gps_sigma_scale)
+    p2 = Prepared(prep.imu, g, cfg, prep.C_vb, prep.lever_arm_b, prep.alignment, prep.events, prep.rest_flag,
+                  prep.initial, dt0=prep.dt0)
+    return _run_buffered(name, p2)
+
+
 def shift_imu(imu: ImuData, offset_s: float) -> ImuData:
     """``imu`` with ``offset_s`` added to its sample times (the IMU-to-GNSS time offset)."""
     if offset_s == 0.0:
@@ -691,6 +716,7 @@ def prepare(imu: ImuData, gps: GpsData | None, config, mounting: Mounting = Moun
     Prepared
     """
     _check_inputs(imu, gps)
+    gps = scale_gps_sigmas(gps, config)
     C_vb, _lever = vehicle_mounting(config, mounting)
     imu_c = to_vehicle(calibrate_increments(imu, config), C_vb)
     config = vehicle_config(config, C_vb)
@@ -948,6 +974,7 @@ class StreamRun:
             if n not in VARIANTS:
                 raise ValueError(f"unknown variant {n!r}; valid: {', '.join(VARIANTS)}")
         _check_inputs(head, gps)
+        gps = scale_gps_sigmas(gps, config)
         self.names = names
         self.config = config
         self._C_vb, _lever = vehicle_mounting(config, mounting)

@@ -220,6 +220,7 @@ class FilterConfig:
     estimate_time_offset: bool = False
     estimate_mounting: bool = False
     initial_heading_deg: float = float("nan")
+    gps_sigma_scale: float = 1.0
     # [mounting]
     imu_rotation_deg: np.ndarray = field(default_factory=lambda: np.zeros(3))
     lever_arm_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
@@ -274,6 +275,8 @@ class FilterConfig:
                 raise ValueError(f"{name} must be > 0")
         if self.gps_error_correlation_time_s < 0.0:
             raise ValueError("gps_error_correlation_time_s must be >= 0 (0: white GPS errors)")
+        if not self.gps_sigma_scale > 0.0:
+            raise ValueError("gps_sigma_scale must be > 0")
         if abs(self.imu_time_offset_s) > 10.0:
             raise ValueError("imu_time_offset_s must be within +-10 s")
         if self.nhc_correlation_time_s < 0.0:
@@ -640,6 +643,7 @@ SECTIONS: dict[str, tuple[str, ...]] = {
         "estimate_time_offset",
         "estimate_mounting",
         "initial_heading_deg",
+        "gps_sigma_scale",
     ),
     "mounting": ("imu_rotation_deg", "lever_arm_m"),
 }

@@ -24,6 +24,7 @@ COMMAND_MODULES = (
     "allan",
     "calibrate",
     "doctor",
+    "tune",
 )
 
 
