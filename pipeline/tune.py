@@ -305,7 +305,6 @@ def tune_recording(path: str | Path, *, config_path: str | Path | None = None, b
     from .process import _filter_config, load_config, read_engine_inputs
 
     t_start = time.monotonic()
-    say = progress or (lambda stage, frac: None)
     doc, _text = load_config(config_path)
     inputs, recording = read_engine_inputs(path, doc)
     config = _filter_config(doc, config_path, recording.metadata)
@@ -313,8 +312,19 @@ def tune_recording(path: str | Path, *, config_path: str | Path | None = None, b
         prep = prepare(inputs.imu, inputs.gps, config, inputs.mounting)
     except ValueError as e:
         raise RecordingError(f"cannot tune: {e}", path=path) from e
+    left = None if budget_s is None else max(float(budget_s) - (time.monotonic() - t_start), 0.0)
+    res = tune_prepared(prep, budget_s=left, progress=progress, windows=windows)
+    res.seconds = time.monotonic() - t_start
+    return res
+
+
+def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[str, float], None] | None = None,
+                  windows=None) -> TuneResult:
+    """:func:`tune_recording` on inputs already prepared (:func:`navcore.engine.prepare`)."""
+    t_start = time.monotonic()
+    say = progress or (lambda stage, frac: None)
     deadline = None if budget_s is None else t_start + float(budget_s)
-    runner = _Runner(prep, deadline, say)
+    runner = _Runner(prep, None, say)  # the budget bounds the search, not the before/after runs
     scales = {p: 1.0 for p in LIKELIHOOD_PARAMS + CV_PARAMS}
     sigmas: dict[str, float | None] = {p: None for p in scales}
     static = static_allan(prep)
@@ -325,6 +335,7 @@ def tune_recording(path: str | Path, *, config_path: str | Path | None = None, b
     timed_out = False
     at_edge: dict[str, bool] = {}
     gnss_estimate = None
+    runner.deadline = deadline
     try:
         # stage 2: likelihood, coordinate search in log2 space, two sweeps
         n_steps = 2 * len(LIKELIHOOD_PARAMS)
@@ -379,6 +390,9 @@ def tune_recording(path: str | Path, *, config_path: str | Path | None = None, b
                 scales[p] = best_s
     except TimeoutError:
         timed_out = True
+    runner.deadline = None
+    if gnss_estimate is None:
+        scales["gnss_sigma"] = max(1.0, scales["gnss_sigma"])
     say("cross-validation (after)", 1.0)
     after = runner.held_out(scales, windows) if windows else {}
     after["log_likelihood"] = runner.likelihood(scales)

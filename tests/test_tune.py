@@ -1,0 +1,129 @@
+"""insgps tune: cross-validation that never sees the withheld fixes, a configuration that
+round-trips through process --config, and the command as a user runs it."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from navcore.filter_config import FilterConfig
+from navcore.nav_types import GpsData
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _gps(n=300):
+    t = np.arange(n, dtype=float)
+    lat = np.radians(45.0) + 10.0 * t / 6.371e6
+    return GpsData(t_s=t, lat_rad=lat, lon_rad=np.full(n, -1.6), height_m=np.full(n, 100.0),
+                   vel_n=np.tile([10.0, 0.0, np.nan], (n, 1)), sigma_pos_ned_m=np.full((n, 3), 1.0),
+                   sigma_vel_ned_m_per_s=np.full((n, 3), np.nan))
+
+
+def test_cv_windows_move_and_are_apart():
+    from pipeline.tune import CV_GAP_S, CV_WINDOW_S, cv_windows
+
+    w = cv_windows(_gps())
+    assert len(w) >= 3
+    assert all(b - a == pytest.approx(CV_WINDOW_S) for a, b in w)
+    assert all(w[i + 1][0] - w[i][1] >= CV_GAP_S - 1e-9 for i in range(len(w) - 1))
+    assert w[0][0] >= 30.0
+    assert cv_windows(_gps(5)) == []
+
+
+def test_cross_validation_never_gives_the_filter_a_withheld_fix(monkeypatch):
+    import pipeline.tune as tune
+
+    g = _gps()
+    windows = [(50.0, 70.0), (150.0, 170.0)]
+    seen = []
+
+    class _Nav:
+        t_s = np.asarray(g.t_s)
+        lat_rad = np.asarray(g.lat_rad)
+        lon_rad = np.asarray(g.lon_rad)
+        sigma_pos_ned_m = np.ones((g.t_s.size, 3))
+
+    class _Res:
+        nav = _Nav()
+
+    def fake_run(name, prep, *, config=None, gps=None):
+        seen.append(np.asarray(gps.t_s).copy())
+        return _Res()
+
+    monkeypatch.setattr("navcore.engine.run_prepared_with", fake_run)
+
+    class _Prep:
+        config = FilterConfig.generic_mems()
+        gps = g
+
+    h = tune._Runner(_Prep(), None, lambda *a: None).held_out({}, windows)
+    assert seen, "the filter was not run"
+    for t in seen:
+        for a, b in windows:
+            assert not np.any((t > a) & (t < b))
+    # and the withheld ones are what it is scored on: the fake filter sits on them (0 m)
+    assert h["cv_rms_max_h_m"] == pytest.approx(0.0, abs=1e-6)
+    g2, mask = tune.withhold(g, windows)
+    assert mask.sum() == 2 * 19 and g2.t_s.size == g.t_s.size - mask.sum()
+
+
+def test_innovation_log_likelihood():
+    from navcore.nav_types import MEAS_GPS_POS, MEAS_ZUPT, Innovations
+    from pipeline.tune import innovation_log_likelihood
+
+    inn = Innovations(t_s=np.array([1.0, 2.0, 3.0]), kind=np.array([MEAS_GPS_POS, MEAS_GPS_POS, MEAS_ZUPT], np.int8),
+                      z=np.zeros((3, 3)), sigma=np.array([[1.0, 2.0, 0.5], [1.0, 1.0, 1.0], [9.0, 9.0, 9.0]]),
+                      nis=np.array([3.0, 1.0, 100.0]), threshold=np.full(3, 20.0), accepted=np.ones(3, bool))
+    L, n = innovation_log_likelihood(inn)
+    assert n == 2  # the ZUPT is not a GNSS innovation
+    assert L == pytest.approx(-0.5 * (3.0 + 2 * math.log(1.0 * 2.0 * 0.5) + 1.0 + 0.0))
+
+
+@pytest.fixture(scope="module")
+def sim_recording(tmp_path_factory):
+    from test_process import write_sim_recording
+
+    return write_sim_recording(tmp_path_factory.mktemp("tune") / "in.mcap", duration_s=400.0, seed=1,
+                               with_foreign=False)
+
+
+def test_tune_command_writes_a_config_that_round_trips(sim_recording, tmp_path, capsys):
+    from pipeline.cli import main
+    from pipeline.process import load_config, process_recording, read_provenance
+
+    cfg = tmp_path / "imu.toml"
+    assert main(["tune", str(sim_recording), "-o", str(cfg), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    text = cfg.read_text()
+    # every tuned value carries its source
+    for key in ("gyro_white_noise_rad_per_sqrt_s", "accel_white_noise_m_per_s_per_sqrt_s",
+                "gyro_bias_instability_rad_per_s", "accel_bias_instability_m_per_s2", "gps_sigma_scale"):
+        line = next(x for x in text.splitlines() if x.startswith(key + " "))
+        assert "#" in line and any(s in line for s in ("likelihood", "cross-validation", "default", "static Allan"))
+    doc, _ = load_config(cfg)
+    fc = FilterConfig.from_dict(doc)
+    for key, v in out["config"]["noise"].items():
+        if isinstance(v, list):
+            np.testing.assert_allclose(getattr(fc, key), v, rtol=1e-5)
+    assert out["runs"] > 10 and len(out["windows"]) >= 1
+    assert np.isfinite(out["before"]["cv_rms_max_h_m"]) and np.isfinite(out["after"]["cv_rms_max_h_m"])
+    # the search keeps a candidate only when it lowers the held-out drift
+    assert out["after"]["cv_rms_max_h_m"] <= out["before"]["cv_rms_max_h_m"] * 1.05
+    res = process_recording(sim_recording, tmp_path / "o.mcap", config_path=cfg, variants="ekf15")
+    assert res.variants[0].states > 0
+    assert read_provenance(tmp_path / "o.mcap")["config_toml"] == text
+
+
+def test_tune_budget_and_refuses_its_input_as_output(sim_recording, tmp_path, capsys):
+    from pipeline.cli import main
+
+    assert main(["tune", str(sim_recording), "--budget-s", "0", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["estimated"]["timed_out"] is True
+    assert main(["tune", str(sim_recording), "-o", str(sim_recording)]) != 0
+    assert "overwrite" in capsys.readouterr().err
