@@ -146,11 +146,12 @@ REST_NOISE_MIN = (0.1 * np.pi / 180.0 / 60.0, 0.02 / 60.0)
 
 def rest_noise(imu: ImuData, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray] | None:
     """White-noise densities (gyro rad/sqrt(s), accel m/s/sqrt(s)) per axis from the
-    scatter of the increments over a rest period ``[t0, t1]`` (the standard deviation of
-    the rate samples times the square root of the sample period, which is the Allan
-    deviation at one sample of a white process; [IEEE Std 952-1997] annex C). The mean
-    over the period (bias, gravity) is removed; vibration and hand motion at rest raise
-    the figures, which is the safe side for the filter. None when fewer than 50 samples."""
+    scatter of the increments over a rest period ``[t0, t1]``: the standard deviation of the
+    first differences of the rate samples over sqrt(2), times the square root of the sample
+    period (for a white process the Allan deviation at one sample; [IEEE Std 952-1997] annex
+    C). Differencing removes the bias and what moves slowly at "rest" (a hand holding the
+    device); vibration stays in, which is the safe side for the filter. None when fewer than
+    50 samples."""
     t = np.asarray(imu.t_s)
     i0, i1 = int(np.searchsorted(t, t0)), int(np.searchsorted(t, t1, side="right"))
     if i1 - i0 < 50:
@@ -160,7 +161,10 @@ def rest_noise(imu: ImuData, t0: float, t1: float) -> tuple[np.ndarray, np.ndarr
     for x, floor in ((np.asarray(imu.dtheta_b)[i0:i1], REST_NOISE_MIN[0]),
                      (np.asarray(imu.dv_b)[i0:i1], REST_NOISE_MIN[1])):
         rate = x / dt[:, None]
-        out.append(np.maximum(rate.std(axis=0) * np.sqrt(median(dt)), floor))
+        # the first differences of the rate samples: a white process's variance doubled, a
+        # slow motion at rest (a hand holding the device) left out
+        d = np.diff(rate, axis=0)
+        out.append(np.maximum(d.std(axis=0) / np.sqrt(2.0) * np.sqrt(median(dt)), floor))
     return out[0], out[1]
 
 
