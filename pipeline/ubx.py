@@ -200,6 +200,14 @@ class UbxData:
         h = np.where(has, p["height_m"], np.nan)[ok]
         sh = p["h_acc_m"][ok] / np.sqrt(2.0)
         sv = p["v_acc_m"][ok]
+        # the receiver's accuracy, never below what its carrier-phase solution can give
+        # (carrSoln: 0 none, 1 float, 2 fixed; CARR_SOLN_SIGMA_FLOOR_M): some receivers
+        # report centimetres in float too
+        cs = p["carr_soln"][ok] if "carr_soln" in p else np.zeros(n, np.int64)
+        for code, (fh, fv) in CARR_SOLN_SIGMA_FLOOR_M.items():
+            m = cs == code
+            sh[m] = np.maximum(sh[m], fh)
+            sv[m] = np.maximum(sv[m], fv)
         return dict(
             t_ns=p["t_ns"][ok], lat_deg=lat, lon_deg=lon, height_m=h,
             sigma_enu_m=np.stack([sh, sh, sv], axis=1),
@@ -209,6 +217,13 @@ class UbxData:
             hdop=np.full(n, np.nan), vdop=np.full(n, np.nan), pdop=p["pdop"][ok],
             sigma_llh_m=np.stack([sh, sh, sv], axis=1),
         )
+
+
+#: Floors (m, per horizontal axis and vertical) of NAV-PVT's hAcc / sqrt(2) and vAcc by
+#: carrSoln: no carrier-phase solution (0) decimetres at best, float (1) decimetres, fixed
+#: (2) a centimetre (the figures of pipeline.ingest.GGA_QUALITY_SIGMA_M for DGPS-class code,
+#: RTK float and RTK fixed).
+CARR_SOLN_SIGMA_FLOOR_M = {0: (0.3, 0.6), 1: (0.1, 0.2), 2: (0.01, 0.02)}
 
 
 def imu_epochs(esf: dict[str, np.ndarray]):
@@ -268,7 +283,7 @@ def _extract(ident: str, m, raw: bytes, off: int):
         itow = int.from_bytes(raw[6:10], "little")
         row = (off, t_ns, valid, itow, m.lat, m.lon, m.height * 1e-3, m.hMSL * 1e-3, m.hAcc * 1e-3,
                m.vAcc * 1e-3, m.velN * 1e-3, m.velE * 1e-3, m.velD * 1e-3, m.gSpeed * 1e-3, m.headMot,
-               m.sAcc * 1e-3, m.fixType, m.gnssFixOk, m.numSV, m.pDOP)
+               m.sAcc * 1e-3, m.fixType, m.gnssFixOk, m.numSV, m.pDOP, m.carrSoln)
         return row, esf
     if ident == "ESF-RAW":
         payload = raw[6:-2]
@@ -333,8 +348,8 @@ def parse_ubx(data: bytes, *, path=None) -> UbxData:
             last_tag_s[src] = tag_s
     pvt_cols = ("offset", "t_ns", "valid_time", "itow_ms", "lat_deg", "lon_deg", "height_m", "hmsl_m", "h_acc_m",
                 "v_acc_m", "vel_n_m_s", "vel_e_m_s", "vel_d_m_s", "g_speed_m_s", "head_mot_deg", "s_acc_m_s",
-                "fix_type", "gnss_fix_ok", "num_sv", "pdop")
-    ints = {"offset", "t_ns", "itow_ms", "fix_type", "gnss_fix_ok", "num_sv"}
+                "fix_type", "gnss_fix_ok", "num_sv", "pdop", "carr_soln")
+    ints = {"offset", "t_ns", "itow_ms", "fix_type", "gnss_fix_ok", "num_sv", "carr_soln"}
     pvt = {}
     for j, c in enumerate(pvt_cols):
         vals = [r[j] for r in pvt_rows]

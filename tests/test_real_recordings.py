@@ -364,3 +364,26 @@ def test_gnss_reacquired_at_the_first_fix_after_an_outage():
     for te in ends:
         first = np.flatnonzero(pos & (t >= te - 1e-6))[:2]
         assert np.all(np.asarray(inn.accepted)[first])
+
+
+def test_nav_pvt_sigmas_from_hacc_vacc_and_carrier_solution(tmp_path):
+    """NAV-PVT: hAcc / sqrt(2) per horizontal axis and vAcc, as the receiver's own figures
+    (DIAGONAL_KNOWN), never below what its carrSoln can give (centimetres in float are not
+    credible)."""
+    from pyubx2 import UBXMessage
+
+    from pipeline.ingest import load_gps
+
+    msgs = []
+    for k, (carr, hacc, vacc) in enumerate([(2, 14, 20), (1, 14, 20), (0, 2500, 4000), (2, 50, 80)]):
+        msgs.append(UBXMessage("NAV", "NAV-PVT", 0, iTOW=1000 * k, year=2025, month=8, day=28, hour=12, min=0,
+                               second=k, validDate=1, validTime=1, fixType=3, gnssFixOk=1, carrSoln=carr,
+                               numSV=20, lat=40.0, lon=-105.0, height=1600000, hMSL=1621000, hAcc=hacc,
+                               vAcc=vacc, sAcc=30, pDOP=1.0).serialize())
+    (tmp_path / "g.ubx").write_bytes(b"".join(msgs))
+    g, rep, src = load_gps(tmp_path / "g.ubx")
+    s = np.asarray(g.sigma_enu_m)
+    np.testing.assert_allclose(s[:, 0], [0.01, 0.1, 2.5 / np.sqrt(2), 0.05 / np.sqrt(2)], rtol=1e-9)
+    np.testing.assert_allclose(s[:, 2], [0.02, 0.2, 4.0, 0.08], rtol=1e-9)
+    assert g.sigma_approximated is None or not np.any(g.sigma_approximated)  # the receiver's own
+    np.testing.assert_allclose(np.asarray(g.sigma_speed_m_s), 0.03)
