@@ -27,6 +27,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from pipeline import runtime  # noqa: E402
+
+runtime.apply()  # tuned as an insgps process is (pipeline.runtime), before numpy and numba
+
 from navcore.engine import run_variants  # noqa: E402
 from navcore.filter_config import FilterConfig  # noqa: E402
 from navcore.metrics import TruthTrack, interpolate_truth, position_error_ned  # noqa: E402

@@ -17,11 +17,15 @@ import time
 import tracemalloc
 from pathlib import Path
 
-import numpy as np
+from pipeline import runtime
 
-from navcore.allan import allan_deviation, fit_allan_terms
-from navcore.imu_profiles import get_profile
-from navcore.noise import imu_noise
+runtime.apply()  # tuned as an insgps process is (pipeline.runtime), before numpy and numba
+
+import numpy as np  # noqa: E402
+
+from navcore.allan import allan_deviation, fit_allan_terms  # noqa: E402
+from navcore.imu_profiles import get_profile  # noqa: E402
+from navcore.noise import imu_noise  # noqa: E402
 
 DT_S = 1.0 / 64.0
 

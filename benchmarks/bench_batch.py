@@ -105,15 +105,14 @@ def loop_child(argv: list[str]) -> int:
     batch worker does (:func:`pipeline.batch.process_one`, ``force``: never skipped; each
     into a new output, kept until the end, as in a batch) and print, for each, its
     seconds and where they went (:func:`_where_time_goes`) as JSON. The process takes the
-    workers' settings (threads, allocator, outputs' pages dropped once on disk)."""
+    workers' settings (pipeline.runtime: threads, allocator, numba; outputs' pages dropped once on disk)."""
     inp, outdir, variants, n, ready, go = argv[0], Path(argv[1]), argv[2], int(argv[3]), argv[4], argv[5]
-    from pipeline.allocator import tune
+    from pipeline import runtime
+
+    runtime.apply()  # as pipeline.batch._worker_main (and the fork server it is forked from)
     from pipeline.atomic import drop_written
     from pipeline.batch import process_one
-    from pipeline.blas import limit_threads
 
-    limit_threads()
-    tune()
     drop_written()  # as pipeline.batch._worker_main: outputs leave the page cache once on disk
     outdir.mkdir(parents=True, exist_ok=True)
     v = variants or None

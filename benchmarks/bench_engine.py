@@ -9,11 +9,15 @@ shared machine.
 import argparse
 import time
 
-import numpy as np
+from pipeline import runtime
 
-from navcore import engine
-from navcore.filter_config import FilterConfig
-from navcore.sim import simulate
+runtime.apply()  # tuned as an insgps process is (pipeline.runtime), before numpy and numba
+
+import numpy as np  # noqa: E402
+
+from navcore import engine  # noqa: E402
+from navcore.filter_config import FilterConfig  # noqa: E402
+from navcore.sim import simulate  # noqa: E402
 
 
 def main() -> None:

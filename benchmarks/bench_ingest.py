@@ -22,6 +22,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from pipeline import runtime  # noqa: E402
+
+runtime.apply()  # tuned as an insgps process is (pipeline.runtime), before numpy and numba
+
 TARGET_S = 1.0
 
 

@@ -37,6 +37,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from pipeline import runtime  # noqa: E402
+
+runtime.apply()  # tuned as an insgps process is (pipeline.runtime), before numpy and numba
+
 from pipeline.mcapio import McapBulkWriter, read_recording  # noqa: E402
 from pipeline.protocodec import FixedCodec, LocationFixCodec  # noqa: E402
 from schemas.registry import get_schema  # noqa: E402

@@ -137,6 +137,9 @@ def _child(phase: str, cache_dir: str) -> dict:
 
 
 def main() -> None:
+    from pipeline import runtime
+
+    runtime.apply()  # tuned as an insgps process is (pipeline.runtime), before numpy and numba
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--phase", choices=["first", "throughput", "compare"])
     ap.add_argument("--json", action="store_true")

@@ -28,6 +28,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from pipeline import runtime  # noqa: E402
+
+runtime.apply()  # tuned as an insgps process is (pipeline.runtime), before numpy and numba
+
 TARGETS_S = {"default": 1.0, "all": 2.5}
 
 

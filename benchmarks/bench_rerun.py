@@ -41,6 +41,9 @@ def build(workdir: Path, hours: float, variants: str) -> Path:
 
 
 def main() -> None:
+    from pipeline import runtime
+
+    runtime.apply()  # tuned as an insgps process is (pipeline.runtime), before numpy and numba
     ap = argparse.ArgumentParser(description="Rerun logging cost per hour of recording")
     ap.add_argument("--hours", type=float, default=1.0)
     ap.add_argument("--repeat", type=int, default=5)

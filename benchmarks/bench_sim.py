@@ -22,6 +22,7 @@ import time
 RUNS = 5
 
 _FIRST_CALL = (
+    "from pipeline import runtime; runtime.apply(); "  # tuned as an insgps process is
     "import time; t = time.perf_counter(); from navcore import sim; "
     "sim.simulate('straight', duration_s=60.0); print(time.perf_counter() - t)"
 )
@@ -47,6 +48,9 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
 
+    from pipeline import runtime
+
+    runtime.apply()  # tuned as an insgps process is (pipeline.runtime), before numpy and numba
     from navcore import sim
     from pipeline.simulate import simulate_capture, write_captures
 

@@ -31,7 +31,7 @@ beside), the median over ``--repeats`` children; the warm
 second call is printed beside it. Medians, not means: the machine is shared. Each timed run
 writes an output that does not exist yet; writing over an existing output (the OS then frees
 the old file inside the rename) is timed apart and printed beside. Each child first sets the
-C allocator's thresholds as the ``insgps`` command does (:mod:`pipeline.allocator`).
+C allocator's thresholds, numba's start-up) as the ``insgps`` command does (:mod:`pipeline.runtime`).
 
 The rate at which fresh memory faults in is printed first (:mod:`machine`): on a virtual
 machine booted minutes ago it is several times the usual and so are the figures;
@@ -190,14 +190,12 @@ def _maxrss_mb() -> float:
 
 def child_main(argv: list[str]) -> int:
     what = argv[0]
-    # every child stands for an `insgps` command, which sets one BLAS thread and the
-    # allocator's thresholds first (pipeline.cli.main -> pipeline.blas.limit_threads,
-    # pipeline.allocator.tune)
-    from pipeline.allocator import tune
-    from pipeline.blas import limit_threads
+    # every child stands for an `insgps` command, which tunes its process first (one BLAS
+    # thread, the allocator's thresholds, numba's start-up: pipeline.cli.run ->
+    # pipeline.runtime.apply)
+    from pipeline import runtime
 
-    limit_threads()
-    tune()
+    runtime.apply()
     if what == "build":
         build_recording(Path(argv[1]), float(argv[2]))
         return 0

@@ -41,6 +41,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
+from pipeline import runtime  # noqa: E402
+
+runtime.apply()  # tuned as an insgps process is (pipeline.runtime), before numpy and numba
+
 import corpus  # noqa: E402  (the seeded bad-input generator)
 
 HANG_S = 30
@@ -360,7 +364,7 @@ def peak_memory(duration_s: float, work: Path) -> tuple[float, float, float]:
              "corpus.write_sim_recording(sys.argv[2], simulate_capture('long-drive', duration_s=float(sys.argv[3]), seed=1))")
     subprocess.run([sys.executable, "-c", build, str(ROOT), str(rec), str(duration_s)], env=env, check=True)
     t0 = time.perf_counter()
-    p = subprocess.Popen([sys.executable, "-c", "import sys; from pipeline.cli import main; sys.exit(main())",
+    p = subprocess.Popen([sys.executable, "-c", "from pipeline.cli import run; run()",
                           "process", str(rec), "-o", str(work / "out.nav.mcap")],
                          env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     _, status, ru = os.wait4(p.pid, 0)

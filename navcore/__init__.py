@@ -2,7 +2,9 @@
 models, the simulator, Kalman filters and Allan variance.
 
 numpy + numba only: no files, no MCAP, no polars, no printing. ``pipeline`` imports
-``navcore``; never the reverse.
+``navcore``; never the reverse. Importing it changes nothing outside it: numba, llvmlite,
+the import system and the process's settings stay as they were (the ``insgps`` processes tune
+them themselves, :mod:`pipeline.runtime`).
 
 Conventions (written once, here)
 --------------------------------
@@ -44,10 +46,3 @@ Time base
 
 __all__ = ["__version__"]
 __version__ = "0.1.0"
-
-from navcore import _blas_probe, _numba_cache_lock, _numba_fast_load, _numba_lean_start
-
-_numba_lean_start.install()  # numba's import without scipy, yaml, importlib.metadata
-_blas_probe.install()  # numba without SciPy's BLAS import at start-up (see the module)
-_numba_cache_lock.install()  # numba's cache safe for processes compiling at the same time
-_numba_fast_load.install()  # cached kernels load without numba's whole target set-up

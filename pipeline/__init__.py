@@ -5,9 +5,10 @@ Public API (documented in the README):
 - :func:`pipeline.frames.read_frames` / :func:`pipeline.frames.read_frame` —
   recordings as polars DataFrames.
 - :func:`pipeline.process.process_recording` — run strapdown + filters on a recording.
-"""
 
-import navcore as _navcore  # noqa: F401  (cheap: installs navcore._blas_probe before numba is set up)
+Importing it changes nothing outside it; the ``insgps`` processes tune numba, the allocator,
+the BLAS threads and the garbage collector themselves (:mod:`pipeline.runtime`).
+"""
 
 __all__ = ["read_frames", "read_frame"]
 

@@ -20,7 +20,7 @@ Engines
     batch, not once per worker), and neither the caller's threads (a progress display, a
     notebook) nor its state are forked. The server boots with Python's garbage collector
     off and freezes what it built before forking; each worker turns the collector back on
-    (:mod:`pipeline.gcpolicy`), and drops its outputs' pages from the page cache once they
+    (:mod:`pipeline.runtime.gcpolicy`), and drops its outputs' pages from the page cache once they
     are on disk (:func:`pipeline.atomic.drop_written`; ``INSGPS_DROP_WRITTEN=0`` keeps
     them). The server is started first and boots while this process validates the
     arguments. Each worker takes one file at a time. ``jobs=1`` is a pool of one worker,
@@ -431,12 +431,12 @@ def _worker_main(conn, parent_pid: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _on_sigterm_in_worker)
     _watch_parent(parent_pid)
-    from .allocator import tune
+    from . import runtime
     from .atomic import drop_written
-    from .gcpolicy import resume
+    from .runtime.gcpolicy import resume
 
-    tune()  # inherited from the fork server; a spawned worker sets it itself
-    resume()  # the fork server paused the garbage collector for its boot (pipeline.gcpolicy)
+    runtime.apply()  # inherited from the fork server; a spawned worker sets it itself
+    resume()  # the fork server paused the garbage collector for its boot (pipeline.runtime.gcpolicy)
     drop_written()  # outputs leave the page cache once on disk (pipeline.atomic.drop_written)
     while True:
         try:
@@ -629,6 +629,16 @@ def _terminate_on_signals():
             signal.signal(s, h)
 
 
+def _process_one_tuned(*args) -> dict:
+    """:func:`process_one` in a worker process that ``insgps batch`` started itself (a dask
+    ``LocalCluster``'s): the process is tuned first, as the local engine's workers are
+    (:func:`pipeline.runtime.apply`; once per process, nothing after the first file)."""
+    from . import runtime
+
+    runtime.apply()
+    return process_one(*args)
+
+
 def _run_dask(args: list[tuple], jobs: int, scheduler: str | None,
               done: Callable[[int, dict], None]) -> None:
     try:
@@ -648,7 +658,10 @@ def _run_dask(args: list[tuple], jobs: int, scheduler: str | None,
             except OSError as e:
                 raise ConfigError(f"cannot connect to dask scheduler {scheduler}: {e}") from e
         try:
-            futs = [client.submit(process_one, *a, pure=False, key=f"insgps-process-{k}-{Path(a[0]).name}")
+            # the workers of a LocalCluster started here are this batch's own processes and are
+            # tuned as the local engine's are (pipeline.runtime); a cluster's workers are not
+            task = process_one if cluster is None else _process_one_tuned
+            futs = [client.submit(task, *a, pure=False, key=f"insgps-process-{k}-{Path(a[0]).name}")
                     for k, a in enumerate(args)]
             index = {f.key: k for k, f in enumerate(futs)}
             for fut in as_completed(futs):

@@ -127,20 +127,22 @@ def warm(variants: str | None = None) -> bool:
 
 if VARIANTS_ENV in os.environ:  # in the fork server (the batch process sets it for the server only)
     # no garbage collection during the boot: it creates only long-lived objects, which the
-    # collector would visit again and again (pipeline.gcpolicy); the workers turn it back on
+    # collector would visit again and again (pipeline.runtime.gcpolicy); the workers turn it
+    # back on
     import gc  # noqa: E402
 
-    from pipeline.gcpolicy import pause as _pause  # noqa: E402
+    from pipeline.runtime.gcpolicy import pause as _pause  # noqa: E402
 
     _pause()
     # (if the batch process was gone before this, no worker can have been asked for and the
     # server ends by itself: its "alive" pipe is at end of file)
     die_with_parent()
-    from pipeline.allocator import tune  # noqa: E402  (the fork server starts by exec: set again)
-    from pipeline.blas import limit_threads  # noqa: E402
+    from pipeline import runtime  # noqa: E402
 
-    limit_threads()  # inherited from the batch command; set here for batches run from Python
-    tune()
+    # the fork server is an insgps process (started by exec: the batch command's settings are
+    # not inherited, bar the environment): one BLAS thread, the allocator, numba's fast
+    # start-up, before numpy and numba are imported; its workers are forked with them
+    runtime.apply()
     import pipeline.process  # noqa: E402,F401  (import once, fork many)
 
     _spec = os.environ.pop(VARIANTS_ENV)
@@ -150,5 +152,5 @@ if VARIANTS_ENV in os.environ:  # in the fork server (the batch process sets it 
     # passes, which would otherwise write to (and so copy) those pages in each worker
     # (gc.freeze, Python documentation of the gc module, "before a POSIX fork() call"). No
     # collection first: the boot leaves ~1,000 objects of garbage, and a full pass over the
-    # ~100,000 alive costs 0.06-0.15 s (pipeline.gcpolicy)
+    # ~100,000 alive costs 0.06-0.15 s (pipeline.runtime.gcpolicy)
     gc.freeze()

@@ -4,6 +4,11 @@ Each command lives in its own small module ``pipeline/cmd_<name>.py`` that defin
 ``register(app)``; those modules import only typer and the standard library at top level and
 pull in numpy/numba/mcap/rerun inside the command body, so ``insgps --help`` stays fast.
 Every :class:`~pipeline.errors.InsgpsError` becomes one line on stderr and a non-zero exit.
+
+The console script (:func:`run`) tunes its process first (:func:`pipeline.runtime.apply`:
+numba's start-up, one BLAS thread, the allocator); :func:`main`, which tests and notebooks
+call in their own process, changes only the garbage collector for the duration of a
+``process`` or ``ingest`` command.
 """
 
 from __future__ import annotations
@@ -65,13 +70,8 @@ def main(argv: list[str] | None = None) -> int:
     if args[:1] == ["batch"]:  # first of all: its fork server boots while typer is imported
         from .batch_server import start_server_early
 
-        start_server_early(args)  # (the server sets its own BLAS threads and allocator)
-    from .allocator import tune
-    from .blas import limit_threads
+        start_server_early(args)  # (the server tunes its own process: pipeline.runtime)
     from .errors import InsgpsError
-
-    limit_threads()  # one OpenBLAS thread, before numpy is imported (pipeline.blas)
-    tune()  # the allocator's thresholds for processing runs (pipeline.allocator)
 
     try:
         with _collection_for(args):
@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 #: commands that run with Python's garbage collector off, from the command line's parsing to
-#: their end (they create no reference cycles to speak of; see pipeline.gcpolicy)
+#: their end (they create no reference cycles to speak of; see pipeline.runtime.gcpolicy)
 NO_COLLECTION = ("process", "ingest")
 
 
@@ -106,7 +106,7 @@ def _collection_for(args: list[str]):
     import contextlib
 
     if args[:1] and args[0] in NO_COLLECTION:
-        from .gcpolicy import paused_collection
+        from .runtime.gcpolicy import paused_collection
 
         return paused_collection()
     return contextlib.nullcontext()
@@ -126,7 +126,9 @@ def _parser_exit(e: Exception) -> int | None:
 
 
 def run() -> None:
-    """The ``insgps`` console script: :func:`main`, then the process ends without the
+    """The ``insgps`` console script: the process's tuning (:func:`pipeline.runtime.apply`,
+    before numpy and numba are imported: one OpenBLAS thread, the allocator's thresholds,
+    numba's fast start-up and cache loading), :func:`main`, then the process ends without the
     interpreter's teardown of its modules.
 
     Clearing the modules of a process that has loaded numba, llvmlite, polars and the rest
@@ -146,13 +148,16 @@ def run() -> None:
     import os
     import threading
 
+    from .runtime import apply
+
+    apply()
     if sys.argv[1:2] and sys.argv[1] in NO_COLLECTION:
-        from .gcpolicy import enabled
+        from .runtime.gcpolicy import enabled
 
         if enabled():
             import gc
 
-            gc.disable()  # (pipeline.gcpolicy; main's pause then leaves it off)
+            gc.disable()  # (pipeline.runtime.gcpolicy; main's pause then leaves it off)
     rc = main()
     for t in threading.enumerate():
         if t is not threading.main_thread() and not t.daemon:
@@ -167,5 +172,5 @@ def run() -> None:
     os._exit(rc)
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":  # python -m pipeline.cli: the console script's process
+    run()

@@ -1,4 +1,4 @@
-"""pipeline.allocator: the insgps processes serve arrays under 32 MiB from the heap (reused
+"""pipeline.runtime.allocator: the insgps processes serve arrays under 32 MiB from the heap (reused
 after free) instead of fresh mmaps; a library import leaves the allocator alone."""
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ libc = ctypes.CDLL(None)
 libc.mallinfo2.restype = MallInfo2
 import pipeline  # a library import: nothing changes
 if sys.argv[1] == "tune":
-    from pipeline.allocator import tune
+    from pipeline.runtime.allocator import tune
     tuned = tune()
     again = tune()
 else:
@@ -102,7 +102,7 @@ _ARENA_CHILD = """
 import ctypes, os, sys, tempfile, threading
 import pipeline
 if sys.argv[1] == "tune":
-    from pipeline.allocator import tune
+    from pipeline.runtime.allocator import tune
     tune()
 libc = ctypes.CDLL(None)
 libc.malloc.restype = ctypes.c_void_p
@@ -145,21 +145,11 @@ def test_tuned_process_allocates_from_one_arena():
     assert _arenas("tune", GLIBC_TUNABLES="glibc.malloc.arena_max=4") == 2
 
 
-def test_cli_tunes_before_the_command_runs(monkeypatch):
-    import pipeline.allocator as allocator
-    import pipeline.cli as cli
-
-    calls = []
-    monkeypatch.setattr(allocator, "tune", lambda: calls.append("tune") or True)
-    assert cli.main(["--help"]) == 0
-    assert calls == ["tune"]
-
-
 _REUSE_CHILD = """
 import json, resource, sys
 from pathlib import Path
 sys.path.insert(0, sys.argv[2])
-from pipeline.allocator import tune
+from pipeline.runtime.allocator import tune
 tune()
 import corpus
 from pipeline.simulate import simulate_capture

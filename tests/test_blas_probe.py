@@ -1,5 +1,5 @@
-"""navcore._blas_probe: numba starts without importing SciPy's BLAS, and BLAS still works
-later in the same process."""
+"""pipeline.runtime.numba_blas_probe: numba starts without importing SciPy's BLAS, and BLAS
+still works later in the same process."""
 
 from __future__ import annotations
 
@@ -15,6 +15,9 @@ import json, sys
 pre = sys.argv[1] == "pre"
 if pre:
     import scipy.linalg.cython_blas  # someone in the process uses SciPy's BLAS first
+if sys.argv[1] != "library":
+    from pipeline import runtime
+    runtime.patch_numba()  # as an insgps process does
 import numpy as np
 from navcore.rotations import dcm_from_euler
 C = dcm_from_euler(0.1, 0.2, 0.3)  # numba sets up its CPU target here (cache load or compile)
@@ -53,4 +56,11 @@ def test_numba_starts_without_scipy_and_blas_works_afterwards():
 def test_nothing_changes_when_scipy_blas_is_already_imported():
     r = _run("pre")
     assert r["have_blas"] is True
+    assert r["matmul_ok"] is True
+
+
+def test_library_process_keeps_numbas_probe():
+    # without the runtime's patches (a process that only imports navcore): numba's own probe
+    r = _run("library")
+    assert r["scipy_linalg_after_init"] is True and r["have_blas"] is True
     assert r["matmul_ok"] is True

@@ -1,4 +1,4 @@
-"""pipeline.blas: the insgps processes (and the processes they start) run numpy's OpenBLAS
+"""pipeline.runtime.blas_threads: the insgps processes (and the processes they start) run numpy's OpenBLAS
 with one thread; a library import, or a thread count the user chose, is left alone."""
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ _CHILD = _COUNT + """
 mode = sys.argv[1]
 set_here = None
 if mode == "limit":
-    from pipeline.blas import limit_threads
+    from pipeline.runtime.blas_threads import limit_threads
     set_here = limit_threads()
 elif mode == "import":
     import pipeline, pipeline.process  # a library import: nothing changes
@@ -86,12 +86,3 @@ def test_opt_out_leaves_the_default():
     r = _run("limit", INSGPS_BLAS_THREADS="0")
     assert r["set"] is False and r["env"] is None and r["threads"] == plain["threads"]
 
-
-def test_cli_limits_before_the_command_runs(monkeypatch):
-    import pipeline.blas as blas
-    import pipeline.cli as cli
-
-    calls = []
-    monkeypatch.setattr(blas, "limit_threads", lambda: calls.append("limit") or True)
-    assert cli.main(["--help"]) == 0
-    assert calls == ["limit"]

@@ -1,4 +1,4 @@
-"""pipeline.gcpolicy: the batch fork server boots with Python's garbage collector off and
+"""pipeline.runtime.gcpolicy: the batch fork server boots with Python's garbage collector off and
 freezes what it has built before it forks; its workers turn the collector back on. A library
 import leaves the collector alone."""
 
@@ -23,14 +23,14 @@ def _child(code: str, **env) -> dict:
 
 
 def test_library_import_leaves_the_collector_alone():
-    r = _child("import gc, json\nimport pipeline, pipeline.gcpolicy, pipeline.batch, pipeline.batch_preload\n"
+    r = _child("import gc, json\nimport pipeline, pipeline.runtime.gcpolicy, pipeline.batch, pipeline.batch_preload\n"
                "print(json.dumps({'enabled': gc.isenabled(), 'frozen': gc.get_freeze_count()}))")
     assert r == {"enabled": True, "frozen": 0}
 
 
 _PAUSE = """
 import gc, json
-from pipeline import gcpolicy
+from pipeline.runtime import gcpolicy
 out = {"paused_now": gcpolicy.pause(), "enabled_while_paused": gc.isenabled(), "paused": gcpolicy.paused()}
 garbage = [[] for _ in range(100)]
 for g in garbage:
@@ -56,7 +56,7 @@ def test_pause_can_be_turned_off():
 
 
 def test_pause_leaves_a_collector_the_user_turned_off():
-    r = _child("import gc, json\ngc.disable()\nfrom pipeline import gcpolicy\n"
+    r = _child("import gc, json\ngc.disable()\nfrom pipeline.runtime import gcpolicy\n"
                "print(json.dumps({'paused': gcpolicy.pause(), 'resumed': gcpolicy.resume(), 'enabled': gc.isenabled()}))")
     assert r == {"paused": False, "resumed": False, "enabled": False}
 
@@ -94,7 +94,7 @@ def test_fork_server_collects_as_usual_when_turned_off():
 def test_paused_collection_turns_it_back_on_even_after_an_error():
     import gc
 
-    from pipeline.gcpolicy import paused_collection
+    from pipeline.runtime.gcpolicy import paused_collection
 
     assert gc.isenabled()
     with paused_collection() as did:
@@ -118,7 +118,7 @@ def test_paused_collection_turns_it_back_on_even_after_an_error():
 def test_paused_collection_can_be_turned_off(monkeypatch):
     import gc
 
-    from pipeline.gcpolicy import paused_collection
+    from pipeline.runtime.gcpolicy import paused_collection
 
     monkeypatch.setenv("INSGPS_GC_PAUSE", "0")
     with paused_collection() as did:

@@ -2,7 +2,7 @@
 (:mod:`navcore.linalg_small`) agree with numpy.
 
 In numba, ``@``, ``np.dot``, ``np.vdot``, ``np.inner``, ``np.matmul`` and ``np.linalg.*``
-call SciPy's BLAS / LAPACK bindings. :mod:`navcore._blas_probe` lets numba start without
+call SciPy's BLAS / LAPACK bindings. :mod:`pipeline.runtime.numba_blas_probe` lets numba start without
 importing SciPy (0.22 s per process); a kernel using BLAS would bring that import back when
 it is compiled or first run, and its results would depend on the BLAS build. The scan below is
 the guard; the oracle for the helpers is numpy itself, outside numba.

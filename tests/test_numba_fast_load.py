@@ -1,6 +1,7 @@
-"""navcore._numba_fast_load: cached kernels load without numba's full target set-up, give the
-same results, and compiling afterwards still works. Each check runs in a fresh process (the
-set-up happens once per process)."""
+"""pipeline.runtime.numba_fast_load: cached kernels load without numba's full target set-up,
+give the same results, and compiling afterwards still works. Each check runs in a fresh
+process (the set-up happens once per process) that installs the numba patches as the insgps
+processes do (:func:`pipeline.runtime.patch_numba`)."""
 
 from __future__ import annotations
 
@@ -21,7 +22,10 @@ REGISTRY_MODULE = "numba.typed.typeddict"
 # The module of numba's array allocation (np.empty, ...) that quat_mult's environments name.
 ENV_MODULE = "numba.np.arrayobj"
 
-_CHILD = textwrap.dedent(
+#: the first lines of every child: the numba patches, as an insgps process installs them
+PATCH = "from pipeline import runtime; runtime.patch_numba()\n"
+
+_CHILD = PATCH + textwrap.dedent(
     """
     import json, sys
     import numpy as np
@@ -40,7 +44,7 @@ _CHILD = textwrap.dedent(
     lib = rot.quat_mult.overloads[rot.quat_mult.signatures[0]].library
     out["pending_bitcode"] = "_insgps_shared_bitcode" in lib.__dict__
     from numba.core.environment import Environment
-    from navcore import _numba_fast_load as fl
+    from pipeline.runtime import numba_fast_load as fl
 
     def envs(mod):  # the loaded environments of numba's functions in ``mod``
         return [e for e in list(Environment._memo.values()) if e.globals.get("__name__") == mod]
@@ -155,7 +159,7 @@ def test_stand_in_environment_pickles_as_numbas():
     """A cache entry written in a process with the stand-ins names numba's rebuild function
     (by reference), not a copy of this project's: numba's own loading reads it."""
     data = _child("""
-        import navcore  # installs the patches
+        from pipeline import runtime; runtime.patch_numba()
         import numba.core.environment as E
         from numba.core import serialize
         env = E._rebuild_env(%r, [], "insgps_test_env")
@@ -164,7 +168,7 @@ def test_stand_in_environment_pickles_as_numbas():
         """ % (ENV_MODULE, ENV_MODULE))
     raw = bytes.fromhex(data)
     assert b"numba.core.environment" in raw and b"_rebuild_env" in raw
-    assert b"navcore" not in raw and b"_PENDING" not in raw
+    assert b"pipeline" not in raw and b"_PENDING" not in raw
     got = _child("""
         import json, sys
         from numba.core import serialize
@@ -180,9 +184,11 @@ def test_processed_file_same_as_with_numbas_full_setup(tmp_path):
     from test_process import write_sim_recording
 
     rec = write_sim_recording(tmp_path / "in.mcap", chunk_size=64 << 10, with_foreign=False)
-    _digest(PROCESS, {}, rec, tmp_path / "warm.nav.mcap")  # every kernel in the cache
-    fast = _digest(PROCESS, {"INSGPS_NUMBA_FULL_SETUP": ""}, rec, tmp_path / "a.nav.mcap")
-    assert _digest(PROCESS, {"INSGPS_NUMBA_FULL_SETUP": "1"}, rec, tmp_path / "b.nav.mcap") == fast
+    tuned = PATCH + PROCESS
+    _digest(tuned, {}, rec, tmp_path / "warm.nav.mcap")  # every kernel in the cache
+    fast = _digest(tuned, {"INSGPS_NUMBA_FULL_SETUP": ""}, rec, tmp_path / "a.nav.mcap")
+    assert _digest(tuned, {"INSGPS_NUMBA_FULL_SETUP": "1"}, rec, tmp_path / "b.nav.mcap") == fast
+    assert _digest(PROCESS, {}, rec, tmp_path / "c.nav.mcap") == fast  # and without the patches
 
 
 def test_defined_names_are_numbas_set():
@@ -191,7 +197,7 @@ def test_defined_names_are_numbas_set():
     import numpy as np
     from numba import njit
 
-    from navcore._numba_fast_load import defined_names
+    from pipeline.runtime.numba_fast_load import defined_names
     from navcore.rotations import quat_mult
 
     @njit
@@ -223,7 +229,7 @@ def test_object_code_names_are_the_linking_modules():
     import llvmlite.binding as ll
     import numpy as np
 
-    from navcore._numba_fast_load import defined_names, elf_defined_names
+    from pipeline.runtime.numba_fast_load import defined_names, elf_defined_names
     from navcore.rotations import quat_mult
     from navcore.smoother import rts_closed_loop
 
@@ -254,10 +260,9 @@ def str_hash(s):
     return hash(s)
 '''
 
-_HASH_CHILD = """
+_HASH_CHILD = PATCH + """
 import json, sys
 sys.path.insert(0, sys.argv[1])
-import navcore  # installs the patches
 import hashmod
 s = "heading drift"
 print(json.dumps({"numba": hashmod.str_hash(s), "python": hash(s),
@@ -285,7 +290,7 @@ def test_cached_kernel_with_string_hash(tmp_path):
 
 # ---- the runtime module kept as object code (module doc, "Runtime")
 
-_NRT_CHILD = textwrap.dedent(
+_NRT_CHILD = PATCH + textwrap.dedent(
     """
     import json, sys
     from pathlib import Path
@@ -323,7 +328,7 @@ def _nrt_run(cache_dir: Path) -> dict:
 
 
 def test_runtime_module_loads_from_kept_object_code(tmp_path):
-    from navcore._numba_fast_load import _read_nrt
+    from pipeline.runtime.numba_fast_load import _read_nrt
 
     first = _nrt_run(tmp_path)  # compiles the runtime module and keeps it
     assert first["patched"] and not first["from_file"] and len(first["files"]) == 1
@@ -338,7 +343,7 @@ def test_runtime_module_loads_from_kept_object_code(tmp_path):
 
 @pytest.mark.parametrize("damage", ["flipped", "truncated", "empty", "foreign"])
 def test_damaged_runtime_file_is_compiled_again(tmp_path, damage):
-    from navcore._numba_fast_load import _read_nrt
+    from pipeline.runtime.numba_fast_load import _read_nrt
 
     first = _nrt_run(tmp_path)
     path = tmp_path / first["files"][0]
@@ -354,7 +359,7 @@ def test_damaged_runtime_file_is_compiled_again(tmp_path, damage):
 
 # ---- typing without numpy.ma (module doc, "Typing")
 
-_TYPEOF_CHILD = textwrap.dedent(
+_TYPEOF_CHILD = PATCH + textwrap.dedent(
     """
     import json, sys
     import numpy as np
@@ -407,7 +412,7 @@ def test_processing_does_not_import_numpy_ma(tmp_path):
     from test_process import write_sim_recording
 
     rec = write_sim_recording(tmp_path / "in.mcap", chunk_size=64 << 10, with_foreign=False)
-    code = ("import sys; from pipeline.process import process_recording; "
+    code = (PATCH + "import sys; from pipeline.process import process_recording; "
             "process_recording(sys.argv[1], sys.argv[2], variants=sys.argv[3] or None); "
             "print('numpy.ma' in sys.modules)")
     for variants in ("", "all"):

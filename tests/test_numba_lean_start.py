@@ -1,4 +1,4 @@
-"""numba's import without scipy, yaml and importlib.metadata (:mod:`navcore._numba_lean_start`),
+"""numba's import without scipy, yaml and importlib.metadata (:mod:`pipeline.runtime.numba_lean_start`),
 and numba's behaviour kept: the SciPy check, a ``.numba_config.yaml``, and the ``init``
 entry points of installed numba extensions."""
 
@@ -12,15 +12,16 @@ import textwrap
 import zipfile
 from pathlib import Path
 
-from navcore import _numba_lean_start as lean
+from pipeline.runtime import numba_lean_start as lean
 
 ROOT = Path(__file__).resolve().parents[1]
 
 _CHILD = textwrap.dedent(
     """
     import json, os, sys
+    from pipeline import runtime
+    runtime.patch_numba()  # the hooks, as an insgps process installs them
     import numpy as np
-    import navcore  # the hooks
     import numba
     from navcore.rotations import quat_mult   # a cached kernel: loads through numba's start-up
     q = quat_mult(np.array([1.0, 0, 0, 0]), np.array([0.0, 1, 0, 0]))

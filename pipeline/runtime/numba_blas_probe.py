@@ -13,14 +13,17 @@ imported, makes ``import scipy.linalg.cython_blas`` fail (a ``None`` entry in
 records that it found no BLAS, which changes a single helper (an inner product it then
 computes with a loop); a later ``np.dot`` or ``np.linalg`` call in any jitted code still
 imports SciPy's BLAS normally when it is compiled. Nothing is done when SciPy's BLAS module is
-already imported (someone in the process uses it: no time to save) or numba is already set up.
+already imported (someone in the process uses it: no time to save), when numba is already set
+up, or when the installed numba is not the version this was tested on
+(:mod:`pipeline.runtime.numba_versions`).
 """
 
 from __future__ import annotations
 
 import sys
 
-from navcore._import_hooks import install as _install_hook
+from pipeline.runtime.import_hooks import install as _install_hook
+from pipeline.runtime.numba_versions import tested as _tested
 
 _TARGET = "numba.np.arraymath"
 _PROBE = "scipy.linalg.cython_blas"
@@ -37,6 +40,13 @@ def _exec_without_probe(exec_module, module):
             del sys.modules[_PROBE]
 
 
-def install() -> None:
-    """Add the hook (once; nothing when numba's target is already set up)."""
-    _install_hook(_TARGET, _exec_without_probe)
+#: the distributions whose tested versions this patch needs (pipeline.runtime.numba_versions)
+REQUIRES = ("numba",)
+
+
+def install() -> bool:
+    """Add the hook (once; nothing when numba's target is already set up or numba is not the
+    version tested); True if the hook is in place."""
+    if not _tested(REQUIRES):
+        return False
+    return _install_hook(_TARGET, _exec_without_probe)

@@ -15,8 +15,9 @@ vs 3.23 s, did not change beyond the spread of the machine.
 :func:`limit_threads` sets ``OPENBLAS_NUM_THREADS=1`` in the environment: it takes effect
 when numpy is imported afterwards in this process, and in every process started from it
 (the batch fork server and its workers, spawned workers). Only the ``insgps`` command
-(:func:`pipeline.cli.main`), the batch fork server (:mod:`pipeline.batch_preload`) and the
-benchmarks that time them call it; importing ``pipeline`` as a library never changes it. A
+(:func:`pipeline.cli.run`), the batch fork server (:mod:`pipeline.batch_preload`), a spawned
+worker and the benchmarks that time them call it (:func:`pipeline.runtime.apply`); importing
+``pipeline`` as a library never changes it. A
 thread count the user has chosen (``OPENBLAS_NUM_THREADS``, ``GOTO_NUM_THREADS`` or
 ``OMP_NUM_THREADS``, the variables OpenBLAS reads) is kept, and ``INSGPS_BLAS_THREADS=0``
 leaves the default.

@@ -5,7 +5,7 @@ numba 0.61-0.68), it calls ``target_context.refresh()`` "to ensure it is initial
 first call in a process imports and registers every lowering implementation numba has
 (``numba.cpython.*``, ``numba.np.*``, typed containers, random generators, jitclass, ...)
 and refreshes the typing context: about 0.23 s per process on this project's machines
-(0.39 s without :mod:`navcore._blas_probe`), paid by every ``insgps`` run although a cached
+(0.39 s without :mod:`pipeline.runtime.numba_blas_probe`), paid by every ``insgps`` run although a cached
 function never needs them: rebuilding one is unpickling its descriptor and environment,
 handing its object code to the JIT engine, and fetching the wrapper's address. What loading
 does need is set up here: numba's runtime (NRT: the allocator and reference counts used by
@@ -74,7 +74,9 @@ a cache miss, a new signature or a new function behaves exactly as in numba. Out
 unchanged: the loaded machine code is the same bytes either way.
 
 :func:`install` applies the six changes (:func:`patch`) once ``numba.core.caching`` is
-imported (or at once when it is). ``INSGPS_NUMBA_FULL_SETUP=1`` keeps numba's behaviour.
+imported (or at once when it is). ``INSGPS_NUMBA_FULL_SETUP=1`` keeps numba's behaviour, and
+so does a numba or llvmlite other than the versions this was tested on
+(:mod:`pipeline.runtime.numba_versions`): nothing is installed.
 """
 
 from __future__ import annotations
@@ -83,7 +85,8 @@ import functools
 import os
 import sys
 
-from navcore._import_hooks import install as _install_hook
+from pipeline.runtime.import_hooks import install as _install_hook
+from pipeline.runtime.numba_versions import tested as _tested
 
 _TARGET = "numba.core.caching"
 
@@ -343,6 +346,18 @@ def _patch_typeof() -> bool:
 _NRT_MAGIC = b"insgps-nrt-object-1\n"
 
 
+def _navcore_pycache():
+    """``navcore/__pycache__``: where numba keeps the cache of navcore's kernels (beside their
+    source), or None when navcore cannot be found."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.find_spec("navcore")
+    if spec is None or not spec.origin:
+        return None
+    return Path(spec.origin).resolve().parent / "__pycache__"
+
+
 def _nrt_cache_path(codegen, ir_text: str):
     """Where the runtime module compiled for this IR and target is kept, or None."""
     import hashlib
@@ -356,8 +371,10 @@ def _nrt_cache_path(codegen, ir_text: str):
 
         key = repr((numba.__version__, llvmlite.__version__, ll.llvm_version_info, codegen.magic_tuple(),
                     config.OPT, sys.version_info[:2], ir_text))
-        root = Path(config.CACHE_DIR) if config.CACHE_DIR else Path(__file__).resolve().parent / "__pycache__"
+        root = Path(config.CACHE_DIR) if config.CACHE_DIR else _navcore_pycache()
     except Exception:  # pragma: no cover - a numba without this layout
+        return None
+    if root is None:
         return None
     return root / f"nrt-{hashlib.sha256(key.encode()).hexdigest()[:24]}.nbo"
 
@@ -488,9 +505,18 @@ def _exec_and_patch(exec_module, module):
     patch(module)
 
 
-def install() -> None:
-    """Patch now if numba's caching module is loaded, else when it is imported."""
+#: the distributions whose tested versions this patch needs (pipeline.runtime.numba_versions)
+REQUIRES = ("numba", "llvmlite")
+
+
+def install() -> bool:
+    """Patch now if numba's caching module is loaded, else when it is imported; nothing (False)
+    with ``INSGPS_NUMBA_FULL_SETUP`` set or a numba or llvmlite other than the versions
+    tested."""
     if os.environ.get("INSGPS_NUMBA_FULL_SETUP", "") not in ("", "0"):
-        return
+        return False
+    if not _tested(REQUIRES):
+        return False
     if not _install_hook(_TARGET, _exec_and_patch):
-        patch(sys.modules[_TARGET])
+        return patch(sys.modules[_TARGET])
+    return True

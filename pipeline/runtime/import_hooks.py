@@ -1,6 +1,8 @@
-"""One import hook used by :mod:`navcore._blas_probe`, :mod:`navcore._numba_cache_lock` and
-:mod:`navcore._numba_fast_load`: run code around the execution of one named module when it
-is first imported. Several wrappers of one module nest (the first installed is outermost)."""
+"""One import hook used by the numba patches of :mod:`pipeline.runtime`
+(:mod:`~pipeline.runtime.numba_blas_probe`, :mod:`~pipeline.runtime.numba_lean_start`,
+:mod:`~pipeline.runtime.numba_cache_lock`, :mod:`~pipeline.runtime.numba_fast_load`): run
+code around the execution of one named module when it is first imported. Several wrappers of
+one module nest (the first installed is outermost)."""
 
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ class ModuleExecHook:
     A meta path finder by protocol (``find_spec`` is all the import system asks of one,
     Python's ``importlib`` documentation), not a subclass of ``importlib.abc.MetaPathFinder``:
     ``importlib.abc`` and ``typing`` would add ~0.02 s of imports to every ``insgps``
-    command before its first line runs (``pipeline`` imports this module)."""
+    command before its first line runs (the console script installs it first)."""
 
     def __init__(self, target: str, wrap: Callable) -> None:
         self.target = target

@@ -14,7 +14,8 @@ other's machine code, which a later process loads and runs on arguments of the o
 file in the cache directory, so that saving a signature (index and data) is atomic with
 respect to every other save and load of the same directory. Where the lock file cannot be
 created (a read-only directory) or ``fcntl`` is missing (Windows), numba's behaviour is
-unchanged.
+unchanged; so it is with a numba other than the version this was tested on
+(:mod:`pipeline.runtime.numba_versions`): nothing is installed.
 """
 
 from __future__ import annotations
@@ -23,7 +24,8 @@ import contextlib
 import os
 import sys
 
-from navcore._import_hooks import install as _install_hook
+from pipeline.runtime.import_hooks import install as _install_hook
+from pipeline.runtime.numba_versions import tested as _tested
 
 _TARGET = "numba.core.caching"
 LOCK_NAME = ".insgps-numba-cache.lock"
@@ -78,7 +80,15 @@ def _exec_and_patch(exec_module, module):
     patch(module)
 
 
-def install() -> None:
-    """Patch now if numba's caching module is loaded, else when it is imported."""
+#: the distributions whose tested versions this patch needs (pipeline.runtime.numba_versions)
+REQUIRES = ("numba",)
+
+
+def install() -> bool:
+    """Patch now if numba's caching module is loaded, else when it is imported; nothing (False)
+    when numba is not the version tested."""
+    if not _tested(REQUIRES):
+        return False
     if not _install_hook(_TARGET, _exec_and_patch):
-        patch(sys.modules[_TARGET])
+        return patch(sys.modules[_TARGET])
+    return True

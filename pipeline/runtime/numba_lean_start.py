@@ -14,7 +14,7 @@ numba's start-up imports, before anything is compiled or loaded:
 On this project's machines these took 0.04-0.05 s of every process that loads a kernel (the
 fork server of ``insgps batch`` among them): ``importlib.metadata`` brings in ``email``,
 ``zipfile``, ``csv`` and the rest. :func:`install` adds import hooks
-(:mod:`navcore._import_hooks`) that keep numba's behaviour and skip the cost:
+(:mod:`pipeline.runtime.import_hooks`) that keep numba's behaviour and skip the cost:
 
 - while ``numba/__init__.py`` runs, ``scipy`` cannot be imported (a ``None`` entry in
   ``sys.modules``, removed afterwards): the version check finds no SciPy and passes. The
@@ -34,7 +34,9 @@ fork server of ``insgps batch`` among them): ``importlib.metadata`` brings in ``
   extension installed in the environment is therefore initialized as numba would.
 
 ``INSGPS_NUMBA_FULL_SETUP=1`` keeps numba's own behaviour, as for
-:mod:`navcore._numba_fast_load`. Nothing is done when numba is already imported.
+:mod:`pipeline.runtime.numba_fast_load`. Nothing is done when numba is already imported, or
+when the installed numba is not the version this was tested on
+(:mod:`pipeline.runtime.numba_versions`).
 """
 
 from __future__ import annotations
@@ -43,7 +45,8 @@ import os
 import sys
 import types
 
-from navcore._import_hooks import install as _install_hook
+from pipeline.runtime.import_hooks import install as _install_hook
+from pipeline.runtime.numba_versions import tested as _tested
 
 _CONFIG_FILE = ".numba_config.yaml"  # numba.core.config._config_fname
 
@@ -153,11 +156,18 @@ def _entrypoints_deferred(exec_module, module) -> None:
     module.init_all = init_all
 
 
-def install() -> None:
-    """Add the hooks (once; nothing when numba is imported or ``INSGPS_NUMBA_FULL_SETUP`` is
-    set)."""
+#: the distributions whose tested versions this patch needs (pipeline.runtime.numba_versions)
+REQUIRES = ("numba",)
+
+
+def install() -> bool:
+    """Add the hooks (once; nothing when numba is imported, ``INSGPS_NUMBA_FULL_SETUP`` is set
+    or numba is not the version tested); True if they are in place."""
     if os.environ.get("INSGPS_NUMBA_FULL_SETUP", "") not in ("", "0") or "numba" in sys.modules:
-        return
+        return False
+    if not _tested(REQUIRES):
+        return False
     _install_hook("numba", _numba_without_scipy)
     _install_hook("numba.core.config", _config_with_deferred_yaml)
     _install_hook("numba.core.entrypoints", _entrypoints_deferred)
+    return True
