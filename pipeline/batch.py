@@ -55,7 +55,12 @@ Pointing it at a real cluster::
 
 One thread per worker process: the numerical kernels are single-threaded numba code, so
 processes, not threads, give the parallelism. Each worker compiles (or loads from numba's
-cache, ``NUMBA_CACHE_DIR`` if the package directory is read-only) on its first file.
+cache, ``NUMBA_CACHE_DIR`` if the package directory is read-only) on its first file. The
+workers of a ``LocalCluster`` started here are tuned as the local engine's
+(:mod:`pipeline.runtime`); a cluster's own workers are not (they may run other code), so they
+load kernels with numba as shipped and without the cache lock of
+:mod:`pipeline.runtime.numba_cache_lock`: fill the cache once (one ``insgps process``) before a
+cold cluster's first batch.
 
 Library code does not print: progress is reported through the ``on_item`` callback.
 """

@@ -168,3 +168,37 @@ def test_console_script_tunes_its_process():
 def test_main_called_from_python_does_not():
     r = _console("main", "--help")  # pipeline.cli.main, as a test or a notebook calls it
     assert r == {"hooks": [], "blas": None}
+
+
+_BATCH = r"""
+import json, os, sys
+from multiprocessing import Pipe
+what = sys.argv[1]
+if what == "server":
+    import pipeline.batch_preload  # the fork server's preload (INSGPS_BATCH_VARIANTS is set)
+elif what == "worker":
+    from pipeline import batch
+    ours, theirs = Pipe()
+    ours.send(None)  # stop at once
+    batch._worker_main(theirs, os.getpid())  # what a spawned worker runs
+elif what == "dask-task":
+    from pipeline import batch
+    d = batch._process_one_tuned(sys.argv[2], sys.argv[2] + ".nav.mcap")  # a missing input: fails
+    assert d["status"] == "failed", d
+from numba.core import caching
+print(json.dumps({"fast_load": getattr(caching.Cache, "_insgps_fast_load", False),
+                  "blas": os.environ.get("OPENBLAS_NUM_THREADS")}))
+"""
+
+
+@pytest.mark.parametrize("what", ["server", "worker", "dask-task"])
+def test_batch_processes_are_tuned(what, tmp_path):
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("INSGPS_NUMBA_FULL_SETUP", "OPENBLAS_NUM_THREADS", "GOTO_NUM_THREADS", "OMP_NUM_THREADS",
+                        "INSGPS_BLAS_THREADS", "INSGPS_BATCH_VARIANTS")}
+    if what == "server":
+        env["INSGPS_BATCH_VARIANTS"] = "off"  # the server's imports, no warm-up
+    p = subprocess.run([sys.executable, "-c", _BATCH, what, str(tmp_path / "missing.mcap")], cwd=ROOT, env=env,
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert json.loads(p.stdout.strip().splitlines()[-1]) == {"fast_load": True, "blas": "1"}
