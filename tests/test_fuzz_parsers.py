@@ -27,10 +27,10 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
+import shared_data
 from corpus import SIDECAR, FRAME, audit_frames, random_truth, truth_bytes
 from pipeline.errors import InsgpsError
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 HANG_S = 10.0  # a parser call on a few kB taking longer than this is a hang
 HARD_KILL_S = 120.0
 
@@ -99,14 +99,13 @@ def mutate(data: bytes, ops) -> bytes:
 
 
 def real_files(folder: str, suffix: str = ".log") -> list[bytes]:
-    return [p.read_bytes() for p in sorted((DATA / folder).glob("*" + suffix))]
+    return [p.read_bytes() for p in shared_data.files(folder, "*" + suffix)]
 
 
-NMEA_LOGS = real_files("gpsd-nmea") + [(DATA / "pyubx2" / n).read_bytes()
-                                       for n in ("pygpsdata-NMEA.log", "pygpsdata-NMEABADEND.log")]
-UBX_LOGS = real_files("gpsd-ublox-esf") + [(DATA / "pyubx2" / n).read_bytes()
-                                           for n in ("pygpsdata-NAV.log", "pygpsdata-ESF.log",
-                                                     "pygpsdata-MIXED3BADCK.log")]
+# (empty without ../shared: the tests that use them skip, shared_data.needs)
+NMEA_LOGS = real_files("gpsd-nmea") + shared_data.read("pyubx2", "pygpsdata-NMEA.log", "pygpsdata-NMEABADEND.log")
+UBX_LOGS = real_files("gpsd-ublox-esf") + shared_data.read("pyubx2", "pygpsdata-NAV.log", "pygpsdata-ESF.log",
+                                                           "pygpsdata-MIXED3BADCK.log")
 
 
 def snippet(logs: list[bytes], k: int, start: float, length: int = 3000) -> bytes:
@@ -217,6 +216,7 @@ def test_nmea_any_text_from_nmea_alphabet(text):
         check_nmea(res)
 
 
+@shared_data.needs("gpsd-nmea", "pyubx2")
 @FUZZ_FEW
 @given(st.integers(0, 100), st.floats(0.0, 1.0, allow_nan=False), st.lists(MUTATION, max_size=10))
 def test_nmea_mutated_real_logs(k, start, ops):
@@ -254,6 +254,7 @@ def test_ubx_framed_random_payloads(payload):
     outcome(parse_ub, out)
 
 
+@shared_data.needs("gpsd-ublox-esf", "pyubx2")
 @FUZZ_FEW
 @given(st.integers(0, 100), st.floats(0.0, 1.0, allow_nan=False), st.lists(MUTATION, max_size=10))
 def test_ubx_mutated_real_logs(k, start, ops):

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+import shared_data
 from navcore.sim import latlon_minute_units
 from pipeline.cli import main
 from pipeline.ingest import detect_format, ingest_captures
@@ -21,7 +22,6 @@ from pipeline.simulate import simulate_capture, write_captures
 from schemas.bp3010 import LAYOUT
 from schemas.registry import get_schema
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 PERIOD_NS = 15_625_000
 
 
@@ -183,8 +183,9 @@ def test_cli_json_report_and_start_time(capture, tmp_path, capsys):
     assert rep["imu"]["time_start_ns"] == 1306897200_015625000
 
 
+@shared_data.needs("gpsd-ublox-esf")
 def test_ubx_sensor_fusion_log_ingests_as_imu_and_gps(tmp_path):
-    log = SHARED / "gpsd-ublox-esf" / "ublox-neo-m8u.log"
+    log = shared_data.path("gpsd-ublox-esf", "ublox-neo-m8u.log")
     assert detect_format(log.read_bytes(), "imu") == "ubx" == detect_format(log.read_bytes(), "gps")
     out = tmp_path / "ubx.mcap"
     rep = ingest_captures(imu=log, gps=log, output=out)

@@ -5,18 +5,20 @@ from __future__ import annotations
 import datetime as dt
 import json
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+import shared_data
 from navcore.units import KNOT_TO_M_PER_S
 from pipeline.errors import InputFormatError, InsgpsError
 from pipeline.nmea import frame_sentences, nmea_checksum, parse_nmea
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "gpsd-nmea"
-LOGS = sorted(p.name for p in DATA.glob("*.log"))
+DATA = shared_data.path("gpsd-nmea")
+LOGS = shared_data.names("gpsd-nmea", "*.log")
+#: the tests that read gpsd's NMEA captures
+needs_gpsd = shared_data.needs("gpsd-nmea")
 GGA_RMC = re.compile(r"^\$..(GGA|RMC),")
 # gpsd prints lat/lon with 9 decimals, altHAE and track with 4, speed with 3: half a unit of the
 # last printed digit (ties land either way, hence the 1e-4 slack)
@@ -32,10 +34,12 @@ def _iso_ns(s: str) -> int:
     return round(d.timestamp() * 1000) * 1_000_000
 
 
+@needs_gpsd
 def test_gpsd_logs_present():
     assert {"firefly-II.log", "ublox-8.log", "hp58534a.log", "nmea-rtk.log"} <= set(LOGS)
 
 
+@needs_gpsd
 @pytest.mark.parametrize("name", [n for n in LOGS if n != "hp58534a.log"])
 def test_accepted_gga_rmc_equal_gpsd_and_values_match_tpv(name):
     chk = _chk(name)
@@ -74,17 +78,20 @@ def test_accepted_gga_rmc_equal_gpsd_and_values_match_tpv(name):
     assert compared >= 19  # polarx2 has the fewest comparable values
 
 
+@needs_gpsd
 def test_firefly_ggas_all_rejected_for_checksum():
     d = parse_nmea((DATA / "firefly-II.log").read_bytes())
     assert d.report.rejected_by_reason.get("bad_checksum") == 23
     assert d.report.accepted_by_type.get("GGA", 0) == 0 and d.gga["t_ns"].size == 0
 
 
+@needs_gpsd
 def test_hp58534a_without_checksums_is_rejected_entirely():
     with pytest.raises(InputFormatError, match="no NMEA sentence with a valid checksum"):
         parse_nmea((DATA / "hp58534a.log").read_bytes(), path="hp58534a.log")
 
 
+@needs_gpsd
 def test_ublox8_garbage_before_rmc_and_truncated_last_rmc():
     data = (DATA / "ublox-8.log").read_bytes()
     d = parse_nmea(data)
@@ -247,6 +254,7 @@ def test_any_bytes_give_a_result_or_our_error(parts):
     assert d.report.accepted >= 1
 
 
+@needs_gpsd
 @pytest.mark.parametrize("name", [n for n in LOGS if n != "hp58534a.log"])
 def test_values_equal_pynmea2_typed_attributes(name):
     """The field conversions done here give pynmea2's own values, bit for bit."""

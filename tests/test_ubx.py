@@ -4,20 +4,21 @@ from __future__ import annotations
 
 import datetime as dt
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+import shared_data
 from pipeline.errors import InputFormatError, InsgpsError
 from pipeline.ubx import parse_ubx, scan_ubx
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-ESF = SHARED / "gpsd-ublox-esf"
-PYUBX2 = SHARED / "pyubx2"
+ESF = shared_data.path("gpsd-ublox-esf")
+PYUBX2 = shared_data.path("pyubx2")
+#: every test here reads gpsd's and pyubx2's UBX captures
+pytestmark = shared_data.needs("gpsd-ublox-esf", "pyubx2")
 SENSOR_NAMES = {14: "gyro_x", 13: "gyro_y", 5: "gyro_z", 16: "acc_x", 17: "acc_y", 18: "acc_z", 12: "gyro_temp"}
-ESF_LOGS = sorted(p.name for p in ESF.glob("*.log"))
+ESF_LOGS = shared_data.names("gpsd-ublox-esf", "*.log")
 
 
 def _chk(name):
