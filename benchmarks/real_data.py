@@ -212,6 +212,9 @@ def print_table(kits: dict) -> None:
 
 
 def main(argv=None) -> int:
+    from pipeline import runtime
+
+    runtime.apply()  # tuned as an insgps process is (pipeline.runtime), before numba
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--kits", type=Path, default=DEFAULT_KITS, help="folder of kits (default ../shared/data/real)")
     ap.add_argument("--kit", action="append", help="only these kits (folder names)")

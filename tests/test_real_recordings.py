@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import shared_data
 from navcore.alignment import align
 from navcore.engine import detect_platform, rest_noise
 from navcore.filter_config import FilterConfig
@@ -21,7 +22,9 @@ from pipeline.ingest import GGA_QUALITY_SIGMA_M, sigma_from_quality
 from pipeline.textlogs import gps_to_utc_ns, parse_imu_csv
 
 ROOT = Path(__file__).resolve().parents[1]
-KITS = ROOT.parent / "shared" / "data" / "real"
+KITS = shared_data.path("real")
+#: the tests that read the walk kit
+needs_walk = shared_data.needs("real/walk-0827")
 
 
 # ------------------------------------------------------------------ fix quality -> sigma
@@ -163,10 +166,7 @@ def test_generic_defaults_do_not_assume_a_bp3010():
 
 # ------------------------------------------------------------------ the real kits
 def _kit(name):
-    d = KITS / name
-    if not d.is_dir():
-        pytest.skip(f"{d} is missing (the real-data kits of ../shared/data/real)")
-    return d
+    return KITS / name  # (the tests that use it are marked: they skip without it)
 
 
 @pytest.fixture(scope="module")
@@ -193,6 +193,7 @@ def walk_run(tmp_path_factory):
     return res, scores
 
 
+@needs_walk
 def test_walk_kit_rtk_fixes_are_followed_and_none_rejected(walk_run):
     res, scores = walk_run
     by = {v.name: v for v in res.variants}
@@ -204,6 +205,7 @@ def test_walk_kit_rtk_fixes_are_followed_and_none_rejected(walk_run):
     assert by["ekf15"].gps_pos_nis_count > 100 and np.isfinite(by["ekf15"].gps_pos_nis_mean)
 
 
+@needs_walk
 def test_walk_kit_heading_and_platform_from_the_data(tmp_path):
     kit = _kit("walk-0827")
     sys.path.insert(0, str(ROOT / "benchmarks"))
