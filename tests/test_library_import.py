@@ -92,8 +92,9 @@ print(json.dumps(out))
 
 
 def _snapshot(mode: str) -> dict:
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("INSGPS_NUMBA_FULL_SETUP", "OPENBLAS_NUM_THREADS", "INSGPS_BLAS_THREADS")}
+    # without the variables a user sets to choose the tuning (a dask LocalCluster started by an
+    # earlier test leaves OMP_NUM_THREADS and MALLOC_TRIM_THRESHOLD_ in this process's)
+    env = {k: v for k, v in os.environ.items() if not _tuning_variable(k) or k.startswith("NUMBA_")}
     p = subprocess.run([sys.executable, "-c", _SNAPSHOT, mode, ",".join(NUMBA_MODULES)], cwd=ROOT, env=env,
                        capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr[-3000:]
