@@ -10,6 +10,10 @@ for writers that choose a format by extension). ``host`` is the host name (dots 
 22 of ``/proc/<pid>/stat``, see proc(5); 0 where ``/proc`` is missing), so that a reused
 process id is not mistaken for the writer.
 
+A temporary name never exceeds NAME_MAX (255 bytes): for a long ``NAME`` (or suffix), the
+``NAME`` field is cut and ends in ``~`` and a hash of the whole name (:func:`_name_field`),
+so that a legal 255-character output name still gets its temporary file.
+
 A writer killed with SIGKILL (or a power loss) cannot remove its temporary file; it is never
 under the final name, but it takes space. When :func:`atomic_output` or :func:`atomic_path`
 starts writing ``NAME``, it first removes the temporary files of the same ``NAME`` whose
@@ -86,9 +90,34 @@ def _writer_tag() -> str:
     return f"{_host()}.p{pid}.s{_proc_start_ticks(pid) or 0}"
 
 
+#: room a temporary name needs beyond the NAME field: ".", the writer tag (host <= 32, pid,
+#: start ticks), mkstemp's 8 random characters, the dots, the suffix and ".tmp"
+_NAME_MAX = 255
+_TAG_ROOM = 1 + 1 + 32 + 2 + 10 + 2 + 20 + 1 + 8 + 1 + len(_TMP_END)
+
+
+def _temp_suffix(suffix: str) -> str:
+    """The final suffix kept in a temporary name (none if it is long)."""
+    return suffix if len(suffix.encode()) <= 16 else ""
+
+
+def _name_field(final_name: str, suffix: str) -> str:
+    """The ``NAME`` field of a temporary name: ``final_name``, or for a name too long to
+    fit in NAME_MAX with the rest, its start, ``~`` and 16 hex digits of its SHA-256."""
+    room = _NAME_MAX - _TAG_ROOM - 16  # the longest suffix kept: the same field either way
+    if len(final_name.encode()) <= room:
+        return final_name
+    import hashlib
+
+    digest = hashlib.sha256(final_name.encode("utf-8", "surrogateescape")).hexdigest()[:16]
+    head = final_name.encode("utf-8", "surrogateescape")[: room - 17].decode("utf-8", "ignore")
+    return f"{head}~{digest}"
+
+
 def _temp_pattern(final_name: str, suffix: str) -> re.Pattern:
-    sfx = f"(?:{re.escape(suffix)})?" if suffix else ""
-    return re.compile(rf"\.{re.escape(final_name)}\.(?P<host>[A-Za-z0-9_-]+)\.p(?P<pid>\d+)"
+    sfx = _temp_suffix(suffix)
+    sfx = f"(?:{re.escape(sfx)})?" if sfx else ""
+    return re.compile(rf"\.{re.escape(_name_field(final_name, suffix))}\.(?P<host>[A-Za-z0-9_-]+)\.p(?P<pid>\d+)"
                       rf"\.s(?P<start>\d+)\.[A-Za-z0-9_]+{sfx}{re.escape(_TMP_END)}")
 
 
@@ -112,7 +141,7 @@ def stale_temporaries(path: str | Path) -> list[Path]:
     no longer alive on this host (:func:`writer_alive` False), sorted."""
     path = Path(path)
     pat = _temp_pattern(path.name, path.suffix)
-    head = f".{path.name}."
+    head = f".{_name_field(path.name, path.suffix)}."
     out = []
     try:
         entries = list(os.scandir(path.parent))
@@ -144,10 +173,24 @@ def _mkstemp(path: Path, suffix: str) -> tuple[int, str]:
     path.parent.mkdir(parents=True, exist_ok=True)
     with contextlib.suppress(OSError):  # cleaning is best effort; writing must still work
         remove_stale_temporaries(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.{_writer_tag()}.", suffix=suffix + _TMP_END,
-                               dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{_name_field(path.name, suffix)}.{_writer_tag()}.",
+                               suffix=_temp_suffix(suffix) + _TMP_END, dir=path.parent)
     os.chmod(tmp, _MODE)
     return fd, tmp
+
+
+def reserve_temporary(path: str | Path) -> Path:
+    """A new, empty, uniquely named temporary file beside ``path`` (the module's temporary
+    naming: a killed run's file is removed by the next run of ``path``), for a caller that
+    renames it into place itself (``process --in-place``: two concurrent runs never share
+    a name). The caller removes it on failure."""
+    path = Path(path)
+    try:
+        fd, tmp = _mkstemp(path, "")
+    except OSError as e:
+        raise _output_error(e, path) from e
+    os.close(fd)
+    return Path(tmp)
 
 
 #: flush to disk in the background every this many bytes (0: leave it all to the final fsync)

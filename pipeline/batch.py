@@ -231,7 +231,7 @@ def process_one(
     return item
 
 
-def _check_outputs_unique(pairs: list[tuple[Path, Path]]) -> None:
+def _check_outputs_unique(pairs: list[tuple[Path, Path]], config_path=None, rrd: bool = False) -> None:
     seen: dict[Path, Path] = {}
     for i, o in pairs:
         key = o.resolve()
@@ -239,6 +239,17 @@ def _check_outputs_unique(pairs: list[tuple[Path, Path]]) -> None:
             raise ConfigError(f"two inputs map to the same output {o} ({seen[key]} and {i})",
                               path=str(i))
         seen[key] = i
+    from .paths import check_outputs
+
+    ins = {f"input {i}": i for i, _ in pairs}
+    if config_path is not None:
+        ins["--config"] = Path(config_path)
+    outs = {}
+    for i, o in pairs:
+        outs[f"the output of {i}"] = o
+        if rrd:
+            outs[f"the .rrd of {i}"] = o.with_suffix(".rrd")
+    check_outputs(ins, outs)
 
 
 def run_batch(
@@ -314,7 +325,7 @@ def _run(inputs: list[Path], ctx, *, jobs, outdir, variants, config_path, engine
     if config_path is not None:
         process.load_config(config_path)
     pairs = [(i, output_name(i, outdir)) for i in inputs]
-    _check_outputs_unique(pairs)
+    _check_outputs_unique(pairs, config_path, rrd)
     if outdir is not None:
         Path(outdir).mkdir(parents=True, exist_ok=True)
     # the variants as asked for, not as resolved: resolving adds ``ins_only`` as the heading

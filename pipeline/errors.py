@@ -7,7 +7,17 @@ never prints or exits.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
+
+_CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f\u2028\u2029]")
+
+
+def printable(text: str) -> str:
+    """``text`` with control characters (ESC, newline, CR, DEL, C1, ...) escaped as
+    ``\\xNN`` / ``\\uNNNN``: safe to print to a terminal, always one line."""
+    return _CONTROL.sub(lambda m: f"\\x{ord(m.group()):02x}" if ord(m.group()) < 0x100
+                        else f"\\u{ord(m.group()):04x}", text)
 
 
 class InsgpsError(Exception):
@@ -42,7 +52,8 @@ class InsgpsError(Exception):
         if self.topic is not None:
             where.append(f"topic {self.topic}")
         prefix = ": ".join([", ".join(where)]) if where else ""
-        return f"{prefix}: {self.message}" if prefix else self.message
+        # names and topics come from files and users: never a raw control character
+        return printable(f"{prefix}: {self.message}" if prefix else self.message)
 
 
 class InputFormatError(InsgpsError):

@@ -410,6 +410,15 @@ def ingest_captures(
     gps_paths = [gps] if isinstance(gps, (str, Path)) else list(gps or [])
     if not gps_paths:
         raise ConfigError("at least one --gps file is needed")
+    from .paths import check_outputs, regular_input
+
+    ins = {"--imu": Path(imu)}
+    ins.update({f"--gps {gp}": Path(gp) for gp in gps_paths})
+    ins["the IMU sidecar"] = Path(str(imu) + ".json")
+    check_outputs(ins, {"-o": Path(output)})
+    for role, p in ins.items():
+        if role != "the IMU sidecar":
+            regular_input(p)
     say("reading GPS")
     gps_parts, gps_reports, sources = [], [], []
     for gp in gps_paths:

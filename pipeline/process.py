@@ -80,7 +80,7 @@ from navcore.nav_types import (
 from navcore.arrays import count_distinct, isin
 from navcore.units import DEG_TO_RAD, RAD_TO_DEG
 
-from .errors import ConfigError, MissingChannelError, RecordingError
+from .errors import ConfigError, InputFormatError, MissingChannelError, RecordingError
 
 IMU_TOPIC = "/imu/raw"
 FIX_TOPIC = "/gps/fix"
@@ -791,9 +791,13 @@ class _ImuFeed:
         return out
 
     def close(self) -> None:
-        """Stop the side run (when the pass ends early)."""
-        if self.side is not None:
-            self.side.cancel()
+        """Stop the side run and the engine's threads (when the pass ends early; after
+        :meth:`finish` nothing is left to stop)."""
+        try:
+            if self.side is not None:
+                self.side.cancel()
+        finally:
+            self.run.close()
 
     def __call__(self, messages: dict) -> dict:
         msgs = messages.get(self.imu_cid)
@@ -1627,19 +1631,26 @@ def process_recording(
         for section, body in overrides.items():
             doc.setdefault(section, {}).update(body)
         _filter_config(doc, config_path)
+    from .paths import check_outputs, regular_input
+
     if in_place:
-        output_path = input_path.with_name(f".{input_path.name}.processing")
+        if config_path is not None:
+            check_outputs({"--config": config_path}, {"--in-place": input_path})
     else:
         output_path = Path(output_path) if output_path is not None else default_output(input_path)
         try:
-            if output_path.resolve() == input_path.resolve():
-                raise ConfigError("output would overwrite the input (use --in-place)", path=output_path)
-        except OSError:
-            pass
+            check_outputs({"the input": input_path, "--config": config_path}, {"the output": output_path})
+        except ConfigError as e:
+            if "the input" in e.message:
+                raise ConfigError("output would overwrite the input (use --in-place)", path=output_path) from None
+            raise
 
     say("read")
-    if not input_path.is_file():
-        raise RecordingError("no such recording", path=input_path)
+    try:
+        regular_input(input_path, "recording")
+    except InputFormatError as e:
+        raise RecordingError("no such recording" if "no such" in e.message else e.message,
+                             path=input_path) from None
     input_bytes = int(input_path.stat().st_size)
     inputs, recording, scan = read_stream_inputs(input_path, doc)
     sha = scan.sha256 or file_sha256(input_path)  # the first pass hashed what it read
@@ -1653,6 +1664,7 @@ def process_recording(
 
     whole: list[VariantResult] = []
     feed = None
+    side = run = None
     try:
         if scan.ordered:
             # the IMU is processed as the second pass reads it (bounded memory)
@@ -1681,8 +1693,16 @@ def process_recording(
                 parts[n].append(r)
             whole = [concat_results(parts[n]) for n in names]
             inputs.imu = None
-    except ValueError as e:
-        raise RecordingError(f"cannot process: {e}", path=input_path) from e
+    except BaseException as e:
+        # the engine's and the side run's threads end here: a pool left running would keep
+        # the process from exiting
+        if side is not None:
+            side.cancel()
+        if run is not None:
+            run.close()
+        if isinstance(e, ValueError):
+            raise RecordingError(f"cannot process: {e}", path=input_path) from e
+        raise
     t_run = time.perf_counter()
 
     say("write")
@@ -1700,14 +1720,25 @@ def process_recording(
     # per-topic digests of the copied channels: only to verify an in-place run's output
     digests: dict[str, str] | None = {} if in_place else None
     sums: dict[str, VariantSummary] = {}
+    if in_place:
+        # a unique name beside the input: concurrent in-place runs never share a file, and a
+        # killed run's file is removed by the next run (pipeline.atomic)
+        from .atomic import reserve_temporary
+
+        output_path = reserve_temporary(input_path)
     try:
         counts = write_output(output_path, recording, whole, inputs.t0_ns, inputs.gps.t_s, prov,
                               outage_s=config.outage_threshold_s, replace_prefixes=replace_prefixes,
                               extra=extra, compression=compression, stream_input=True, digests=digests,
                               feed=feed, summaries=sums, overlap=_parallel(workers),
                               state_rates={REFERENCE_VARIANT: REFERENCE_RATE_HZ} if reference_added(variants) else None)
-    except ValueError as e:
-        raise RecordingError(f"cannot process: {e}", path=input_path) from e
+    except BaseException as e:
+        if in_place:
+            with _suppress():
+                os.unlink(output_path)
+        if isinstance(e, ValueError):
+            raise RecordingError(f"cannot process: {e}", path=input_path) from e
+        raise
     finally:
         if feed is not None:
             feed.close()

@@ -369,7 +369,12 @@ def parse_imu_csv(data: bytes, *, path=None, options: dict | None = None, gps_we
         opt["accel_unit"] = _unit_from([header[i] for i in ai], "accel")
         chosen["accel_unit"] = f"from the column names {[header[i] for i in ai]}"
     if opt["time_base"] == "ns":
-        t_ns = np.array([int(float(x)) if ("." in x or "e" in x.lower()) else int(x) for x in t_raw], np.int64)
+        ints = [int(float(x)) if ("." in x or "e" in x.lower()) else int(x) for x in t_raw]
+        big = next((k for k, v in enumerate(ints) if not -(1 << 63) <= v < (1 << 63)), None)
+        if big is not None:
+            raise InputFormatError("time in nanoseconds out of range (beyond int64)", path=path,
+                                   line=_data_line_number(data, big + 1))
+        t_ns = np.array(ints, np.int64)
     elif opt["time_base"] in ("us", "ms"):
         scale = 1e3 if opt["time_base"] == "us" else 1e6
         if np.any(np.abs(t_f) * scale > 9.2e18):
