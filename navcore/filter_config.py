@@ -57,6 +57,13 @@ GPS_ERROR_STATES_CHOICES = ("none", "smoother", "all")
 PLATFORMS = ("auto", "car", "pedestrian", "aircraft", "other")
 
 
+def _has_bool(v) -> bool:
+    """Whether ``v`` is a boolean or a list holding one (at any depth)."""
+    if isinstance(v, (bool, np.bool_)):
+        return True
+    return isinstance(v, (list, tuple)) and any(_has_bool(x) for x in v)
+
+
 @dataclass(frozen=True, eq=False)
 class FilterConfig:
     """Everything the engine needs besides the data (see ``docs/config.md``).
@@ -441,6 +448,9 @@ class FilterConfig:
             for key, v in body.items():
                 if key not in SECTIONS[section]:
                     raise ValueError(f"unknown config key {section}.{key}")
+                if _has_bool(v) and not isinstance(vals[key], (bool, np.bool_)):
+                    # TOML's true/false are not numbers (Python would take true as 1.0)
+                    raise ValueError(f"config key {section}.{key}: expected a number, got {v!r}")
                 vals[key] = v
         return cls(**vals)
 

@@ -140,8 +140,8 @@ def _noise_coeffs(kind: str, noise_config: str | Path | None):
     try:
         with open(path, "rb") as f:
             noise = tomllib.load(f).get("noise", {})
-    except (OSError, tomllib.TOMLDecodeError) as e:
-        raise ConfigError(f"cannot read the noise model: {e}", path=path) from None
+    except (OSError, tomllib.TOMLDecodeError, RecursionError) as e:
+        raise ConfigError(f"cannot read the noise model: {e or 'TOML nested too deeply'}", path=path) from None
     out = []
     for i in range(3):
         vals = []
@@ -308,8 +308,8 @@ def write_calibration(results: list[CalibrationResult], path: str | Path) -> Pat
         try:
             with open(path, "rb") as f:
                 doc = tomllib.load(f)
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"not valid TOML: {e}", path=path) from None
+        except (tomllib.TOMLDecodeError, RecursionError) as e:
+            raise ConfigError(f"not valid TOML: {e or 'nested too deeply'}", path=path) from None
     section = dict(doc.get("calibration", {}))
     section.update(calibration_section(results))
     doc["calibration"] = section

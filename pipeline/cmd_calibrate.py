@@ -36,6 +36,10 @@ def calibrate(
 
     if rates is None and positions is None:
         raise ConfigError("give --rates (gyro calibration) and/or --positions (accelerometer calibration)")
+    from .paths import check_outputs
+
+    check_outputs({"the recording": recording, "--rates": rates, "--positions": positions,
+                   "--accel-recording": accel_recording, "--noise-config": noise_config}, {"-o": output})
     results = []
     if rates is not None:
         results.append(calibrate_gyro(recording, rates, lat_deg=lat, height_m=height, noise_config=noise_config))

@@ -16,7 +16,10 @@ def doctor(
     import json
 
     from .doctor import diagnose, format_diagnosis
+    from .paths import regular_input
 
+    if recording.exists():
+        regular_input(recording, "recording")
     d = diagnose(recording)
     print(json.dumps(d.to_dict(), indent=2) if json_out else format_diagnosis(d))
     if not d.healthy:

@@ -32,6 +32,16 @@ def process(
 
     if in_place and output is not None:
         raise ConfigError("--in-place and --output exclude each other")
+    from pathlib import Path
+
+    from .paths import check_outputs
+    from .process import default_output
+
+    out_path = Path(recording) if in_place else Path(output) if output is not None else default_output(Path(recording))
+    if rrd is not None:
+        rrd_path = out_path.with_suffix(".rrd") if rrd == "auto" else Path(rrd)
+        outs = {"--rrd": rrd_path} if in_place else {"--output": out_path, "--rrd": rrd_path}
+        check_outputs({"the input": recording, "--config": config}, outs)
     from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn
 
     err = Console(stderr=True)

@@ -33,8 +33,13 @@ def view(
     from .errors import InputFormatError
     from .rerun_view import write_rrd
 
+    from .paths import check_outputs, regular_input
+
     if not recording.exists():
         raise InputFormatError("no such file", path=recording)
+    regular_input(recording, "recording")
+    if truth is not None:
+        regular_input(truth, "truth")
     truth_df = None
     if truth is not None:
         import polars as pl
@@ -51,6 +56,7 @@ def view(
     if save is None and not spawn and not serve:
         save = recording.with_suffix(".rrd")
     if save is not None:
+        check_outputs({"the recording": recording, "--truth": truth}, {"--save": save})
         summary = write_rrd(recording, save, truth=truth_df, main_variant=variant, series_rate_hz=rate)
         if json_out:
             print(json.dumps(summary.to_dict(), indent=2))

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import RecordingError
+from .errors import ConfigError, RecordingError
 
 
 @dataclass
@@ -123,7 +123,11 @@ def _scan(path: Path, on_batch=None):
 
 def diagnose(path: str | Path) -> Diagnosis:
     """Scan ``path`` with CRC validation and report its contents and problems."""
+    from .paths import regular_input
+
     path = Path(path)
+    if path.exists():
+        regular_input(path, "recording")
     try:
         sc, channels = _scan(path)
     except RecordingError:
@@ -161,16 +165,30 @@ class Recovery:
 
 def recover(path: str | Path, out: str | Path) -> Recovery:
     """Write everything readable of ``path`` to a new recording ``out`` (atomically)."""
+    from .atomic import _output_error
+    from .errors import InsgpsError
     from .mcapio import McapBulkWriter
+    from .paths import check_outputs, regular_input
 
     path, out = Path(path), Path(out)
-    if path.resolve() == out.resolve():
-        raise RecordingError("the output must differ from the damaged input (inputs are never modified)", path=out)
+    try:
+        check_outputs({"the input": path}, {"the output": out})
+    except ConfigError:
+        raise RecordingError("the output must differ from the damaged input (inputs are never modified)",
+                             path=out) from None
+    if path.exists():
+        regular_input(path, "recording")
     written = 0
     with McapBulkWriter(out) as w:
         id_map: dict[int, int] = {}
 
         def on_batch(batch):
+            try:
+                _copy(batch)
+            except OSError as e:  # a write failed: the output's fault, not the input's
+                raise _output_error(e, out) from None
+
+        def _copy(batch):
             nonlocal written
             for cid, m in batch.messages.items():
                 if cid not in batch.channels:
@@ -184,7 +202,7 @@ def recover(path: str | Path, out: str | Path) -> Recovery:
 
         try:
             sc, channels = _scan(path, on_batch)
-        except RecordingError:
+        except InsgpsError:
             raise
         except Exception as e:
             raise RecordingError(f"unreadable: {type(e).__name__}: {e}", path=path) from None

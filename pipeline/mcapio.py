@@ -84,7 +84,7 @@ from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 import numba as nb
 import numpy as np
 
-from .errors import InsgpsError, OutputError, RecordingError
+from .errors import ConfigError, InsgpsError, OutputError, RecordingError
 
 try:  # ISA-L's CRC-32 (carry-less multiply): zlib.crc32's checksum at ~3x its speed
     from isal.isal_zlib import crc32 as _crc32
@@ -1315,17 +1315,53 @@ class _Source:
         return _crc32(memoryview(self.buf)[self.crc_from : self.pos], self.crc)
 
 
+#: environment variable: the largest decompressed chunk a reader accepts, in bytes
+MAX_CHUNK_ENV = "INSGPS_MAX_CHUNK_BYTES"
+#: default of :func:`max_chunk_bytes`: 512 MiB. This project writes chunks of a few MB
+#: (:data:`FLUSH_BYTES`); other writers' defaults are about 1-8 MB.
+DEFAULT_MAX_CHUNK_BYTES = 512 << 20
+
+
+def max_chunk_bytes() -> int:
+    """The decompressed size above which a chunk is refused as damage (never allocated):
+    ``INSGPS_MAX_CHUNK_BYTES`` if set (bytes, > 0), else :data:`DEFAULT_MAX_CHUNK_BYTES`.
+    A chunk's declared size is trusted no further than this: the decompressors stop at
+    the declared size, so a chunk that expands beyond it is damage too."""
+    v = os.environ.get(MAX_CHUNK_ENV, "").strip()
+    if v:
+        try:
+            n = int(v)
+        except ValueError:
+            raise ConfigError(f"{MAX_CHUNK_ENV}={v!r}: expected a number of bytes") from None
+        if n > 0:
+            return n
+        raise ConfigError(f"{MAX_CHUNK_ENV}={v!r}: expected a number of bytes > 0")
+    return DEFAULT_MAX_CHUNK_BYTES
+
+
 def _decompress(compression: str, data, size: int):
+    """The records of a chunk, at most ``size`` bytes (the declared size, already checked
+    against :func:`max_chunk_bytes`): neither decompressor allocates more than that, and
+    data that would expand further raises ValueError."""
     if compression == "":
         return data
     if compression == "zstd":
         import zstandard
 
+        # a frame that declares its content size is allocated at that size: check it first
+        declared = zstandard.frame_content_size(data)
+        if declared >= 0 and declared != size:
+            raise ValueError(f"zstd frame declares {declared} bytes, the chunk {size}")
         return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
     if compression == "lz4":
         import lz4.frame
 
-        return lz4.frame.decompress(data)
+        d = lz4.frame.LZ4FrameDecompressor()
+        out = d.decompress(data, max_length=size)
+        if not d.eof:
+            raise ValueError(f"lz4 data expands beyond the chunk's declared {size} bytes"
+                             if not d.needs_input else "lz4 frame is incomplete")
+        return out
     raise ValueError(f"unsupported chunk compression {compression!r}")
 
 
@@ -1471,11 +1507,16 @@ class _Scanner:
             if not src.fill(8) or src.buf[:8] != MAGIC:
                 raise RecordingError("not an MCAP file (bad magic)", path=path, offset=0)
             src.pos = 8
+            n_problems = len(self.report.problems)
             try:
                 yield from self._scan(src, size)
             except _Malformed as e:
                 self._damage(e.offset, e.reason)
             self.report.bytes_read = src.offset
+            if self.salvage and len(self.report.problems) > n_problems and hasher is None:
+                # the linear scan stopped at a framing error: the chunks after it
+                after = max(src.offset, self.report.problems[-1][0] + 1)
+                yield from self._resync(f, size, after)
             if hasher is not None:
                 # the bytes after the last record read (none for an intact file)
                 while True:
@@ -1484,6 +1525,78 @@ class _Scanner:
                         break
                     hasher.update(rest)
                 self.sha256 = hasher.hexdigest()
+
+    def _resync(self, f, size: int, after: int) -> Iterator[RecordBatch]:
+        """The chunks that start at or after byte ``after`` and whose CRC holds, once a
+        framing error has ended the linear scan: at the offsets of the summary's chunk
+        indexes when the summary is intact, else found by scanning for the next chunk
+        record whose header is consistent and whose records decompress to its CRC.
+        Memory: one chunk and one 4 MB window at a time."""
+        offsets = None
+        summary = _summary_bytes(f, size)
+        if summary is not None:
+            try:
+                offsets = sorted(struct.unpack_from("<Q", body, 16)[0]
+                                 for op, body in _summary_records(summary) if op == OP_CHUNK_INDEX)
+                self._read_summary_channels(f, size)
+            except (ValueError, struct.error):
+                offsets = None
+        if offsets is not None:
+            for off in offsets:
+                if off >= after:
+                    batch = self._chunk_at(f, size, off)
+                    if batch is not None:
+                        yield batch
+            return
+        pos = after
+        window = 1 << 22
+        while pos < size - 9:
+            f.seek(pos)
+            block = f.read(window)
+            k = block.find(bytes([OP_CHUNK]))
+            if k < 0:
+                pos += max(len(block) - 8, 1)
+                continue
+            off = pos + k
+            batch = self._chunk_at(f, size, off, require_crc=True)
+            if batch is None:
+                pos = off + 1
+                continue
+            yield batch
+            f.seek(off + 1)
+            pos = off + 9 + int.from_bytes(f.read(8), "little")
+
+    def _chunk_at(self, f, size: int, off: int, require_crc: bool = False) -> RecordBatch | None:
+        """The chunk record at byte ``off`` if it is one and it is intact (None otherwise;
+        the damage of an indexed chunk is reported)."""
+        f.seek(off)
+        head = f.read(9 + 8 + 8 + 8 + 4 + 4)
+        if len(head) < 41 or head[0] != OP_CHUNK:
+            return None
+        ln = int.from_bytes(head[1:9], "little")
+        usize = int.from_bytes(head[25:33], "little")
+        crc = int.from_bytes(head[33:37], "little")
+        slen = int.from_bytes(head[37:41], "little")
+        if ln > size - off - 9 or ln < 40 + slen or slen > 64 or (require_crc and crc == 0):
+            return None
+        f.seek(off + 41 + slen)
+        clen_b = f.read(8)
+        if len(clen_b) < 8 or 32 + slen + 8 + int.from_bytes(clen_b, "little") != ln:
+            return None
+        if usize > max_chunk_bytes():
+            if not require_crc:
+                self._damage(off, f"chunk declares {usize} bytes decompressed, over the limit", fatal=False)
+            return None
+        f.seek(off + 9)
+        body = f.read(ln)
+        try:
+            return self._chunk(body, off)
+        except _Malformed as e:
+            if not require_crc:
+                self._damage(e.offset, e.reason, fatal=False)
+            else:
+                self.report.chunks -= 1
+            return None
 
     def _read_summary_channels(self, f, size: int) -> bool:
         """Load Schema and Channel records from an intact summary; False if there is none."""
@@ -1601,6 +1714,10 @@ class _Scanner:
         cache = self.chunk_cache
         raw = cache.take(offset, usize, crc) if cache is not None else None
         if raw is None:
+            cap = max_chunk_bytes()
+            if usize > cap:
+                raise _Malformed(offset, f"chunk declares {usize} bytes decompressed, over the limit of "
+                                         f"{cap} (raise it with {MAX_CHUNK_ENV})", fatal=False)
             try:
                 raw = _decompress(compression, comp, usize)
             except Exception as e:

@@ -203,6 +203,8 @@ def load_config(path: str | Path | None) -> tuple[dict, str]:
 
     try:
         doc = tomllib.loads(text)
+    except RecursionError:
+        raise ConfigError("invalid TOML: nested too deeply", path=path) from None
     except tomllib.TOMLDecodeError as e:
         import re
 
