@@ -17,8 +17,13 @@ hive (``hive=True``)
     ``pl.scan_parquet("DIR/nav__combined__state/**/*.parquet", hive_partitioning=True)``.
 
 Beside the data, ``DIR/manifest.json`` (flat) or ``DIR/_manifests/<stem>.json`` (hive) lists
-topic -> file and row count. Every file is written atomically (temporary file, then rename);
-the input is only read.
+topic -> file and row count. The input is only read.
+
+All or nothing: every file is first written into a temporary folder inside ``DIR``
+(``DIR/.<stem>.<host>.p<pid>...export.tmp``, see :mod:`pipeline.atomic`), then renamed into
+place, the manifest last; a failure (a full disk) leaves ``DIR`` as it was. Names built from
+the recording (topics, its stem) go through :func:`pipeline.paths.safe_component`: a topic
+``/..`` cannot write outside ``DIR``.
 """
 
 from __future__ import annotations
@@ -35,10 +40,13 @@ _UNSAFE = re.compile(r"[^A-Za-z0-9_.\-]")
 
 
 def topic_file_stem(topic: str) -> str:
-    """File-name stem of a topic: ``/nav/x/state`` -> ``nav__x__state``."""
+    """File-name stem of a topic: ``/nav/x/state`` -> ``nav__x__state``; always one path
+    component that is not ``.`` or ``..`` (:func:`pipeline.paths.safe_component`)."""
+    from .paths import safe_component
+
     name = "__".join(p for p in topic.split("/") if p)
     name = _UNSAFE.sub("_", name)
-    return name or "_root"
+    return safe_component(name) if name else "_root"
 
 
 def recording_stem(path: str | Path) -> str:
@@ -92,11 +100,14 @@ def export_parquet(
     RecordingError, MissingChannelError (a requested topic absent), ConfigError (two topics
     map to the same file name), OutputError.
     """
-    from .atomic import atomic_path
     from .frames import read_frames
+    from .paths import check_outputs, inside, regular_input, safe_component
 
     recording = Path(recording)
     outdir = Path(outdir)
+    check_outputs({"the recording": recording}, {"--parquet": outdir}, folders=[outdir])
+    if recording.exists():
+        regular_input(recording, "recording")
     frames = read_frames(recording, topics=None if topics is None else list(topics))
     if topics is not None:
         from .errors import MissingChannelError
@@ -110,22 +121,69 @@ def export_parquet(
         if s in stems:
             raise ConfigError(f"topics {stems[s]!r} and {t!r} map to the same file name {s}", path=recording)
         stems[s] = t
-    run = recording_stem(recording)
+    run = safe_component(recording_stem(recording))
     res = ExportResult(str(recording), str(outdir), "hive" if hive else "flat")
-    for topic, df in frames.items():
+    rel: dict[str, Path] = {}
+    for topic in frames:
         stem = topic_file_stem(topic)
-        target = outdir / stem / f"run={run}" / "part-0.parquet" if hive else outdir / f"{stem}.parquet"
-        with atomic_path(target) as tmp:
-            df.write_parquet(tmp, compression=compression)
-        res.files[topic] = str(target)
-        res.rows[topic] = df.height
-    manifest = outdir / "_manifests" / f"{run}.json" if hive else outdir / "manifest.json"
+        r = Path(stem) / f"run={run}" / "part-0.parquet" if hive else Path(f"{stem}.parquet")
+        inside(outdir, outdir / r)
+        rel[topic] = r
+    manifest_rel = Path("_manifests") / f"{run}.json" if hive else Path("manifest.json")
     body = {"recording": recording.name, "layout": res.layout,
-            "topics": {t: {"file": str(Path(res.files[t]).relative_to(outdir)), "rows": res.rows[t]}
-                       for t in frames}}
-    from .atomic import atomic_output
-
-    with atomic_output(manifest, "w") as f:
-        json.dump(body, f, indent=2)
-    res.manifest = str(manifest)
+            "topics": {t: {"file": str(rel[t]), "rows": frames[t].height} for t in frames}}
+    _write_all(outdir, recording_stem(recording), [
+        *((rel[t], lambda p, df=frames[t]: df.write_parquet(p, compression=compression)) for t in frames),
+        (manifest_rel, lambda p: p.write_text(json.dumps(body, indent=2))),
+    ])
+    for t in frames:
+        res.files[t] = str(outdir / rel[t])
+        res.rows[t] = frames[t].height
+    res.manifest = str(outdir / manifest_rel)
     return res
+
+
+def _write_all(outdir: Path, name: str, files) -> None:
+    """Write ``files`` (``[(relative path, write(path))]``) into ``outdir``, all or nothing:
+    into a temporary folder inside ``outdir`` first (fsynced), then renamed into place in
+    order (the last one, the manifest, last). ``OSError`` becomes :class:`OutputError`
+    naming ``outdir``; the temporary folder never stays."""
+    import os
+    import shutil
+
+    from .atomic import _output_error, reserve_temporary
+    from .errors import OutputError
+
+    created = not outdir.exists()
+    try:
+        outdir.mkdir(parents=True, exist_ok=True)
+        stage = reserve_temporary(outdir / f"{name}.export")
+        stage.unlink()
+        stage.mkdir()
+    except OSError as e:
+        raise _output_error(e, outdir) from e
+    try:
+        try:
+            for r, write in files:
+                p = stage / r
+                p.parent.mkdir(parents=True, exist_ok=True)
+                write(p)
+                with open(p, "rb") as f:
+                    os.fsync(f.fileno())
+        except OSError as e:
+            raise _output_error(e, outdir) from e
+        except Exception as e:  # noqa: BLE001 - polars reports a full disk as ComputeError
+            raise OutputError(f"cannot write output: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}",
+                              path=outdir) from e
+        try:
+            for r, _ in files:
+                (outdir / r).parent.mkdir(parents=True, exist_ok=True)
+                os.replace(stage / r, outdir / r)
+        except OSError as e:
+            raise _output_error(e, outdir) from e
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        if created:
+            shutil.rmtree(outdir, ignore_errors=True)
+        raise
+    shutil.rmtree(stage, ignore_errors=True)

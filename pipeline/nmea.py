@@ -57,6 +57,11 @@ MIN_FIELDS = {"GGA": 11, "RMC": 9, "VTG": 7, "GSA": 17, "GST": 8}
 DECODE_REASONS = ("too_few_fields", "out_of_range", "decode_error")
 
 _CANDIDATE = re.compile(rb"[$!][^\r\n$!]*")
+# the candidates that hold a '*' (only those can be sentences), and those without one that end
+# at a line end ("missing_checksum"); the others without one are "truncated". Matching only
+# these keeps framing linear and in C for any input ('$' * 200 MB: no Python per byte).
+_STARRED = re.compile(rb"[$!][^\r\n$!*]*\*[^\r\n$!]*")
+_UNSTARRED_EOL = re.compile(rb"[$!][^\r\n$!*]*[\r\n]")
 _PRINTABLE = re.compile(rb"[\x20-\x7e]*")
 _HEX2 = re.compile(rb"[0-9A-Fa-f]{2}")
 
@@ -150,15 +155,16 @@ def frame_sentences(data: bytes) -> tuple[list[tuple[int, str]], dict[str, int],
     n = len(data)
     hexval = {f"{v:02X}".encode(): v for v in range(256)}
     hexval.update({f"{v:02x}".encode(): v for v in range(256)})
-    for m in _CANDIDATE.finditer(data):
+    n_starts = data.count(b"$") + data.count(b"!")
+    n_starred = 0
+    for m in _STARRED.finditer(data):
+        n_starred += 1
         s, e = m.span()
         cand = m.group()
         cut = e >= n or data[e] in b"$!"
         star = cand.rfind(b"*")
         reason = None
-        if star < 0:
-            reason = "truncated" if cut else "missing_checksum"
-        else:
+        if True:
             tail = cand[star + 1 : star + 3]
             if not _PRINTABLE.fullmatch(cand, 1, star):
                 reason = "non_printable"
@@ -173,6 +179,11 @@ def frame_sentences(data: bytes) -> tuple[list[tuple[int, str]], dict[str, int],
                 used += star + 3
         if reason is not None:
             rejected[reason] = rejected.get(reason, 0) + 1
+    if n_starts > n_starred:
+        missing = _UNSTARRED_EOL.subn(b"", data)[1]
+        for reason, k in (("missing_checksum", missing), ("truncated", n_starts - n_starred - missing)):
+            if k:
+                rejected[reason] = rejected.get(reason, 0) + k
     skipped = n - used - n_eol
     return out, rejected, skipped
 
