@@ -440,8 +440,7 @@ def write_rrd(report: AllanReport, path: str | Path) -> Path:
                 indexes=[rr.TimeColumn("log10_tau_milli", sequence=seq)],
                 columns=rr.Scalars.columns(scalars=np.log10(np.maximum(vals, 1e-300))),
             )
-    with atomic_path(path) as tmp:
-        rec.save(str(tmp))  # buffered data logged so far goes to the file
-        rec.flush()
-        rec.disconnect()
+    from .rerun_view import save_recording
+
+    save_recording(rec, path)  # buffered data logged so far goes to the file
     return Path(path)

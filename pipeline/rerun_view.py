@@ -385,7 +385,6 @@ def write_rrd(
     default blueprint stored in it."""
     import rerun as rr
 
-    from .atomic import atomic_path
     from .rerun_blueprint import build_blueprint
 
     processed_mcap = Path(processed_mcap)
@@ -402,9 +401,30 @@ def write_rrd(
         rec, frames, truth=truth, main_variant=main_variant,
         series_rate_hz=series_rate_hz, track_rate_hz=track_rate_hz,
     )
-    with atomic_path(rrd_path) as tmp:
-        rec.save(str(tmp), default_blueprint=build_blueprint(main or "filter", time_range(frames)))
-        rec.flush()
-        rec.disconnect()
+    # the encoded bytes come back to this process and are written by pipeline.atomic: a
+    # write error (a full disk) is an OutputError here. (Rerun's own file sink logs a failed
+    # write and its flush then waits forever.)
+    save_recording(rec, rrd_path, build_blueprint(main or "filter", time_range(frames)))
     size = Path(rrd_path).stat().st_size
     return RrdSummary(str(rrd_path), variants, main, entities, size)
+
+
+def save_recording(rec, path: str | Path, default_blueprint=None) -> None:
+    """Write what ``rec`` (a ``rerun.RecordingStream``) has logged, and its default
+    blueprint, to the ``.rrd`` file ``path`` (atomically, :mod:`pipeline.atomic`).
+
+    The encoded bytes come back to this process (``binary_stream``) and are written here: a
+    write error (a full disk) is an :class:`~pipeline.errors.OutputError` naming ``path``.
+    (Rerun's own file sink only logs a failed write, and its flush then waits forever.)"""
+    from .atomic import atomic_output
+
+    stream = rec.binary_stream()
+    if default_blueprint is not None:
+        rec.send_blueprint(default_blueprint, make_active=False, make_default=True)
+    with atomic_output(path) as f:
+        while True:
+            data = stream.read(flush=True)
+            if not data:
+                break
+            f.write(data)
+    rec.disconnect()
