@@ -66,8 +66,10 @@ def allan(
         doc["meta"]["written"] = written
         print(json.dumps(doc, indent=2))
         return
+    from .errors import printable
+
     s = report.series
-    print(f"{s.source}: {s.n} samples at {1.0 / s.dt_s:g} Hz ({s.n * s.dt_s / 3600:.2f} h)"
+    print(f"{printable(str(s.source))}: {s.n} samples at {1.0 / s.dt_s:g} Hz ({s.n * s.dt_s / 3600:.2f} h)"
           + ("" if s.n == s.n_total else f", longest contiguous run {s.segment[0]}..{s.segment[1]} of {s.n_total}"))
     for sensor in ("gyro", "accel"):
         units = UNITS[sensor]
@@ -81,7 +83,7 @@ def allan(
             print(f"   {axis}  " + "  ".join(cells))
     print("x = unresolvable (never dominant or not significant at 3 sigma)")
     for w in written:
-        print(f"wrote {w}")
+        print(f"wrote {printable(w)}")
 
 
 def register(app: typer.Typer) -> None:

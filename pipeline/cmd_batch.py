@@ -28,6 +28,7 @@ def batch(
     """Process every recording (skipping *.nav.mcap outputs and up-to-date outputs); one
     failing file is reported and skipped, the exit status is non-zero if any failed."""
     from .batch import run_batch
+    from .errors import printable
 
     progress = None
     task = None
@@ -50,7 +51,9 @@ def batch(
         from pathlib import Path
 
         if progress is not None:
-            progress.update(task, advance=1, description=f"{Path(item.input).name}: {item.status}")
+            from rich.markup import escape
+
+            progress.update(task, advance=1, description=f"{escape(printable(Path(item.input).name))}: {item.status}")
 
     try:
         result = run_batch(spec, jobs=jobs, outdir=outdir, variants=variants, config_path=config,
@@ -75,14 +78,14 @@ def batch(
         table.add_column("output / reason", overflow="fold")
         for it in result.items:
             style = {"failed": "red", "skipped": "yellow", "processed": "green"}[it.status]
-            table.add_row(escape(it.input), f"[{style}]{it.status}[/{style}]",
+            table.add_row(escape(printable(it.input)), f"[{style}]{it.status}[/{style}]",
                           f"{it.seconds:.2f}",
-                          escape(it.reason if it.status == "failed" else it.output))
+                          escape(printable(it.reason if it.status == "failed" else it.output)))
         out.print(table)
         out.print(f"processed {result.n_processed}, skipped {result.n_skipped} (up to date), "
                   f"failed {result.n_failed}")
     if result.n_failed:
         for it in result.items:
             if it.status == "failed":
-                print(f"insgps: error: {it.reason}", file=sys.stderr)
+                print(f"insgps: error: {printable(it.reason)}", file=sys.stderr)
         raise typer.Exit(code=1)

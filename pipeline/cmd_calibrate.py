@@ -54,7 +54,9 @@ def calibrate(
         for r in results:
             print(format_report(r))
         if output is not None:
-            print(f"wrote [calibration] to {output}")
+            from .errors import printable
+
+            print(f"wrote [calibration] to {printable(str(output))}")
 
 
 def register(app: typer.Typer) -> None:

@@ -42,7 +42,9 @@ def recover(
         print(json.dumps(r.to_dict(), indent=2))
     else:
         print(format_diagnosis(r.diagnosis))
-        print(f"wrote {r.output}: {r.messages_written} messages recovered")
+        from .errors import printable
+
+        print(f"wrote {printable(r.output)}: {r.messages_written} messages recovered")
 
 
 def register(app: typer.Typer) -> None:

@@ -34,5 +34,7 @@ def evaluate(
         from rich.markup import escape
 
         out = Console()
-        out.print(f"insgps evaluate: {escape(recording)} against {escape(truth)}")
+        from .errors import printable
+
+        out.print(f"insgps evaluate: {escape(printable(recording))} against {escape(printable(truth))}")
         out.print(escape(format_table(result)), highlight=False)

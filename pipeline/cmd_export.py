@@ -28,13 +28,19 @@ def export(
         print(json.dumps(res.to_dict(), indent=2))
         return
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
-    table = Table(title=f"{res.input} -> {res.outdir} ({res.layout} layout)")
+    from .errors import printable
+
+    def safe(s) -> str:
+        return escape(printable(str(s)))
+
+    table = Table(title=f"{safe(res.input)} -> {safe(res.outdir)} ({res.layout} layout)")
     table.add_column("topic")
     table.add_column("rows", justify="right")
     table.add_column("file", overflow="fold")
     for t, f in res.files.items():
-        table.add_row(t, str(res.rows[t]), f)
+        table.add_row(safe(t), str(res.rows[t]), safe(f))
     Console().print(table)
-    Console().print(f"manifest: {res.manifest}")
+    Console().print(f"manifest: {safe(res.manifest)}")

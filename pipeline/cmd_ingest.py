@@ -45,8 +45,10 @@ def _fmt_time(t_ns) -> str:
 
 
 def _summary(report: dict) -> str:
+    from .errors import printable
+
     imu = report["imu"]
-    lines = [f"wrote {report['output']}"]
+    lines = [f"wrote {printable(str(report['output']))}"]
     st = imu.get("stream", {})
     lines.append(f"IMU  {imu['format']}: {st.get('count', 0)} samples, "
                  f"{_fmt_time(st.get('time_start_ns'))} .. {_fmt_time(st.get('time_end_ns'))}, "
@@ -64,12 +66,12 @@ def _summary(report: dict) -> str:
     for g in report["gps"]:
         if g["format"] == "nmea":
             rej = ", ".join(f"{k} {v}" for k, v in g["rejected_by_reason"].items()) or "none"
-            lines.append(f"GPS  nmea {g.get('path', '')}: accepted {g['accepted']} "
+            lines.append(f"GPS  nmea {printable(str(g.get('path', '')))}: accepted {g['accepted']} "
                          f"({', '.join(f'{k} {v}' for k, v in g['accepted_by_type'].items())}), "
                          f"rejected {g['rejected']} ({rej}), bytes skipped {g['bytes_skipped']}, "
                          f"fixes {g['fixes']}, no-fix epochs {g['no_fix_epochs']}")
         elif g["format"] == "ubx":
-            lines.append(f"GPS  ubx {g.get('path', '')}: frames ok {g['frames_ok']}, checksum failures "
+            lines.append(f"GPS  ubx {printable(str(g.get('path', '')))}: frames ok {g['frames_ok']}, checksum failures "
                          f"{g['checksum_failures']}, NAV-PVT {g['nav_pvt']}")
         else:
             lines.append(f"GPS  {g['format']}: {g.get('rows', 0)} rows")

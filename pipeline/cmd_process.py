@@ -49,10 +49,15 @@ def process(
               "verify": "verifying"}
     with Progress(TextColumn("{task.description}"), BarColumn(), TaskProgressColumn(), TimeElapsedColumn(),
                   console=err, transient=True, disable=not err.is_terminal) as bar:
-        task = bar.add_task(recording, total=1.0)
+        from rich.markup import escape
+
+        from .errors import printable
+
+        shown = escape(printable(recording))
+        task = bar.add_task(shown, total=1.0)
 
         def progress(phase: str) -> None:
-            bar.update(task, description=f"{recording}: {labels.get(phase, phase)}")
+            bar.update(task, description=f"{shown}: {labels.get(phase, phase)}")
 
         def fraction(f: float) -> None:
             bar.update(task, completed=f)
@@ -79,11 +84,14 @@ def process(
             d["rrd"] = {"path": rrd_summary.path, "size_bytes": rrd_summary.size_bytes}
         print(json.dumps(d, indent=2))
         return
+    from rich.markup import escape
     from rich.table import Table
+
+    from .errors import printable
 
     out = Console()
     t = res.timing
-    table = Table(title=f"{res.output}  ({res.imu_samples} IMU samples, {res.gps_fixes} GPS fixes, "
+    table = Table(title=f"{escape(printable(res.output))}  ({res.imu_samples} IMU samples, {res.gps_fixes} GPS fixes, "
                         f"{t['total_s']:.2f} s)")
     for col in ("variant", "states", "filter epochs", "fixes rejected", "outages", "mode switches", "events",
                 "GPS NIS/dof"):
@@ -102,4 +110,4 @@ def process(
     out.print(f"time: read {t['read_s']:.2f} s, mechanization + filters {t['run_s']:.2f} s, "
               f"write {t['write_s']:.2f} s" + (f", verify {t['verify_s']:.2f} s" if "verify_s" in t else ""))
     if rrd_summary is not None:
-        out.print(f"wrote the Rerun recording {rrd_summary.path} ({rrd_summary.size_bytes / 1e6:.1f} MB)")
+        out.print(f"wrote the Rerun recording {escape(printable(str(rrd_summary.path)))} ({rrd_summary.size_bytes / 1e6:.1f} MB)")

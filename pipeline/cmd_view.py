@@ -61,9 +61,11 @@ def view(
         if json_out:
             print(json.dumps(summary.to_dict(), indent=2))
         else:
-            print(f"wrote {summary.path} ({summary.size_bytes / 1e6:.1f} MB): variants {', '.join(summary.variants)}; "
+            from .errors import printable
+
+            print(f"wrote {printable(str(summary.path))} ({summary.size_bytes / 1e6:.1f} MB): variants {', '.join(summary.variants)}; "
                   f"filter health of {summary.main_variant}")
-            print(f"open it with: rerun {summary.path}")
+            print(f"open it with: rerun {printable(str(summary.path))}")
     if spawn or serve:
         import rerun as rr
 

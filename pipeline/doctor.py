@@ -220,8 +220,12 @@ def recover(path: str | Path, out: str | Path) -> Recovery:
 
 
 def format_diagnosis(d: Diagnosis) -> str:
+    """The diagnosis as text; names and topics from the file with control characters
+    escaped (:func:`pipeline.errors.printable`)."""
+    from .errors import printable
+
     lines = [
-        f"{d.path}: {'healthy' if d.healthy else 'DAMAGED'} ({d.size_bytes} bytes, {d.chunks} chunks, "
+        f"{printable(d.path)}: {'healthy' if d.healthy else 'DAMAGED'} ({d.size_bytes} bytes, {d.chunks} chunks, "
         f"{d.messages} messages, summary {'present' if d.has_summary else 'missing'})"
     ]
     for c in d.channels:
@@ -229,11 +233,11 @@ def format_diagnosis(d: Diagnosis) -> str:
         if c.first_ns is not None:
             span = f", {(c.last_ns - c.first_ns) * 1e-9:.1f} s"
         extra = f", {c.out_of_order} out of order" if c.out_of_order else ""
-        lines.append(f"  {c.topic:32s} {c.schema:24s} {c.messages:9d} msgs{span}{extra}")
+        lines.append(f"  {printable(c.topic):32s} {printable(c.schema):24s} {c.messages:9d} msgs{span}{extra}")
     if d.chunks_skipped:
         lines.append(f"  chunks skipped (bad CRC or malformed): {d.chunks_skipped}")
     if d.bytes_unread:
         lines.append(f"  bytes not readable: {d.bytes_unread} (from offset {d.bytes_read})")
     for off, p in d.problems:
-        lines.append(f"  problem at byte {off}: {p}")
+        lines.append(f"  problem at byte {off}: {printable(p)}")
     return "\n".join(lines)
