@@ -155,6 +155,12 @@ def run() -> None:
 
             gc.disable()  # (pipeline.gcpolicy; main's pause then leaves it off)
     rc = main()
+    shutdown = getattr(threading, "_shutdown", None)
+    if callable(shutdown):
+        # what the interpreter calls first when it ends: the exit hooks of the thread pools
+        # (concurrent.futures stops their idle workers), then a join of every non-daemon
+        # thread. A pool an error path left open then cannot keep the process alive.
+        shutdown()
     for t in threading.enumerate():
         if t is not threading.main_thread() and not t.daemon:
             t.join()

@@ -849,14 +849,18 @@ class _SideRun:
         from .mcapio import open_batches
 
         run = StreamRun(names, head, gps, config, mounting, workers=workers)
-        feed = _ImuFeed(run, t0_ns, _ImuDecoder(recording, path), imu_cid)
-        cache = getattr(recording, "chunk_cache", None)
-        # the chunks the first pass kept, read beside the streaming pass that takes them
-        for batch in open_batches(path, topics=(IMU_TOPIC,), chunk_cache=None if cache is None else cache.peeking()):
-            if self._stop:
-                return {}
-            feed(batch.messages)
-        return feed.finish()
+        try:
+            feed = _ImuFeed(run, t0_ns, _ImuDecoder(recording, path), imu_cid)
+            cache = getattr(recording, "chunk_cache", None)
+            # the chunks the first pass kept, read beside the streaming pass that takes them
+            for batch in open_batches(path, topics=(IMU_TOPIC,),
+                                      chunk_cache=None if cache is None else cache.peeking()):
+                if self._stop:
+                    return {}
+                feed(batch.messages)
+            return feed.finish()
+        finally:
+            run.close()  # the variant threads end on every path (an error, a cancel)
 
     def result(self) -> dict:
         try:
