@@ -27,6 +27,11 @@ def allan(
     import json
     import sys
 
+    from .paths import check_outputs, regular_input
+
+    check_outputs({"the source": source}, {"--config-out": config_out, "--plot": plot, "--rrd": rrd})
+    if source.exists():
+        regular_input(source, "source")
     from rich.progress import Progress
 
     from .allan_report import (
@@ -45,11 +50,6 @@ def allan(
         raise ConfigError(f"--taus must be decade, octave or all, got {taus!r}")
     if not 0.0 < confidence < 1.0:
         raise ConfigError(f"--confidence must be in (0, 1), got {confidence}")
-    from .paths import check_outputs, regular_input
-
-    check_outputs({"the source": source}, {"--config-out": config_out, "--plot": plot, "--rrd": rrd})
-    if source.exists():
-        regular_input(source, "source")
     series = load_imu_series(source)
     with Progress(transient=True, console=None, redirect_stdout=False, disable=not sys.stderr.isatty()) as prog:
         task = prog.add_task("Allan variance", total=6)

@@ -101,6 +101,13 @@ def ingest(
     as_json: bool = typer.Option(False, "--json", help="Print the integrity report as JSON."),
 ) -> None:
     """Turn raw IMU and GPS captures into an MCAP recording and print the integrity report."""
+    from pathlib import Path
+
+    from .paths import check_outputs
+
+    # before the heavy imports: a refused output costs no start-up (ingest_captures checks too)
+    check_outputs({"--imu": imu, **{f"--gps {g}": g for g in gps}, "the IMU sidecar": Path(imu + ".json")},
+                  {"-o": output})
     from .ingest import _json_default, ingest_captures
 
     from rich.console import Console

@@ -25,17 +25,19 @@ def process(
 ) -> None:
     """Run the variants on a recording and write a new recording with every input channel
     unchanged plus /nav/<variant>/* channels (existing /nav channels are replaced)."""
-    from rich.console import Console
+    from pathlib import Path
 
     from .errors import ConfigError
-    from .process import process_recording
+    from .paths import check_outputs
 
     if in_place and output is not None:
         raise ConfigError("--in-place and --output exclude each other")
-    from pathlib import Path
+    # the outputs named on the command line, before the heavy imports (a refusal is quick)
+    named = {"--output": None if in_place else output, "--rrd": rrd if rrd not in (None, "auto") else None}
+    check_outputs({"the input": recording, "--config": config}, named)
+    from rich.console import Console
 
-    from .paths import check_outputs
-    from .process import default_output
+    from .process import default_output, process_recording
 
     out_path = Path(recording) if in_place else Path(output) if output is not None else default_output(Path(recording))
     if rrd is not None:

@@ -31,8 +31,6 @@ def view(
     import sys
 
     from .errors import InputFormatError
-    from .rerun_view import write_rrd
-
     from .paths import check_outputs, regular_input
 
     if not recording.exists():
@@ -40,6 +38,10 @@ def view(
     regular_input(recording, "recording")
     if truth is not None:
         regular_input(truth, "truth")
+    if save is not None:
+        check_outputs({"the recording": recording, "--truth": truth}, {"--save": save})
+    from .rerun_view import write_rrd
+
     truth_df = None
     if truth is not None:
         import polars as pl

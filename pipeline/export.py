@@ -100,7 +100,6 @@ def export_parquet(
     RecordingError, MissingChannelError (a requested topic absent), ConfigError (two topics
     map to the same file name), OutputError.
     """
-    from .frames import read_frames
     from .paths import check_outputs, inside, regular_input, safe_component
 
     recording = Path(recording)
@@ -108,6 +107,8 @@ def export_parquet(
     check_outputs({"the recording": recording}, {"--parquet": outdir}, folders=[outdir])
     if recording.exists():
         regular_input(recording, "recording")
+    from .frames import read_frames
+
     frames = read_frames(recording, topics=None if topics is None else list(topics))
     if topics is not None:
         from .errors import MissingChannelError

@@ -85,6 +85,16 @@ def check(tmp: Path, args, inputs, *, ok: bool | str, fsize=None, says: str | No
     return r
 
 
+def check_all(tmp: Path, cases) -> list:
+    """:func:`check` of independent cases ``[(args, inputs, {options})]``, run side by side
+    (each is mostly interpreter start-up); the results in order."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(4) as pool:
+        futures = [pool.submit(check, tmp, args, inputs, **kw) for args, inputs, kw in cases]
+        return [f.result() for f in futures]
+
+
 @pytest.fixture(scope="module")
 def base(tmp_path_factory) -> Path:
     """A 60 s static capture, its recording and its processed recording (and the numba
@@ -146,42 +156,41 @@ def renamed_topics(src: Path, dst: Path, rename: dict[str, str]) -> Path:
 def test_ingest_output_naming_an_input_is_refused(d):
     ins = [d / "imu.bp3010", d / "gps.nmea", d / "imu.bp3010.json"]
     base = ["ingest", "--imu", d / "imu.bp3010", "--gps", d / "gps.nmea", "-o"]
-    check(d, base + [d / "gps.nmea"], ins, ok=False, says="overwrite the input")
-    check(d, base + [d / "sub" / ".." / "imu.bp3010"], ins, ok=False, says="overwrite the input")
     os.symlink(d / "gps.nmea", d / "link.mcap")
-    check(d, base + [d / "link.mcap"], ins, ok=False, says="overwrite the input")
     os.link(d / "imu.bp3010", d / "hard.mcap")
-    check(d, base + [d / "hard.mcap"], ins, ok=False, says="overwrite the input")
-    check(d, base + [d / "imu.bp3010.json"], ins, ok=False, says="overwrite the input")
+    refused = dict(ok=False, says="overwrite the input")
+    check_all(d, [(base + [out], ins, refused) for out in (
+        d / "gps.nmea", d / "sub" / ".." / "imu.bp3010", d / "link.mcap", d / "hard.mcap", d / "imu.bp3010.json")])
 
 
 def test_rerun_outputs_naming_an_input_or_the_output_are_refused(d):
     ins = [d / "run.mcap", d / "nav.mcap"]
-    check(d, ["view", d / "nav.mcap", "--save", d / "nav.mcap"], ins, ok=False, says="overwrite the input")
-    check(d, ["process", d / "run.mcap", "-o", d / "o.mcap", "--rrd", d / "run.mcap"], ins, ok=False,
-          says="overwrite the input")
-    check(d, ["process", d / "run.mcap", "-o", d / "o.mcap", "--rrd", d / "o.mcap"], ins, ok=False,
-          says="name the same file")
+    check_all(d, [
+        (["view", d / "nav.mcap", "--save", d / "nav.mcap"], ins, dict(ok=False, says="overwrite the input")),
+        (["process", d / "run.mcap", "-o", d / "o.mcap", "--rrd", d / "run.mcap"], ins,
+         dict(ok=False, says="overwrite the input")),
+        (["process", d / "run.mcap", "-o", d / "o.mcap", "--rrd", d / "o.mcap"], ins,
+         dict(ok=False, says="name the same file"))])
     assert not (d / "o.mcap").exists()
 
 
 def test_recover_export_allan_calibrate_batch_outputs_are_guarded(d):
     ins = [d / "run.mcap", d / "nav.mcap", d / "imu.bp3010"]
     os.link(d / "nav.mcap", d / "hard.mcap")
-    check(d, ["recover", d / "nav.mcap", "-o", d / "hard.mcap"], ins, ok=False, says="must differ")
-    check(d, ["export", d / "nav.mcap", "--parquet", d], ins, ok=False, says="holds")
-    check(d, ["allan", d / "imu.bp3010", "--plot", d / "a.png", "--rrd", d / "a.png"], ins, ok=False,
-          says="name the same file")
-    check(d, ["allan", d / "imu.bp3010", "--config-out", d / "imu.bp3010"], ins, ok=False,
-          says="overwrite the input")
     (d / "rates.csv").write_text("t_start_s,t_end_s,axis,rate_deg_per_s\n0,10,x,10\n")
-    check(d, ["calibrate", d / "run.mcap", "--rates", d / "rates.csv", "-o", d / "rates.csv"],
-          ins + [d / "rates.csv"], ok=False, says="overwrite the input")
     b = d / "batch"
     b.mkdir()
     shutil.copy(d / "run.mcap", b / "a.mcap")
     os.symlink(b / "a.mcap", b / "a.nav.rrd")  # the .rrd of a.nav.mcap would replace the input
-    check(d, ["batch", b, "--rrd"], ins + [b / "a.mcap"], ok=False, says="overwrite the input")
+    check_all(d, [
+        (["recover", d / "nav.mcap", "-o", d / "hard.mcap"], ins, dict(ok=False, says="must differ")),
+        (["export", d / "nav.mcap", "--parquet", d], ins, dict(ok=False, says="holds")),
+        (["allan", d / "imu.bp3010", "--plot", d / "a.png", "--rrd", d / "a.png"], ins,
+         dict(ok=False, says="name the same file")),
+        (["allan", d / "imu.bp3010", "--config-out", d / "imu.bp3010"], ins, dict(ok=False, says="overwrite the input")),
+        (["calibrate", d / "run.mcap", "--rates", d / "rates.csv", "-o", d / "rates.csv"], ins + [d / "rates.csv"],
+         dict(ok=False, says="overwrite the input")),
+        (["batch", b, "--rrd"], ins + [b / "a.mcap"], dict(ok=False, says="overwrite the input"))])
 
 
 # --------------------------------------------------------------------------------- 2. hangs
@@ -208,14 +217,13 @@ def test_full_disk_under_the_rerun_save_is_one_line(d):
     assert not (d / "v.rrd").exists()
 
 
-@pytest.mark.parametrize("command", ["doctor", "recover", "export", "process", "view"])
-def test_a_fifo_is_refused_without_blocking(d, command):
+def test_a_fifo_is_refused_without_blocking(d):
     fifo = d / "pipe.mcap"
-    os.mkfifo(fifo)
-    args = {"doctor": ["doctor", fifo], "recover": ["recover", fifo, "-o", d / "r.mcap"],
-            "export": ["export", fifo, "--parquet", d / "pq"], "process": ["process", fifo, "-o", d / "o.mcap"],
-            "view": ["view", fifo, "--save", d / "v.rrd"]}[command]
-    check(d, args, [], ok=False, says="FIFO", timeout=60)
+    os.mkfifo(fifo)  # no writer: opening it would block
+    check_all(d, [(args, [], dict(ok=False, says="FIFO", timeout=60)) for args in (
+        ["doctor", fifo], ["recover", fifo, "-o", d / "r.mcap"], ["export", fifo, "--parquet", d / "pq"],
+        ["process", fifo, "-o", d / "o.mcap"], ["view", fifo, "--save", d / "v.rrd"],
+        ["ingest", "--imu", d / "imu.bp3010", "--gps", fifo, "-o", d / "o.mcap"])])
 
 
 def test_nmea_of_start_characters_only_ends(d):
@@ -240,15 +248,16 @@ def test_a_chunk_declaring_3_gib_is_refused_not_allocated(d):
     c = zstandard.ZstdCompressor(level=1).compressobj(size=3 << 30)
     comp = b"".join([c.compress(z) for _ in range(48)] + [c.flush()])
     f = one_chunk_mcap(d / "huge.mcap", "zstd", 3 << 30, comp)
-    check(d, ["process", f, "-o", d / "o.mcap"], [f], ok=False, says="over the limit")
-    check(d, ["export", f, "--parquet", d / "pq"], [f], ok=False, says="over the limit")
-    r = check(d, ["doctor", f], [f], ok="damaged")
-    assert "over the limit" in r.stdout.decode()
-    # the limit can be raised; the declared size is then what the zstd frame must match
+    # a zstd frame that declares more than its chunk is refused before any allocation too
     lying = one_chunk_mcap(d / "lying.mcap", "zstd", 1 << 20, comp)
-    check(d, ["export", lying, "--parquet", d / "pq"], [lying], ok=False, says="does not decompress")
-    r = check(d, ["doctor", f], [f], ok=False, env={"INSGPS_MAX_CHUNK_BYTES": "nonsense"})
-    assert b"INSGPS_MAX_CHUNK_BYTES" in r.stderr
+    _, _, r, _, _ = check_all(d, [
+        (["process", f, "-o", d / "o.mcap"], [f], dict(ok=False, says="over the limit")),
+        (["export", f, "--parquet", d / "pq"], [f], dict(ok=False, says="over the limit")),
+        (["doctor", f], [f], dict(ok="damaged")),
+        (["export", lying, "--parquet", d / "pq"], [lying], dict(ok=False, says="does not decompress")),
+        (["doctor", f], [f], dict(ok=False, says="INSGPS_MAX_CHUNK_BYTES",
+                                  env={"INSGPS_MAX_CHUNK_BYTES": "nonsense"}))])
+    assert "over the limit" in r.stdout.decode()
 
 
 def test_an_lz4_chunk_expanding_beyond_its_declared_size_is_stopped(d):
@@ -258,8 +267,8 @@ def test_an_lz4_chunk_expanding_beyond_its_declared_size_is_stopped(d):
     c = lz4.frame.LZ4FrameCompressor()
     comp = c.begin() + b"".join(c.compress(z) for _ in range(48)) + c.flush()  # 3 GiB of zeros
     f = one_chunk_mcap(d / "bomb.mcap", "lz4", 1 << 20, comp)
-    check(d, ["process", f, "-o", d / "o.mcap"], [f], ok=False, says="expands beyond")
-    check(d, ["export", f, "--parquet", d / "pq"], [f], ok=False, says="expands beyond")
+    check_all(d, [(["process", f, "-o", d / "o.mcap"], [f], dict(ok=False, says="expands beyond")),
+                  (["export", f, "--parquet", d / "pq"], [f], dict(ok=False, says="expands beyond"))])
 
 
 def test_nmea_without_newlines_is_read(d):
@@ -311,15 +320,14 @@ def test_control_characters_in_names_are_escaped(d):
 
 # ------------------------------------------------------------------- 5. one-line errors
 def test_export_on_a_full_disk_is_all_or_nothing(d):
-    out = d / "pq"
-    check(d, ["export", d / "nav.mcap", "--parquet", out], [d / "nav.mcap"], ok=False, fsize=20_000,
-          says="cannot write output")
-    assert not out.exists()
-    out.mkdir()
-    (out / "keep.txt").write_text("x")
-    check(d, ["export", d / "nav.mcap", "--parquet", out, "--hive"], [d / "nav.mcap"], ok=False, fsize=20_000,
-          says="cannot write output")
-    assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+    new, old = d / "pq", d / "old"
+    old.mkdir()
+    (old / "keep.txt").write_text("x")
+    full = dict(ok=False, fsize=20_000, says="cannot write output")
+    check_all(d, [(["export", d / "nav.mcap", "--parquet", new], [d / "nav.mcap"], full),
+                  (["export", d / "nav.mcap", "--parquet", old, "--hive"], [d / "nav.mcap"], full)])
+    assert not new.exists()
+    assert sorted(p.name for p in old.iterdir()) == ["keep.txt"]
 
 
 def test_csv_nanoseconds_beyond_int64_is_one_line(d):
@@ -330,14 +338,11 @@ def test_csv_nanoseconds_beyond_int64_is_one_line(d):
 
 def test_config_nested_100000_deep_and_booleans_are_refused(d):
     (d / "deep.toml").write_text("a = " + "[" * 100_000 + "]" * 100_000 + "\n")
-    check(d, ["process", d / "run.mcap", "-o", d / "o.mcap", "--config", d / "deep.toml"],
-          [d / "run.mcap", d / "deep.toml"], ok=False, says="nested too deeply")
     (d / "bool.toml").write_text("[noise]\nbias_correlation_time_s = true\n")
-    check(d, ["process", d / "run.mcap", "-o", d / "o.mcap", "--config", d / "bool.toml"],
-          [d / "run.mcap", d / "bool.toml"], ok=False, says="expected a number")
     (d / "bools.toml").write_text("[calibration]\ngyro_scale_ppm = [1.0, false, 2.0]\n")
-    check(d, ["process", d / "run.mcap", "-o", d / "o.mcap", "--config", d / "bools.toml"],
-          [d / "run.mcap", d / "bools.toml"], ok=False, says="expected a number")
+    check_all(d, [(["process", d / "run.mcap", "-o", d / "o.mcap", "--config", d / name], [d / "run.mcap", d / name],
+                   dict(ok=False, says=says)) for name, says in (
+        ("deep.toml", "nested too deeply"), ("bool.toml", "expected a number"), ("bools.toml", "expected a number"))])
     assert not (d / "o.mcap").exists()
 
 
