@@ -86,6 +86,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("insgps: interrupted", file=sys.stderr)
         return 130
+    except MemoryError:  # the last resort: the readers bound what they allocate
+        print("insgps: error: out of memory", file=sys.stderr)
+        return 2
     except SystemExit as e:  # typer/click exits (e.g. --help)
         return int(e.code or 0)
     except Exception as e:  # the parser's usage errors, Exit and Abort

@@ -422,14 +422,20 @@ def ingest_captures(
     say("reading GPS")
     gps_parts, gps_reports, sources = [], [], []
     for gp in gps_paths:
-        g, rep, src = load_gps(gp, gps_format, gps_week=gps_week, date=date)
+        try:
+            g, rep, src = load_gps(gp, gps_format, gps_week=gps_week, date=date)
+        except MemoryError:
+            raise InputFormatError("too large to read into this process's memory", path=gp) from None
         gps_parts.append(g)
         gps_reports.append(rep)
         sources.append(src)
     g = GpsStream.concat(gps_parts)
     say("reading IMU")
-    imu_s, imu_rep, imu_src = load_imu(imu, imu_format, start_time=start_time, gps_week=gps_week,
-                                       csv_options=csv_options, week_hint=gps_week_of(g.t_ns))
+    try:
+        imu_s, imu_rep, imu_src = load_imu(imu, imu_format, start_time=start_time, gps_week=gps_week,
+                                           csv_options=csv_options, week_hint=gps_week_of(g.t_ns))
+    except MemoryError:
+        raise InputFormatError("too large to read into this process's memory", path=imu) from None
     sources.insert(0, imu_src)
     if imu_s.t_ns.size == 0:
         raise InputFormatError("no IMU samples", path=imu)

@@ -2,7 +2,8 @@
 (reported failed with a one-line reason, the other files finish, exit status 1, nothing
 under its final name); the batch process killed (SIGKILL) or terminated (SIGTERM) takes its
 worker processes with it within a bounded time, leaves nothing partial under a final name,
-and a rerun completes with outputs byte-identical to a sequential run."""
+and a rerun completes with outputs byte-identical to a sequential run. Both start methods of
+the local pool: the fork server (the default on Linux) and spawn (the fallback elsewhere)."""
 
 from __future__ import annotations
 
@@ -28,6 +29,11 @@ DURATION_S = 300.0  # the write phase lasts ~0.1 s: time to see a temporary file
 STOP_BOUND_S = 10.0  # workers must be gone this long after the batch process
 RUN_TIMEOUT_S = 300.0
 INSGPS = [sys.executable, "-c", "import sys; from pipeline.cli import main; sys.exit(main())"]
+#: the same command line with the local pool's spawn start method (the fallback where the
+#: platform has no fork server): its workers are fresh interpreters, children of the batch
+SPAWN = [sys.executable, "-c", "import sys; import pipeline.batch as b; b.START_METHOD = 'spawn'; "
+                               "from pipeline.cli import main; sys.exit(main())"]
+METHODS = {"forkserver": INSGPS, "spawn": SPAWN}
 
 
 def sha(p: Path) -> str:
@@ -66,8 +72,8 @@ def _env() -> dict:
     return dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
 
 
-def start_batch(indir: Path, outdir: Path, jobs: int = 2) -> subprocess.Popen:
-    return subprocess.Popen(INSGPS + ["batch", str(indir), "-o", str(outdir), "--jobs", str(jobs),
+def start_batch(indir: Path, outdir: Path, jobs: int = 2, method: str = "forkserver") -> subprocess.Popen:
+    return subprocess.Popen(METHODS[method] + ["batch", str(indir), "-o", str(outdir), "--jobs", str(jobs),
                                       "--variants", VARIANTS, "--json"],
                             env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             start_new_session=True)
@@ -121,11 +127,26 @@ def copy_inputs(fleet: Path, d: Path) -> tuple[Path, Path, dict]:
     return d / "in", d / "out", {f.name: sha(f) for f in (d / "in").iterdir()}
 
 
-def test_killed_worker_fails_its_file_only(fleet, reference, tmp_path):
+def spawned_workers(pid: int) -> set[int]:
+    """Children of ``pid`` started by multiprocessing's spawn (``... spawn_main ...``)."""
+    out = set()
+    for c in descendants(pid):
+        try:
+            if b"spawn_main" in Path(f"/proc/{c}/cmdline").read_bytes():
+                out.add(c)
+        except OSError:
+            pass
+    return out
+
+
+@pytest.mark.parametrize("method", ["forkserver", "spawn"])
+def test_killed_worker_fails_its_file_only(fleet, reference, tmp_path, method):
     indir, outdir, before = copy_inputs(fleet, tmp_path)
-    p = start_batch(indir, outdir)
+    p = start_batch(indir, outdir, method=method)
     try:
         victim, pid = wait_for_temp(outdir, p)
+        if method == "spawn":
+            assert pid in spawned_workers(p.pid), "the writer is not a spawned worker"
         os.kill(pid, signal.SIGKILL)
         out, err = p.communicate(timeout=RUN_TIMEOUT_S)
     finally:
@@ -146,15 +167,19 @@ def test_killed_worker_fails_its_file_only(fleet, reference, tmp_path):
     assert {f.name: sha(f) for f in indir.iterdir()} == before
 
 
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
-def test_killed_batch_process_takes_its_workers(fleet, reference, tmp_path, sig):
+@pytest.mark.parametrize("sig,method", [(signal.SIGKILL, "forkserver"), (signal.SIGTERM, "forkserver"),
+                                        (signal.SIGKILL, "spawn"), (signal.SIGTERM, "spawn")],
+                         ids=["SIGKILL", "SIGTERM", "spawn-SIGKILL", "spawn-SIGTERM"])
+def test_killed_batch_process_takes_its_workers(fleet, reference, tmp_path, sig, method):
     indir, outdir, before = copy_inputs(fleet, tmp_path)
-    p = start_batch(indir, outdir)
+    p = start_batch(indir, outdir, method=method)
     family: set[int] = set()
     try:
         wait_for_temp(outdir, p)  # the workers are busy, one of them writing
         family = descendants(p.pid)
         assert len(family) >= 3, family  # fork server (or spawned workers) + 2 workers
+        if method == "spawn":
+            assert len(spawned_workers(p.pid)) >= 2, family
         os.kill(p.pid, sig)  # the batch process only, not its process group
         p.communicate(timeout=RUN_TIMEOUT_S)
         t_dead = time.monotonic()
@@ -182,7 +207,7 @@ def test_killed_batch_process_takes_its_workers(fleet, reference, tmp_path, sig)
     print(f"{signal.Signals(sig).name}: {len(family)} processes stopped {stopped_in:.2f} s after "
           f"the batch process; left {sorted(snapshot)}")
 
-    r = start_batch(indir, outdir)
+    r = start_batch(indir, outdir, method=method)
     out, err = r.communicate(timeout=RUN_TIMEOUT_S)
     assert r.returncode == 0, err
     assert {f.name: sha(f) for f in outdir.iterdir()} == reference  # and no temporary file left

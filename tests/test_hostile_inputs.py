@@ -97,10 +97,10 @@ def check_all(tmp: Path, cases) -> list:
 
 @pytest.fixture(scope="module")
 def base(tmp_path_factory) -> Path:
-    """A 60 s static capture, its recording and its processed recording (and the numba
+    """A 30 s static capture, its recording and its processed recording (and the numba
     caches and Rerun path warmed up without limits)."""
     d = tmp_path_factory.mktemp("base")
-    for args in (["simulate", d, "--scenario", "static", "--duration", "60"],
+    for args in (["simulate", d, "--scenario", "static", "--duration", "30"],
                  ["ingest", "--imu", d / "imu.bp3010", "--gps", d / "gps.nmea", "-o", d / "run.mcap"],
                  ["process", d / "run.mcap", "-o", d / "nav.mcap"],
                  ["view", d / "nav.mcap", "--save", d / "warm.rrd"],
@@ -299,11 +299,9 @@ def test_a_245_character_output_name_works(d):
     long = d / ("r" * 240 + ".mcap")
     check(d, ["ingest", "--imu", d / "imu.bp3010", "--gps", d / "gps.nmea", "-o", long],
           [d / "imu.bp3010", d / "gps.nmea"], ok=True)
-    nav = d / ("n" * 241 + ".mcap")
-    check(d, ["process", long, "-o", nav], [long], ok=True)
-    out = d / ("v" * 241 + ".rrd")
-    check(d, ["view", nav, "--save", out], [nav], ok=True)
-    assert long.exists() and nav.exists() and out.exists()
+    nav, rrd = d / ("n" * 241 + ".mcap"), d / ("v" * 241 + ".rrd")
+    check(d, ["process", long, "-o", nav, "--variants", "ins_only", "--rrd", rrd], [long], ok=True)
+    assert long.exists() and nav.exists() and rrd.exists()
 
 
 def test_control_characters_in_names_are_escaped(d):
