@@ -18,7 +18,13 @@ Prints, each with met / not met:
   failed with its reason, workers still running after the batch process, reruns differing;
 * single 100 m GPS outliers rejected by the gate (%, every variant);
 * peak memory (``ru_maxrss`` of the ``insgps process`` subprocess, from ``wait4``) on 1 h
-  and 24 h simulated long drives (``--quick``: 1 h only).
+  and 24 h simulated long drives (``--quick``: 1 h only);
+* hostile runs of the command line, per class of the reliability issue (outputs naming
+  inputs, hangs, unbounded memory, paths, tracebacks; the cases of
+  ``tests/test_hostile_inputs.py`` at larger sizes): tried, handled (a one-line error or a
+  correct result), hangs (> 120 s), tracebacks, overwritten inputs, temporary files left,
+  and the peak memory of any run (``ru_maxrss``, each under a 2 GiB address-space limit).
+  ``--hostile`` runs this section only.
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ import io
 import os
 import shutil
 import signal
+import struct
 import subprocess
 import sys
 import tempfile
@@ -373,11 +380,236 @@ def peak_memory(duration_s: float, work: Path) -> tuple[float, float, float]:
     return ru.ru_maxrss / 1024 ** 2, wall, size_mb  # ru_maxrss is in KiB on Linux
 
 
+# ------------------------------------------------------------------- hostile command lines
+HOSTILE_AS = 2 << 30
+HOSTILE_HANG_S = 120
+
+
+def _hostile_run(args, cwd: Path, *, fsize=None, env=None) -> tuple[int | None, str, bytes, float]:
+    """``insgps ARGS`` under the address-space (and file-size) limit: (exit status or None
+    for a hang, stderr, stdout, ru_maxrss in MB)."""
+    import resource
+
+    insgps = Path(sys.executable).parent / "insgps"
+
+    def limits():
+        resource.setrlimit(resource.RLIMIT_AS, (HOSTILE_AS, HOSTILE_AS))
+        if fsize is not None:
+            resource.setrlimit(resource.RLIMIT_FSIZE, (fsize, fsize))
+
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+        p = subprocess.Popen([str(insgps), *map(str, args)], cwd=cwd, stdout=out, stderr=err, preexec_fn=limits,
+                             env={**os.environ, **(env or {})}, start_new_session=True)
+        t0 = time.monotonic()
+        rc = None
+        while time.monotonic() - t0 < HOSTILE_HANG_S:
+            pid, status, ru = os.wait4(p.pid, os.WNOHANG)
+            if pid:
+                rc = os.waitstatus_to_exitcode(status)
+                break
+            time.sleep(0.02)
+        if rc is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            _, _, ru = os.wait4(p.pid, 0)
+        p.returncode = rc if rc is not None else -9  # reaped here: Popen must not wait again
+        out.seek(0)
+        err.seek(0)
+        return rc, err.read().decode("utf-8", "replace"), out.read(), ru.ru_maxrss / 1024
+
+
+def hostile_cases(work: Path, quick: bool) -> list[tuple[str, str, list, list, dict]]:
+    """``(class, name, args, inputs, options)`` of the hostile runs, generated in ``work``."""
+    import lz4.frame
+    import zstandard
+
+    import test_hostile_inputs as H
+
+    d = work
+    d.mkdir(parents=True, exist_ok=True)
+    for args in (["simulate", d, "--scenario", "static", "--duration", "60"],
+                 ["ingest", "--imu", d / "imu.bp3010", "--gps", d / "gps.nmea", "-o", d / "run.mcap"],
+                 ["process", d / "run.mcap", "-o", d / "nav.mcap"],
+                 ["view", d / "nav.mcap", "--save", d / "warm.rrd"],
+                 ["export", d / "nav.mcap", "--parquet", d / "warm"]):
+        subprocess.run([str(Path(sys.executable).parent / "insgps"), *map(str, args)], check=True,
+                       capture_output=True)
+    imu, gps, run, nav = d / "imu.bp3010", d / "gps.nmea", d / "run.mcap", d / "nav.mcap"
+    cases = []
+
+    def case(cls, name, args, inputs, **kw):
+        cases.append((cls, name, args, inputs, kw))
+
+    # 1. outputs naming inputs
+    os.symlink(gps, d / "link.mcap")
+    os.link(imu, d / "hard.mcap")
+    os.link(nav, d / "hard-nav.mcap")
+    ing = ["ingest", "--imu", imu, "--gps", gps, "-o"]
+    for what, out in (("itself", gps), ("through ..", d / "x" / ".." / "imu.bp3010"), ("symlink", d / "link.mcap"),
+                      ("hard link", d / "hard.mcap"), ("sidecar", d / "imu.bp3010.json")):
+        case("outputs", f"ingest -o an input ({what})", ing + [out], [imu, gps, d / "imu.bp3010.json"])
+    case("outputs", "view --save the recording", ["view", nav, "--save", nav], [nav])
+    case("outputs", "process --rrd the input", ["process", run, "-o", d / "o.mcap", "--rrd", run], [run])
+    case("outputs", "process --rrd the output", ["process", run, "-o", d / "o.mcap", "--rrd", d / "o.mcap"], [run])
+    case("outputs", "recover -o a hard link", ["recover", nav, "-o", d / "hard-nav.mcap"], [nav])
+    case("outputs", "export into the input's folder", ["export", nav, "--parquet", d], [nav, run, imu, gps])
+    case("outputs", "allan --plot = --rrd", ["allan", imu, "--plot", d / "a.png", "--rrd", d / "a.png"], [imu])
+    case("outputs", "allan --config-out the source", ["allan", imu, "--config-out", imu], [imu])
+    # 2. hangs
+    from pipeline.nmea import read_nmea
+
+    t0 = int(read_nmea(gps).fixes["t_ns"][0])
+    (d / "imu.csv").write_text("time,gx,gy,gz,ax,ay,az\n" + "".join(
+        f"{(t0 + k * 10_000_000) / 1e9:.3f},{'1e300' if k == 3000 else '0.0001'},0.0002,0.0003,0.01,0.02,-9.8\n"
+        for k in range(5000)))
+    subprocess.run([str(Path(sys.executable).parent / "insgps"), "ingest", "--imu", str(d / "imu.csv"), "--gps",
+                    str(gps), "-o", str(d / "csv.mcap")], check=True, capture_output=True)
+    for v in ("combined_constrained", "all"):
+        case("hangs", f"gyro 1e300, 2 threads, --variants {v}", ["process", d / "csv.mcap", "-o", d / "o.mcap",
+                                                                  "--variants", v], [d / "csv.mcap"])
+    case("hangs", "view --save on a full disk", ["view", nav, "--save", d / "v.rrd"], [nav], fsize=200_000)
+    case("hangs", "process --rrd on a full disk", ["process", run, "-o", d / "o.mcap", "--variants", "ins_only",
+                                                   "--rrd", d / "o.rrd"], [run], fsize=400_000)
+    os.mkfifo(d / "pipe.mcap")
+    for cmd in (["doctor", d / "pipe.mcap"], ["recover", d / "pipe.mcap", "-o", d / "r.mcap"],
+                ["export", d / "pipe.mcap", "--parquet", d / "pq"], ["process", d / "pipe.mcap", "-o", d / "o.mcap"]):
+        case("hangs", f"{cmd[0]} on a FIFO", cmd, [])
+    mb = 20 if quick else 200
+    (d / "dollars.nmea").write_bytes(b"$" * (mb << 20))
+    case("hangs", f"'$' * {mb} MB as NMEA", ["ingest", "--imu", imu, "--gps", d / "dollars.nmea", "--gps-format",
+                                             "nmea", "-o", d / "o.mcap"], [imu, d / "dollars.nmea"])
+    # 3. memory
+    z = bytes(64 << 20)
+    c = zstandard.ZstdCompressor(level=1).compressobj(size=3 << 30)
+    comp = b"".join([c.compress(z) for _ in range(48)] + [c.flush()])
+    big = H.one_chunk_mcap(d / "huge.mcap", "zstd", 3 << 30, comp)
+    lying = H.one_chunk_mcap(d / "lying.mcap", "zstd", 1 << 20, comp)
+    c = lz4.frame.LZ4FrameCompressor()
+    n_lz4 = 48 if quick else 96  # 3 GiB / 6 GiB of zeros
+    bomb = H.one_chunk_mcap(d / "bomb.mcap", "lz4", 1 << 20,
+                            c.begin() + b"".join(c.compress(z) for _ in range(n_lz4)) + c.flush())
+    for f, what in ((big, "zstd chunk of 3 GiB"), (lying, "zstd frame larger than its chunk"),
+                    (bomb, f"lz4 chunk of 1 MiB expanding to {n_lz4 // 16} GiB")):
+        case("memory", f"process, {what}", ["process", f, "-o", d / "o.mcap"], [f])
+        case("memory", f"export, {what}", ["export", f, "--parquet", d / "pq"], [f])
+    flat = gps.read_bytes().replace(b"\r", b"").replace(b"\n", b"")
+    n_rep = (5 if quick else 50) * (1 << 20) // len(flat)
+    (d / "flat.nmea").write_bytes(flat * n_rep)
+    case("memory", f"NMEA without newlines, {len(flat) * n_rep >> 20} MB",
+         ["ingest", "--imu", imu, "--gps", d / "flat.nmea", "-o", d / "o.mcap"], [imu, d / "flat.nmea"])
+    # 4. paths
+    evil = H.renamed_topics(nav, d / "evil.mcap", {"/gps/velocity": "/..", "/gps/quality": "/../../x"})
+    case("paths", "export --hive of topics /.. and /../../x", ["export", evil, "--parquet", d / "h" / "pq", "--hive"],
+         [evil], inside=d / "h" / "pq")
+    case("paths", "245-character output name", ing + [d / ("r" * 240 + ".mcap")], [imu, gps])
+    esc = d / "a\x1b[31mred\nline.mcap"
+    shutil.copy(nav, esc)
+    case("paths", "ESC and newline in a name", ["process", esc, "-o", d / "o.mcap", "--rrd", esc], [esc])
+    ctl = H.renamed_topics(nav, d / "ctl.mcap", {"/gps/velocity": "/gps/\x1b[2Jclear\nfake"})
+    case("paths", "ESC and newline in a topic (doctor)", ["doctor", ctl], [ctl])
+    # 5. one-line errors
+    case("tracebacks", "export on a full disk", ["export", nav, "--parquet", d / "full"], [nav], fsize=20_000,
+         absent=d / "full")
+    (d / "ns.csv").write_text("t,gx,gy,gz,ax,ay,az\n1,0,0,0,0,0,9.8\n99999999999999999999999,0,0,0,0,0,9.8\n")
+    case("tracebacks", "CSV time_base=ns beyond int64", ["ingest", "--imu", d / "ns.csv", "--csv", "time_base=ns",
+                                                         "--gps", gps, "-o", d / "o.mcap"], [d / "ns.csv", gps])
+    (d / "deep.toml").write_text("a = " + "[" * 100_000 + "]" * 100_000 + "\n")
+    (d / "bool.toml").write_text("[noise]\nbias_correlation_time_s = true\n")
+    for t in ("deep.toml", "bool.toml"):
+        case("tracebacks", f"config {t}", ["process", run, "-o", d / "o.mcap", "--config", d / t], [run, d / t])
+    case("tracebacks", "recover on a full disk", ["recover", nav, "-o", d / "rec.mcap"], [nav], fsize=100_000,
+         blames="rec.mcap")
+    f = d / "chunked.mcap"
+    offs, counts = H._chunked(f)
+    b = bytearray(f.read_bytes())
+    b[offs[1] + 1: offs[1] + 9] = struct.pack("<Q", len(b) * 4)
+    f.write_bytes(bytes(b))
+    case("tracebacks", "recover past a framing error", ["recover", f, "-o", d / "rec2.mcap", "--json"], [f],
+         recovered=sum(counts) - counts[1])
+    return cases
+
+
+def hostile(work: Path, quick: bool) -> dict:
+    """Run :func:`hostile_cases`; per class: tried, handled, hangs, tracebacks, overwritten
+    inputs, temporary files left; the peak memory of any run; the cases not handled."""
+    import json
+
+    import test_hostile_inputs as H
+
+    stats: dict = {}
+    peak = 0.0
+    bad = []
+    for cls, name, args, inputs, kw in hostile_cases(work, quick):
+        st = stats.setdefault(cls, dict(tried=0, handled=0, hangs=0, tracebacks=0, overwritten=0, left=0))
+        before = {p: H.digest(p) for p in inputs}
+        parquet_before = set(work.rglob("*.parquet"))
+        rc, err, out, rss = _hostile_run(args, work, fsize=kw.get("fsize"))
+        peak = max(peak, rss)
+        st["tried"] += 1
+        lines = [x for x in err.splitlines() if x.strip()]
+        changed = sum(H.digest(p) != h for p, h in before.items())
+        left = len(H.leftovers(work))
+        for p in H.leftovers(work):
+            shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink()
+        st["overwritten"] += changed
+        st["left"] += left
+        if rc is None:
+            st["hangs"] += 1
+            bad.append(f"{cls}: {name}: hang")
+            continue
+        if "Traceback" in err:
+            st["tracebacks"] += 1
+            bad.append(f"{cls}: {name}: traceback {lines[-1][:100] if lines else ''}")
+            continue
+        ok = (rc == 0 and not changed and not left) or (rc != 0 and len(lines) == 1 and "\x1b" not in err
+                                                         and lines[0].startswith("insgps: error: "))
+        if "inside" in kw:
+            new = set(work.rglob("*.parquet")) - parquet_before
+            ok = ok and bool(new) and all(kw["inside"] in p.parents for p in new)
+        if "absent" in kw:
+            ok = ok and not kw["absent"].exists()
+        if "blames" in kw:
+            ok = ok and kw["blames"] in err and "unreadable" not in err
+        if "recovered" in kw:
+            ok = ok and rc == 0 and json.loads(out)["messages_written"] == kw["recovered"]
+        if name.startswith("ESC") and rc == 0:
+            ok = ok and b"\x1b" not in out
+        st["handled"] += ok and not changed and not left
+        if not ok:
+            bad.append(f"{cls}: {name}: exit {rc}: {lines[-1][:120] if lines else ''}")
+    return dict(classes=stats, peak_mb=peak, bad=bad)
+
+
+def print_hostile(work: Path, quick: bool) -> None:
+    h = hostile(work, quick)
+    tot = {k: sum(s[k] for s in h["classes"].values()) for k in ("tried", "handled", "hangs", "tracebacks",
+                                                                   "overwritten", "left")}
+    print(f"hostile runs (insgps under a {HOSTILE_AS >> 30} GiB address-space limit, hang = > {HOSTILE_HANG_S} s)")
+    print(f"    {'class':<12} {'tried':>5} {'handled':>7} {'hangs':>5} {'tracebacks':>10} {'overwritten':>11} "
+          f"{'tmp left':>8}")
+    for cls, s in list(h["classes"].items()) + [("all", tot)]:
+        print(f"    {cls:<12} {s['tried']:>5} {s['handled']:>7} {s['hangs']:>5} {s['tracebacks']:>10} "
+              f"{s['overwritten']:>11} {s['left']:>8}")
+    ok = tot["handled"] == tot["tried"] and not (tot["hangs"] or tot["tracebacks"] or tot["overwritten"] or tot["left"])
+    print(f"hostile runs handled             {tot['handled']} of {tot['tried']}  {verdict(ok)}")
+    print(f"peak memory of a hostile run     {h['peak_mb']:.0f} MB (ru_maxrss)")
+    for b in h["bad"]:
+        print(f"    {b}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="skip the 24 h recording, fewer fuzz inputs")
+    ap.add_argument("--hostile", action="store_true", help="only the hostile command lines")
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="insgps-reliability-"))
+    if args.hostile:
+        try:
+            t = time.perf_counter()
+            print_hostile(work / "hostile", args.quick)
+            print(f"(benchmark wall time {time.perf_counter() - t:.0f} s)")
+        finally:
+            shutil.rmtree(work, ignore_errors=True)
+        return
     try:
         t = time.perf_counter()
         c = corpus_through_ingest(work / "corpus")
@@ -428,6 +660,7 @@ def main() -> None:
             print(f"peak memory, {dur / 3600:.0f} h recording        {gb * 1024:.0f} MB  (insgps process {wall:.1f} s, "
                   f"recording {mb:.0f} MB)  {verdict(gb < PEAK_MEMORY_TARGET_GB)} "
                   f"(target < {PEAK_MEMORY_TARGET_GB * 1024:.0f} MB at 24 h)")
+        print_hostile(work / "hostile", args.quick)
         print(f"(benchmark wall time {time.perf_counter() - t:.0f} s)")
     finally:
         shutil.rmtree(work, ignore_errors=True)
