@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -60,8 +61,7 @@ _CANDIDATE = re.compile(rb"[$!][^\r\n$!]*")
 # the candidates that hold a '*' (only those can be sentences), and those without one that end
 # at a line end ("missing_checksum"); the others without one are "truncated". Matching only
 # these keeps framing linear and in C for any input ('$' * 200 MB: no Python per byte).
-_STARRED = re.compile(rb"[$!][^\r\n$!*]*\*[^\r\n$!]*")
-_UNSTARRED_EOL = re.compile(rb"[$!][^\r\n$!*]*[\r\n]")
+_STARRED = re.compile(rb"[$!](?:(?P<s>[^\r\n$!*]*\*[^\r\n$!]*)|[^\r\n$!*]*(?=[\r\n]))")
 _PRINTABLE = re.compile(rb"[\x20-\x7e]*")
 _HEX2 = re.compile(rb"[0-9A-Fa-f]{2}")
 
@@ -97,7 +97,7 @@ class NmeaData:
 
     Attributes
     ----------
-    sentences : list of (offset, text)
+    sentences : SentenceList of (offset, text)
         Every accepted sentence (checksum included, line end excluded) with its byte offset.
     gga, rmc, vtg, gsa, gst : dict of str -> (n,) ndarray
         One row per accepted sentence of that type (see :func:`parse_nmea` for the columns);
@@ -112,7 +112,7 @@ class NmeaData:
     report : NmeaReport
     """
 
-    sentences: list[tuple[int, str]]
+    sentences: "SentenceList"
     gga: dict[str, np.ndarray]
     rmc: dict[str, np.ndarray]
     vtg: dict[str, np.ndarray]
@@ -123,6 +123,44 @@ class NmeaData:
 
 
 # ---------------------------------------------------------------------------------- framing
+class SentenceList(Sequence):
+    """The sentences of a log as ``(offset, text)`` pairs, kept as two integer arrays (byte
+    offset and length) over the log's bytes: 16 bytes per sentence instead of a tuple, an
+    int and a str (about 200 bytes); each text is decoded when it is read. Compares equal to
+    the list of its pairs."""
+
+    def __init__(self, data: bytes, starts=None, lengths=None) -> None:
+        from array import array
+
+        self._data = data
+        self._starts = array("q") if starts is None else starts
+        self._lengths = array("q") if lengths is None else lengths
+
+    def append_span(self, start: int, length: int) -> None:
+        self._starts.append(start)
+        self._lengths.append(length)
+
+    def __len__(self) -> int:
+        return len(self._starts)
+
+    def __getitem__(self, k):
+        if isinstance(k, slice):
+            return [self[i] for i in range(*k.indices(len(self)))]
+        s = self._starts[k]
+        return s, self._data[s : s + self._lengths[k]].decode("ascii")
+
+    def __iter__(self):
+        data = self._data
+        for s, n in zip(self._starts, self._lengths):
+            yield s, data[s : s + n].decode("ascii")
+
+    def __eq__(self, other) -> bool:
+        return list(self) == list(other)
+
+    def __repr__(self) -> str:
+        return f"SentenceList({len(self)} sentences)"
+
+
 def nmea_checksum(body: bytes) -> int:
     """XOR of the bytes of ``body`` (the characters between ``$`` and ``*``)."""
     c = 0
@@ -131,12 +169,12 @@ def nmea_checksum(body: bytes) -> int:
     return c
 
 
-def frame_sentences(data: bytes) -> tuple[list[tuple[int, str]], dict[str, int], int]:
+def frame_sentences(data: bytes) -> tuple[SentenceList, dict[str, int], int]:
     """Split a byte stream into checksum-valid sentences.
 
     Returns
     -------
-    sentences : list of (offset, text)
+    sentences : SentenceList of (offset, text)
         Accepted sentences, ``text`` from the start character through ``*HH``.
     rejected : dict of reason -> count
         ``missing_checksum``, ``short_checksum``, ``bad_checksum``, ``non_printable``,
@@ -144,7 +182,8 @@ def frame_sentences(data: bytes) -> tuple[list[tuple[int, str]], dict[str, int],
     skipped : int
         Bytes not in an accepted sentence, CR/LF excluded.
     """
-    out: list[tuple[int, str]] = []
+    data = bytes(data)
+    out = SentenceList(data)
     rejected: dict[str, int] = {}
     used = 0
     n_eol = data.count(b"\r") + data.count(b"\n")
@@ -157,7 +196,11 @@ def frame_sentences(data: bytes) -> tuple[list[tuple[int, str]], dict[str, int],
     hexval.update({f"{v:02x}".encode(): v for v in range(256)})
     n_starts = data.count(b"$") + data.count(b"!")
     n_starred = 0
+    missing = 0
     for m in _STARRED.finditer(data):
+        if m.start("s") < 0:  # no '*' before the line end
+            missing += 1
+            continue
         n_starred += 1
         s, e = m.span()
         cand = m.group()
@@ -175,12 +218,11 @@ def frame_sentences(data: bytes) -> tuple[list[tuple[int, str]], dict[str, int],
             elif hexval[tail] != px[s + star] ^ px[s + 1]:
                 reason = "bad_checksum"
             else:
-                out.append((s, cand[: star + 3].decode("ascii")))
+                out.append_span(s, star + 3)
                 used += star + 3
         if reason is not None:
             rejected[reason] = rejected.get(reason, 0) + 1
     if n_starts > n_starred:
-        missing = _UNSTARRED_EOL.subn(b"", data)[1]
         for reason, k in (("missing_checksum", missing), ("truncated", n_starts - n_starred - missing)):
             if k:
                 rejected[reason] = rejected.get(reason, 0) + k
@@ -337,7 +379,7 @@ def parse_nmea(
     cur_day: int | None = None  # ns of 00:00 of the current date
     cur_rmc_tod: int | None = None
     pending: list[tuple[str, int, int]] = []  # before the first RMC: (kind, row, tod)
-    accepted = []
+    accepted = SentenceList(data)
     # the sentences of one epoch repeat its time and position strings: the last value of
     # each is kept (parsing them is most of the cost of a sentence)
     last_ts, last_tod_v = None, None
@@ -363,7 +405,7 @@ def parse_nmea(
         if kind not in DECODED_TYPES or talker not in TALKERS:
             key = text[1:].split(",", 1)[0][:8]
             ignored[key] = ignored.get(key, 0) + 1
-            accepted.append((off, text))
+            accepted.append_span(off, len(text))
             continue
         d = text[7 : text.rfind("*")].split(",")
         if len(d) < MIN_FIELDS[kind]:
@@ -401,7 +443,7 @@ def parse_nmea(
         except _OutOfRange:
             rejected["out_of_range"] = rejected.get("out_of_range", 0) + 1
             continue
-        accepted.append((off, text))
+        accepted.append_span(off, len(text))
         accepted_by_type[kind] = accepted_by_type.get(kind, 0) + 1
         rows[kind].append(row)
         if kind == "RMC":
