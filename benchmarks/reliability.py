@@ -451,7 +451,10 @@ def hostile_cases(work: Path, quick: bool) -> list[tuple[str, str, list, list, d
     case("outputs", "process --rrd the input", ["process", run, "-o", d / "o.mcap", "--rrd", run], [run])
     case("outputs", "process --rrd the output", ["process", run, "-o", d / "o.mcap", "--rrd", d / "o.mcap"], [run])
     case("outputs", "recover -o a hard link", ["recover", nav, "-o", d / "hard-nav.mcap"], [nav])
-    case("outputs", "export into the input's folder", ["export", nav, "--parquet", d], [nav, run, imu, gps])
+    (d / "pq0").mkdir()
+    shutil.copy(nav, d / "pq0" / "manifest.json")
+    case("outputs", "export over the input (manifest.json)", ["export", d / "pq0" / "manifest.json", "--parquet",
+                                                                d / "pq0"], [d / "pq0" / "manifest.json"])
     case("outputs", "allan --plot = --rrd", ["allan", imu, "--plot", d / "a.png", "--rrd", d / "a.png"], [imu])
     case("outputs", "allan --config-out the source", ["allan", imu, "--config-out", imu], [imu])
     # 2. hangs

@@ -104,7 +104,7 @@ def export_parquet(
 
     recording = Path(recording)
     outdir = Path(outdir)
-    check_outputs({"the recording": recording}, {"--parquet": outdir}, folders=[outdir])
+    check_outputs({"the recording": recording}, {"--parquet": outdir})
     if recording.exists():
         regular_input(recording, "recording")
     from .frames import read_frames
@@ -131,6 +131,9 @@ def export_parquet(
         inside(outdir, outdir / r)
         rel[topic] = r
     manifest_rel = Path("_manifests") / f"{run}.json" if hive else Path("manifest.json")
+    # every file it writes: none may be (or resolve to) the recording
+    check_outputs({"the recording": recording},
+                  {f"--parquet {r}": outdir / r for r in [*rel.values(), manifest_rel]})
     body = {"recording": recording.name, "layout": res.layout,
             "topics": {t: {"file": str(rel[t]), "rows": frames[t].height} for t in frames}}
     _write_all(outdir, recording_stem(recording), [

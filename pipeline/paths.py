@@ -2,15 +2,15 @@
 
 * :func:`check_outputs` refuses an output path that is, or resolves to (a symbolic link,
   ``..``, a hard link: the same ``st_dev``/``st_ino``), one of the command's inputs or
-  another of its outputs, and an output folder that holds an input. Every command calls it
+  another of its outputs. Every command calls it
   with all its inputs and all its outputs (main output, ``--rrd``, ``--plot``,
-  ``--config-out``, Parquet folders, batch outputs) before it writes anything.
+  ``--config-out``, each file of a Parquet folder, batch outputs) before it writes anything.
 * :func:`regular_input` refuses an input that is not a regular file (a FIFO, a device, a
   folder) with one line, without opening it: a FIFO with no writer would block an
   ``open``, and a pipe cannot be read twice or seeked.
 * :func:`safe_component` turns an untrusted name (a topic, a recording stem, metadata) into
   one path component that stays inside the folder it is joined to; :func:`inside` checks it.
-* :func:`printable` escapes control characters (ESC, newline, ...) of a name before it is
+* :func:`pipeline.errors.printable` escapes control characters (ESC, newline, ...) of a name before it is
   printed to a terminal.
 """
 
@@ -45,15 +45,14 @@ def _named(items, role: str) -> list[tuple[str, Path]]:
     return [(role, Path(v)) for v in items if v is not None]
 
 
-def check_outputs(inputs: Iterable | Mapping, outputs: Iterable | Mapping, *, folders: Iterable = ()) -> None:
+def check_outputs(inputs: Iterable | Mapping, outputs: Iterable | Mapping) -> None:
     """Refuse outputs that would overwrite an input or another output.
 
     Parameters
     ----------
     inputs, outputs : paths, or ``{role: path}`` (the role names the option in the error,
-        e.g. ``"--rrd"``); None entries are ignored.
-    folders : outputs (among ``outputs``) that are folders: an input inside one of them is
-        refused too (the folder's files are replaced).
+        e.g. ``"--rrd"``); None entries are ignored. A command that writes a folder
+        passes every file it writes there.
 
     Raises
     ------
@@ -83,14 +82,6 @@ def check_outputs(inputs: Iterable | Mapping, outputs: Iterable | Mapping, *, fo
             raise ConfigError(f"{role} and {hit[0]} name the same file", path=str(p))
         for k in keys:
             seen[k] = (role, p)
-    for f in folders:
-        if f is None:
-            continue
-        froot = _identity(Path(f))[0].rstrip(os.sep) + os.sep
-        for key, (role, p) in list(ins.items()) + [(k, v) for k, v in seen.items() if Path(v[1]) != Path(f)]:
-            if isinstance(key, str) and key.startswith(froot):
-                raise ConfigError(f"the output folder holds {role} ({printable(str(p))}) "
-                                  "(its files would be replaced)", path=str(f))
 
 
 def regular_input(path: str | Path, what: str = "input") -> Path:

@@ -177,6 +177,8 @@ def test_rerun_outputs_naming_an_input_or_the_output_are_refused(d):
 def test_recover_export_allan_calibrate_batch_outputs_are_guarded(d):
     ins = [d / "run.mcap", d / "nav.mcap", d / "imu.bp3010"]
     os.link(d / "nav.mcap", d / "hard.mcap")
+    (d / "pq").mkdir()
+    shutil.copy(d / "nav.mcap", d / "pq" / "manifest.json")  # a recording under the name of an output
     (d / "rates.csv").write_text("t_start_s,t_end_s,axis,rate_deg_per_s\n0,10,x,10\n")
     b = d / "batch"
     b.mkdir()
@@ -184,7 +186,8 @@ def test_recover_export_allan_calibrate_batch_outputs_are_guarded(d):
     os.symlink(b / "a.mcap", b / "a.nav.rrd")  # the .rrd of a.nav.mcap would replace the input
     check_all(d, [
         (["recover", d / "nav.mcap", "-o", d / "hard.mcap"], ins, dict(ok=False, says="must differ")),
-        (["export", d / "nav.mcap", "--parquet", d], ins, dict(ok=False, says="holds")),
+        (["export", d / "pq" / "manifest.json", "--parquet", d / "pq"], ins + [d / "pq" / "manifest.json"],
+         dict(ok=False, says="overwrite the input")),
         (["allan", d / "imu.bp3010", "--plot", d / "a.png", "--rrd", d / "a.png"], ins,
          dict(ok=False, says="name the same file")),
         (["allan", d / "imu.bp3010", "--config-out", d / "imu.bp3010"], ins, dict(ok=False, says="overwrite the input")),
