@@ -438,6 +438,8 @@ def load_sidecar(capture: str | Path) -> dict | None:
         doc = json.loads(sp.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
         raise InputFormatError(f"unreadable BP3010 sidecar: {e}", path=sp) from None
+    except RecursionError:
+        raise InputFormatError("unreadable BP3010 sidecar: nested too deeply", path=sp) from None
     return check_sidecar(doc, path=sp)
 
 

@@ -257,8 +257,10 @@ def _mounting_from(doc: dict, metadata: dict[str, dict[str, str]], path) -> tupl
             try:
                 raw = md[key].strip()
                 vals = json.loads(raw) if raw.startswith("[") else [float(x) for x in raw.split(",")]
+                if not isinstance(vals, list) or any(isinstance(x, bool) for x in vals):
+                    raise ValueError("not a list of numbers")  # JSON true is not 1.0
                 v = np.asarray(vals, dtype=np.float64).reshape(3)
-            except (ValueError, TypeError) as e:
+            except (ValueError, TypeError, RecursionError) as e:
                 raise RecordingError(f"metadata {MOUNTING}.{key} is not a 3-vector: {md[key]!r}",
                                      path=path) from e
             target[:] = v

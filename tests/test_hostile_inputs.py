@@ -337,13 +337,16 @@ def test_csv_nanoseconds_beyond_int64_is_one_line(d):
               d / "o.mcap"], [d / "imu.csv", d / "gps.nmea"], ok=False, says="line 3")
 
 
-def test_config_nested_100000_deep_and_booleans_are_refused(d):
+def test_config_and_sidecar_nested_100000_deep_and_booleans_are_refused(d):
     (d / "deep.toml").write_text("a = " + "[" * 100_000 + "]" * 100_000 + "\n")
     (d / "bool.toml").write_text("[noise]\nbias_correlation_time_s = true\n")
     (d / "bools.toml").write_text("[calibration]\ngyro_scale_ppm = [1.0, false, 2.0]\n")
+    (d / "imu.bp3010.json").write_text("[" * 100_000 + "]" * 100_000)  # the capture's sidecar
     check_all(d, [(["process", d / "run.mcap", "-o", d / "o.mcap", "--config", d / name], [d / "run.mcap", d / name],
                    dict(ok=False, says=says)) for name, says in (
-        ("deep.toml", "nested too deeply"), ("bool.toml", "expected a number"), ("bools.toml", "expected a number"))])
+        ("deep.toml", "nested too deeply"), ("bool.toml", "expected a number"), ("bools.toml", "expected a number"))]
+        + [(["ingest", "--imu", d / "imu.bp3010", "--gps", d / "gps.nmea", "-o", d / "o.mcap"],
+            [d / "imu.bp3010", d / "imu.bp3010.json"], dict(ok=False, says="nested too deeply"))])
     assert not (d / "o.mcap").exists()
 
 
