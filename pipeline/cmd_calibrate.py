@@ -38,8 +38,14 @@ def calibrate(
         raise ConfigError("give --rates (gyro calibration) and/or --positions (accelerometer calibration)")
     from .paths import check_outputs
 
-    check_outputs({"the recording": recording, "--rates": rates, "--positions": positions,
-                   "--accel-recording": accel_recording, "--noise-config": noise_config}, {"-o": output})
+    from .paths import regular_input
+
+    ins = {"the recording": recording, "--rates": rates, "--positions": positions,
+           "--accel-recording": accel_recording, "--noise-config": noise_config}
+    check_outputs(ins, {"-o": output})
+    for role, p in ins.items():
+        if p is not None and p.exists():
+            regular_input(p, role.removeprefix("the ").lstrip("-"))
     results = []
     if rates is not None:
         results.append(calibrate_gyro(recording, rates, lat_deg=lat, height_m=height, noise_config=noise_config))

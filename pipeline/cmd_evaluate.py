@@ -23,6 +23,13 @@ def evaluate(
     """Per variant: horizontal and vertical RMS outside outages, max and end horizontal
     error of each outage, heading/roll/pitch RMS, and the fraction of epochs inside the
     filter's 3-sigma."""
+    from pathlib import Path
+
+    from .paths import regular_input
+
+    for p, what in ((Path(recording), "recording"), (Path(truth), "truth")):
+        if p.exists():
+            regular_input(p, what)
     from .evaluate import evaluate_recording, format_table
 
     names = [v.strip() for v in variants.split(",") if v.strip()] if variants else None

@@ -80,7 +80,7 @@ from navcore.nav_types import (
 from navcore.arrays import count_distinct, isin
 from navcore.units import DEG_TO_RAD, RAD_TO_DEG
 
-from .errors import ConfigError, InputFormatError, MissingChannelError, RecordingError
+from .errors import ConfigError, InputFormatError, InsgpsError, MissingChannelError, RecordingError
 
 IMU_TOPIC = "/imu/raw"
 FIX_TOPIC = "/gps/fix"
@@ -193,6 +193,13 @@ def load_config(path: str | Path | None) -> tuple[dict, str]:
     if path is None:
         return {}, ""
     path = Path(path)
+    if path.exists():
+        from .paths import regular_input
+
+        try:
+            regular_input(path, "configuration")
+        except InsgpsError as e:
+            raise ConfigError(e.message, path=path) from None
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as e:

@@ -226,7 +226,9 @@ def test_a_fifo_is_refused_without_blocking(d):
     check_all(d, [(args, [], dict(ok=False, says="FIFO", timeout=60)) for args in (
         ["doctor", fifo], ["recover", fifo, "-o", d / "r.mcap"], ["export", fifo, "--parquet", d / "pq"],
         ["process", fifo, "-o", d / "o.mcap"], ["view", fifo, "--save", d / "v.rrd"],
-        ["ingest", "--imu", d / "imu.bp3010", "--gps", fifo, "-o", d / "o.mcap"])])
+        ["ingest", "--imu", d / "imu.bp3010", "--gps", fifo, "-o", d / "o.mcap"],
+        ["process", d / "run.mcap", "-o", d / "o.mcap", "--config", fifo], ["evaluate", d / "nav.mcap", "--truth", fifo],
+        ["calibrate", fifo, "--rates", fifo], ["allan", fifo])])
 
 
 def test_nmea_of_start_characters_only_ends(d):
