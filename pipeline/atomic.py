@@ -164,7 +164,12 @@ def remove_stale_temporaries(path: str | Path) -> list[Path]:
     removed = []
     for p in stale_temporaries(path):
         with contextlib.suppress(FileNotFoundError):
-            os.unlink(p)
+            if p.is_dir() and not p.is_symlink():  # a staging folder (pipeline.export)
+                import shutil
+
+                shutil.rmtree(p)
+            else:
+                os.unlink(p)
             removed.append(p)
     return removed
 

@@ -412,3 +412,23 @@ def test_recover_continues_past_a_framing_error(d, summary):
     assert json.loads(r.stdout)["messages_written"] == kept
     r = check(d, ["doctor", d / "rec.mcap", "--json"], [d / "rec.mcap"], ok=True)
     assert json.loads(r.stdout)["messages"] == kept
+
+
+def test_a_killed_exports_staging_folder_is_removed_by_the_next_export(d):
+    sys.path.insert(0, str(ROOT))
+    from pipeline import atomic
+
+    dead = subprocess.Popen(["true"])
+    dead.wait()  # a process id that no longer runs
+    out = d / "pq"
+    out.mkdir()
+    stale = out / f".nav.export.{atomic._host()}.p{dead.pid}.s1.abcdefgh.tmp"
+    (stale / "imu__raw.parquet").parent.mkdir()
+    (stale / "imu__raw.parquet").write_bytes(b"partial")
+    live = out / f".nav.export.{atomic._host()}.p{os.getpid()}.s0.abcdefgh.tmp"  # this process: alive
+    live.mkdir()
+    r = run(["export", d / "nav.mcap", "--parquet", out], d)
+    assert r.returncode == 0, r.stderr
+    assert not stale.exists() and live.is_dir()
+    live.rmdir()
+    assert leftovers(d) == []
