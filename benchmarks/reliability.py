@@ -461,14 +461,16 @@ def hostile_cases(work: Path, quick: bool) -> list[tuple[str, str, list, list, d
     from pipeline.nmea import read_nmea
 
     t0 = int(read_nmea(gps).fixes["t_ns"][0])
-    (d / "imu.csv").write_text("time,gx,gy,gz,ax,ay,az\n" + "".join(
-        f"{(t0 + k * 10_000_000) / 1e9:.3f},{'1e300' if k == 3000 else '0.0001'},0.0002,0.0003,0.01,0.02,-9.8\n"
-        for k in range(5000)))
-    subprocess.run([str(Path(sys.executable).parent / "insgps"), "ingest", "--imu", str(d / "imu.csv"), "--gps",
-                    str(gps), "-o", str(d / "csv.mcap")], check=True, capture_output=True)
-    for v in ("combined_constrained", "all"):
-        case("hangs", f"gyro 1e300, 2 threads, --variants {v}", ["process", d / "csv.mcap", "-o", d / "o.mcap",
-                                                                  "--variants", v], [d / "csv.mcap"])
+    for gyro in ("1e300", "1e150"):  # 1e150: finite noise figures, the filters fail in their threads
+        (d / "imu.csv").write_text("time,gx,gy,gz,ax,ay,az\n" + "".join(
+            f"{(t0 + k * 10_000_000) / 1e9:.3f},{gyro if k == 3000 else '0.0001'},0.0002,0.0003,0.01,0.02,-9.8\n"
+            for k in range(5000)))
+        rec = d / f"csv{gyro}.mcap"
+        subprocess.run([str(Path(sys.executable).parent / "insgps"), "ingest", "--imu", str(d / "imu.csv"), "--gps",
+                        str(gps), "-o", str(rec)], check=True, capture_output=True)
+        for v in ("combined_constrained", "all"):
+            case("hangs", f"gyro {gyro}, 2 threads, --variants {v}", ["process", rec, "-o", d / "o.mcap",
+                                                                       "--variants", v], [rec])
     case("hangs", "view --save on a full disk", ["view", nav, "--save", d / "v.rrd"], [nav], fsize=200_000)
     case("hangs", "process --rrd on a full disk", ["process", run, "-o", d / "o.mcap", "--variants", "ins_only",
                                                    "--rrd", d / "o.rrd"], [run], fsize=400_000)

@@ -160,11 +160,14 @@ def rest_noise(imu: ImuData, t0: float, t1: float) -> tuple[np.ndarray, np.ndarr
     out = []
     for x, floor in ((np.asarray(imu.dtheta_b)[i0:i1], REST_NOISE_MIN[0]),
                      (np.asarray(imu.dv_b)[i0:i1], REST_NOISE_MIN[1])):
-        rate = x / dt[:, None]
         # the first differences of the rate samples: a white process's variance doubled, a
-        # slow motion at rest (a hand holding the device) left out
-        d = np.diff(rate, axis=0)
-        out.append(np.maximum(d.std(axis=0) / np.sqrt(2.0) * np.sqrt(median(dt)), floor))
+        # slow motion at rest (a hand holding the device) left out. An absurd sample (1e300)
+        # overflows to inf here without a warning on the terminal: the configuration built
+        # from it then refuses the non-finite density
+        with np.errstate(over="ignore", invalid="ignore"):
+            rate = x / dt[:, None]
+            d = np.diff(rate, axis=0)
+            out.append(np.maximum(d.std(axis=0) / np.sqrt(2.0) * np.sqrt(median(dt)), floor))
     return out[0], out[1]
 
 

@@ -197,20 +197,21 @@ def test_recover_export_allan_calibrate_batch_outputs_are_guarded(d):
 
 
 # --------------------------------------------------------------------------------- 2. hangs
-def test_an_engine_error_on_two_threads_ends_the_process(d):
+@pytest.mark.parametrize("gyro", ["1e300", "1e150"])  # 1e150: finite noise figures, the filters fail
+def test_an_engine_error_on_two_threads_ends_the_process(d, gyro):
     sys.path.insert(0, str(ROOT))
     from pipeline.nmea import read_nmea
 
     t0 = int(read_nmea(d / "gps.nmea").fixes["t_ns"][0])
     rows = ["time,gx,gy,gz,ax,ay,az"] + [
-        f"{(t0 + k * 10_000_000) / 1e9:.3f},{'1e300' if k == 3000 else '0.0001'},0.0002,0.0003,0.01,0.02,-9.8"
+        f"{(t0 + k * 10_000_000) / 1e9:.3f},{gyro if k == 3000 else '0.0001'},0.0002,0.0003,0.01,0.02,-9.8"
         for k in range(5000)]
     (d / "imu.csv").write_text("\n".join(rows) + "\n")
     check(d, ["ingest", "--imu", d / "imu.csv", "--gps", d / "gps.nmea", "-o", d / "csv.mcap"],
           [d / "imu.csv", d / "gps.nmea"], ok=True)
     # the variants run on two threads (the machine's CPUs, at least two here)
-    r = check(d, ["process", d / "csv.mcap", "-o", d / "out.mcap", "--variants", "all"], [d / "csv.mcap"],
-              ok=False, says="cannot process")
+    check_all(d, [(["process", d / "csv.mcap", "-o", d / "out.mcap", "--variants", v], [d / "csv.mcap"],
+                   dict(ok=False, says="cannot process")) for v in ("combined_constrained", "all")])
     assert not (d / "out.mcap").exists()
 
 
