@@ -23,7 +23,7 @@ Prints, each with met / not met:
   inputs, hangs, unbounded memory, paths, tracebacks; the cases of
   ``tests/test_hostile_inputs.py`` at larger sizes): tried, handled (a one-line error or a
   correct result), hangs (> 120 s), tracebacks, overwritten inputs, temporary files left,
-  and the peak memory of any run (``ru_maxrss``, each under a 2 GiB address-space limit).
+  and the peak memory of any run (``ru_maxrss``, each under a 2.5 GiB address-space limit).
   ``--hostile`` runs this section only.
 """
 
@@ -381,7 +381,7 @@ def peak_memory(duration_s: float, work: Path) -> tuple[float, float, float]:
 
 
 # ------------------------------------------------------------------- hostile command lines
-HOSTILE_AS = 2 << 30
+HOSTILE_AS = 5 << 29  # 2.5 GiB: a normal `process --rrd` needs 2.0-2.5 GiB of address space
 HOSTILE_HANG_S = 120
 
 
@@ -588,7 +588,7 @@ def print_hostile(work: Path, quick: bool) -> None:
     h = hostile(work, quick)
     tot = {k: sum(s[k] for s in h["classes"].values()) for k in ("tried", "handled", "hangs", "tracebacks",
                                                                    "overwritten", "left")}
-    print(f"hostile runs (insgps under a {HOSTILE_AS >> 30} GiB address-space limit, hang = > {HOSTILE_HANG_S} s)")
+    print(f"hostile runs (insgps under a {HOSTILE_AS / (1 << 30):.1f} GiB address-space limit, hang = > {HOSTILE_HANG_S} s)")
     print(f"    {'class':<12} {'tried':>5} {'handled':>7} {'hangs':>5} {'tracebacks':>10} {'overwritten':>11} "
           f"{'tmp left':>8}")
     for cls, s in list(h["classes"].items()) + [("all", tot)]:

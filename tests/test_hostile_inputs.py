@@ -12,7 +12,8 @@
 
 Every case is generated here (in ``tmp_path``) and runs the console script as a subprocess
 under an address-space limit (``RLIMIT_AS``, :data:`AS_LIMIT`: numba's and Rerun's threads
-reserve about 1.5 GB of address space in a normal run) and a timeout; a full disk is
+reserve address space, and a normal ``process --rrd`` fails to start Rerun's threads under
+2 GiB but runs under 2.5 GiB; a 3 GiB allocation cannot fit) and a timeout; a full disk is
 ``RLIMIT_FSIZE`` (writes past it fail with EFBIG). Each ends in a one-line error (non-zero
 exit, no traceback) or a correct result, with every input byte-identical afterwards and no
 temporary file left anywhere under ``tmp_path``.
@@ -34,7 +35,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 INSGPS = Path(sys.executable).parent / "insgps"  # pipeline.cli:run, as users run it
-AS_LIMIT = 2 << 30
+AS_LIMIT = 5 << 29  # 2.5 GiB: a normal `process --rrd` needs 2.0-2.5 GiB of address space
 TIMEOUT_S = 120
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -210,9 +211,9 @@ def test_an_engine_error_on_two_threads_ends_the_process(d, gyro):
     check(d, ["ingest", "--imu", d / "imu.csv", "--gps", d / "gps.nmea", "-o", d / "csv.mcap"],
           [d / "imu.csv", d / "gps.nmea"], ok=True)
     # the variants run on two threads (the machine's CPUs, at least two here)
-    check_all(d, [(["process", d / "csv.mcap", "-o", d / "out.mcap", "--variants", v], [d / "csv.mcap"],
+    check_all(d, [(["process", d / "csv.mcap", "-o", d / f"out-{v}.mcap", "--variants", v], [d / "csv.mcap"],
                    dict(ok=False, says="cannot process")) for v in ("combined_constrained", "all")])
-    assert not (d / "out.mcap").exists()
+    assert not list(d.glob("out-*"))
 
 
 def test_full_disk_under_the_rerun_save_is_one_line(d):
