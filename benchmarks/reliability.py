@@ -23,7 +23,7 @@ Prints, each with met / not met:
   inputs, hangs, unbounded memory, paths, tracebacks; the cases of
   ``tests/test_hostile_inputs.py`` at larger sizes): tried, handled (a one-line error or a
   correct result), hangs (> 120 s), tracebacks, overwritten inputs, temporary files left,
-  and the peak memory of any run (``ru_maxrss``, each under a 2.5 GiB address-space limit).
+  and the peak memory of any run (``ru_maxrss``, each under a 3 GiB address-space limit).
   ``--hostile`` runs this section only.
 """
 
@@ -381,7 +381,7 @@ def peak_memory(duration_s: float, work: Path) -> tuple[float, float, float]:
 
 
 # ------------------------------------------------------------------- hostile command lines
-HOSTILE_AS = 5 << 29  # 2.5 GiB: a normal `process --rrd` needs 2.0-2.5 GiB of address space
+HOSTILE_AS = 3 << 30  # a normal `process --rrd` needs 2.0-2.5 GiB of address space
 HOSTILE_HANG_S = 120
 
 

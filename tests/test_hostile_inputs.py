@@ -12,8 +12,9 @@
 
 Every case is generated here (in ``tmp_path``) and runs the console script as a subprocess
 under an address-space limit (``RLIMIT_AS``, :data:`AS_LIMIT`: numba's and Rerun's threads
-reserve address space, and a normal ``process --rrd`` fails to start Rerun's threads under
-2 GiB but runs under 2.5 GiB; a 3 GiB allocation cannot fit) and a timeout; a full disk is
+reserve address space: a normal ``process --rrd`` fails to start Rerun's threads under 2 GiB
+and runs under 2.5 GiB, and shared libraries fail to map beside a full test suite at 2 GiB;
+a 3 GiB allocation still cannot fit) and a timeout; a full disk is
 ``RLIMIT_FSIZE`` (writes past it fail with EFBIG). Each ends in a one-line error (non-zero
 exit, no traceback) or a correct result, with every input byte-identical afterwards and no
 temporary file left anywhere under ``tmp_path``.
@@ -35,7 +36,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 INSGPS = Path(sys.executable).parent / "insgps"  # pipeline.cli:run, as users run it
-AS_LIMIT = 5 << 29  # 2.5 GiB: a normal `process --rrd` needs 2.0-2.5 GiB of address space
+AS_LIMIT = 3 << 30  # a normal `process --rrd` needs 2.0-2.5 GiB of address space
 TIMEOUT_S = 120
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -63,16 +64,18 @@ def leftovers(top: Path) -> list[Path]:
 
 
 def check(tmp: Path, args, inputs, *, ok: bool | str, fsize=None, says: str | None = None, env=None,
-          timeout: float = TIMEOUT_S):
+          timeout: float = TIMEOUT_S, alone: bool = True):
     """Run a case and check the contract; returns the completed process. ``ok``: True (exit
     0), False (one error line), ``"damaged"`` (``doctor``'s report of damage: exit 1, the
-    diagnosis on standard output, nothing on standard error)."""
+    diagnosis on standard output, nothing on standard error). ``alone``: no other case runs
+    in ``tmp`` now (else the caller checks for temporary files once they have all ended)."""
     before = {p: digest(p) for p in inputs}
     r = run(args, tmp, fsize=fsize, env=env, timeout=timeout)
     err = r.stderr.decode("utf-8", "replace")
     assert "Traceback" not in err, err[-3000:]
     assert {p: digest(p) for p in inputs} == before, "an input was modified"
-    assert leftovers(tmp) == []
+    if alone:
+        assert leftovers(tmp) == []
     if ok == "damaged":
         assert r.returncode == 1 and err == "" and b"DAMAGED" in r.stdout, err
     elif ok:
@@ -92,8 +95,10 @@ def check_all(tmp: Path, cases) -> list:
     from concurrent.futures import ThreadPoolExecutor
 
     with ThreadPoolExecutor(4) as pool:
-        futures = [pool.submit(check, tmp, args, inputs, **kw) for args, inputs, kw in cases]
-        return [f.result() for f in futures]
+        futures = [pool.submit(check, tmp, args, inputs, alone=False, **kw) for args, inputs, kw in cases]
+        done = [f.result() for f in futures]
+    assert leftovers(tmp) == []
+    return done
 
 
 @pytest.fixture(scope="module")
