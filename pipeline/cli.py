@@ -86,6 +86,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("insgps: interrupted", file=sys.stderr)
         return 130
+    except MemoryError:  # the last resort: the readers bound what they allocate
+        print("insgps: error: out of memory", file=sys.stderr)
+        return 2
     except SystemExit as e:  # typer/click exits (e.g. --help)
         return int(e.code or 0)
     except Exception as e:  # the parser's usage errors, Exit and Abort
@@ -160,6 +163,12 @@ def run() -> None:
 
             gc.disable()  # (pipeline.runtime.gcpolicy; main's pause then leaves it off)
     rc = main()
+    shutdown = getattr(threading, "_shutdown", None)
+    if callable(shutdown):
+        # what the interpreter calls first when it ends: the exit hooks of the thread pools
+        # (concurrent.futures stops their idle workers), then a join of every non-daemon
+        # thread. A pool an error path left open then cannot keep the process alive.
+        shutdown()
     for t in threading.enumerate():
         if t is not threading.main_thread() and not t.daemon:
             t.join()

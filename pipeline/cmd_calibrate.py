@@ -36,6 +36,16 @@ def calibrate(
 
     if rates is None and positions is None:
         raise ConfigError("give --rates (gyro calibration) and/or --positions (accelerometer calibration)")
+    from .paths import check_outputs
+
+    from .paths import regular_input
+
+    ins = {"the recording": recording, "--rates": rates, "--positions": positions,
+           "--accel-recording": accel_recording, "--noise-config": noise_config}
+    check_outputs(ins, {"-o": output})
+    for role, p in ins.items():
+        if p is not None and p.exists():
+            regular_input(p, role.removeprefix("the ").lstrip("-"))
     results = []
     if rates is not None:
         results.append(calibrate_gyro(recording, rates, lat_deg=lat, height_m=height, noise_config=noise_config))
@@ -50,7 +60,9 @@ def calibrate(
         for r in results:
             print(format_report(r))
         if output is not None:
-            print(f"wrote [calibration] to {output}")
+            from .errors import printable
+
+            print(f"wrote [calibration] to {printable(str(output))}")
 
 
 def register(app: typer.Typer) -> None:

@@ -23,6 +23,13 @@ def evaluate(
     """Per variant: horizontal and vertical RMS outside outages, max and end horizontal
     error of each outage, heading/roll/pitch RMS, and the fraction of epochs inside the
     filter's 3-sigma."""
+    from pathlib import Path
+
+    from .paths import regular_input
+
+    for p, what in ((Path(recording), "recording"), (Path(truth), "truth")):
+        if p.exists():
+            regular_input(p, what)
     from .evaluate import evaluate_recording, format_table
 
     names = [v.strip() for v in variants.split(",") if v.strip()] if variants else None
@@ -34,5 +41,7 @@ def evaluate(
         from rich.markup import escape
 
         out = Console()
-        out.print(f"insgps evaluate: {escape(recording)} against {escape(truth)}")
+        from .errors import printable
+
+        out.print(f"insgps evaluate: {escape(printable(recording))} against {escape(printable(truth))}")
         out.print(escape(format_table(result)), highlight=False)

@@ -25,13 +25,25 @@ def process(
 ) -> None:
     """Run the variants on a recording and write a new recording with every input channel
     unchanged plus /nav/<variant>/* channels (existing /nav channels are replaced)."""
-    from rich.console import Console
+    from pathlib import Path
 
     from .errors import ConfigError
-    from .process import process_recording
+    from .paths import check_outputs
 
     if in_place and output is not None:
         raise ConfigError("--in-place and --output exclude each other")
+    # the outputs named on the command line, before the heavy imports (a refusal is quick)
+    named = {"--output": None if in_place else output, "--rrd": rrd if rrd not in (None, "auto") else None}
+    check_outputs({"the input": recording, "--config": config}, named)
+    from rich.console import Console
+
+    from .process import default_output, process_recording
+
+    out_path = Path(recording) if in_place else Path(output) if output is not None else default_output(Path(recording))
+    if rrd is not None:
+        rrd_path = out_path.with_suffix(".rrd") if rrd == "auto" else Path(rrd)
+        outs = {"--rrd": rrd_path} if in_place else {"--output": out_path, "--rrd": rrd_path}
+        check_outputs({"the input": recording, "--config": config}, outs)
     from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn
 
     err = Console(stderr=True)
@@ -39,10 +51,15 @@ def process(
               "verify": "verifying"}
     with Progress(TextColumn("{task.description}"), BarColumn(), TaskProgressColumn(), TimeElapsedColumn(),
                   console=err, transient=True, disable=not err.is_terminal) as bar:
-        task = bar.add_task(recording, total=1.0)
+        from rich.markup import escape
+
+        from .errors import printable
+
+        shown = escape(printable(recording))
+        task = bar.add_task(shown, total=1.0)
 
         def progress(phase: str) -> None:
-            bar.update(task, description=f"{recording}: {labels.get(phase, phase)}")
+            bar.update(task, description=f"{shown}: {labels.get(phase, phase)}")
 
         def fraction(f: float) -> None:
             bar.update(task, completed=f)
@@ -69,11 +86,14 @@ def process(
             d["rrd"] = {"path": rrd_summary.path, "size_bytes": rrd_summary.size_bytes}
         print(json.dumps(d, indent=2))
         return
+    from rich.markup import escape
     from rich.table import Table
+
+    from .errors import printable
 
     out = Console()
     t = res.timing
-    table = Table(title=f"{res.output}  ({res.imu_samples} IMU samples, {res.gps_fixes} GPS fixes, "
+    table = Table(title=f"{escape(printable(res.output))}  ({res.imu_samples} IMU samples, {res.gps_fixes} GPS fixes, "
                         f"{t['total_s']:.2f} s)")
     for col in ("variant", "states", "filter epochs", "fixes rejected", "outages", "mode switches", "events",
                 "GPS NIS/dof"):
@@ -92,4 +112,4 @@ def process(
     out.print(f"time: read {t['read_s']:.2f} s, mechanization + filters {t['run_s']:.2f} s, "
               f"write {t['write_s']:.2f} s" + (f", verify {t['verify_s']:.2f} s" if "verify_s" in t else ""))
     if rrd_summary is not None:
-        out.print(f"wrote the Rerun recording {rrd_summary.path} ({rrd_summary.size_bytes / 1e6:.1f} MB)")
+        out.print(f"wrote the Rerun recording {escape(printable(str(rrd_summary.path)))} ({rrd_summary.size_bytes / 1e6:.1f} MB)")

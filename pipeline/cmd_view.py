@@ -31,10 +31,17 @@ def view(
     import sys
 
     from .errors import InputFormatError
-    from .rerun_view import write_rrd
+    from .paths import check_outputs, regular_input
 
     if not recording.exists():
         raise InputFormatError("no such file", path=recording)
+    regular_input(recording, "recording")
+    if truth is not None:
+        regular_input(truth, "truth")
+    if save is not None:
+        check_outputs({"the recording": recording, "--truth": truth}, {"--save": save})
+    from .rerun_view import write_rrd
+
     truth_df = None
     if truth is not None:
         import polars as pl
@@ -51,13 +58,16 @@ def view(
     if save is None and not spawn and not serve:
         save = recording.with_suffix(".rrd")
     if save is not None:
+        check_outputs({"the recording": recording, "--truth": truth}, {"--save": save})
         summary = write_rrd(recording, save, truth=truth_df, main_variant=variant, series_rate_hz=rate)
         if json_out:
             print(json.dumps(summary.to_dict(), indent=2))
         else:
-            print(f"wrote {summary.path} ({summary.size_bytes / 1e6:.1f} MB): variants {', '.join(summary.variants)}; "
+            from .errors import printable
+
+            print(f"wrote {printable(str(summary.path))} ({summary.size_bytes / 1e6:.1f} MB): variants {', '.join(summary.variants)}; "
                   f"filter health of {summary.main_variant}")
-            print(f"open it with: rerun {summary.path}")
+            print(f"open it with: rerun {printable(str(summary.path))}")
     if spawn or serve:
         import rerun as rr
 
