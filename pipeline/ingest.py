@@ -401,9 +401,6 @@ def ingest_captures(
     dict
         The integrity report (also stored as ``insgps.ingest_report``).
     """
-    from . import mcapio
-    from .bp3010 import format_utc_ns
-
     say = progress or (lambda s: None)
     rot = _parse_vector(imu_rotation_deg, "imu-rotation")
     lever = _parse_vector(lever_arm_m, "lever-arm")
@@ -431,11 +428,40 @@ def ingest_captures(
         "gps_stream": _stream_report(g.t_ns),
         "output": str(output),
     }
-    t_imu = imu_s.t_ns
-    overlap = (g.t_ns.size > 0 and g.t_ns[-1] >= t_imu[0] and g.t_ns[0] <= t_imu[-1])
-    report["overlap"] = bool(overlap)
-
     say("writing MCAP")
+    write_recording(output, imu_s, g, report, sources, rot=rot, lever=lever,
+                    start_time_source=str(imu_src.get("start_time_source", "")))
+    report["sources"] = sources
+    return report
+
+
+#: queued message bytes after which :func:`write_recording` writes chunks while copying
+COPY_FLUSH_BYTES = 8 << 20
+
+
+def write_recording(output, imu_s: ImuStream, g: GpsStream, report: dict, sources: list[dict], *,
+                    rot: np.ndarray, lever: np.ndarray, start_time_source: str = "",
+                    imu_metadata: dict[str, str] | None = None, gps_metadata: dict[str, str] | None = None,
+                    extra_metadata: Sequence[tuple[str, dict[str, str]]] = (),
+                    copy_from: Sequence | None = None) -> None:
+    """Write the recording's channels (see the module docstring) from parsed streams.
+
+    Every ingest path ends here (BP3010/UBX/text captures and ROS 2 bags): ``/imu/raw``,
+    ``/gps/fix`` (fixes with a position), ``/gps/velocity`` and ``/gps/quality``, then the
+    metadata ``insgps.sources``, ``insgps.ingest_report`` (``report`` as JSON, which gets
+    ``gps_fixes_without_height``, ``overlap`` and ``messages`` here) and ``insgps.mounting``.
+
+    ``imu_metadata`` / ``gps_metadata`` are added to the channel metadata of ``/imu/raw`` and
+    ``/gps/fix`` (default frame ids ``imu`` and ``gps``); ``extra_metadata`` records go after
+    the project's own. ``copy_from`` (a sequence of :class:`pipeline.mcapio.BatchStream`, read
+    in turn) copies every message of those streams unchanged (data, log time, publish time,
+    sequence) onto channels of the same topic, schema and metadata, interleaved by log time
+    with the recording's own messages (bounded memory).
+    """
+    from . import mcapio
+    from .bp3010 import format_utc_ns
+
+    t_imu = imu_s.t_ns
     n = g.t_ns.size
     cov = np.zeros((n, 9))
     known = np.all(np.isfinite(g.sigma_enu_m), axis=1)
@@ -446,41 +472,81 @@ def ingest_captures(
     # LocationFix covariance type: 2 DIAGONAL_KNOWN (the receiver's own figures), 1
     # APPROXIMATED (from the fix quality, GGA_QUALITY_SIGMA_M), 0 UNKNOWN
     cov_type = np.where(known, np.where(approx, 1, 2), 0).astype(np.uint32)
+    cov_full = getattr(g, "covariance_enu", None)  # (N, 9) with its own type, when the source has one
+    if cov_full is not None:
+        cov = np.asarray(cov_full, np.float64)
+        cov_type = np.asarray(g.covariance_type, np.uint32)
+    overlap = (n > 0 and t_imu.size > 0 and g.t_ns[-1] >= t_imu[0] and g.t_ns[0] <= t_imu[-1])
+    report["overlap"] = bool(overlap)
     has_pos = np.isfinite(g.lat_deg) & np.isfinite(g.lon_deg) & np.isfinite(g.height_m)
     report["gps_fixes_without_height"] = int(np.count_nonzero(np.isfinite(g.lat_deg) & ~np.isfinite(g.height_m)))
+    imu_md = {"frame_id": "imu", **(imu_metadata or {})}
+    fix_md = {"frame_id": "gps", **(gps_metadata or {})}
     # chunks compressed on two threads where there are two CPUs (the file is the same)
     with mcapio.McapBulkWriter(output, threads=2 if _cpus() > 1 else 1) as w:
-        ch_imu = w.add_channel("/imu/raw", "insgps.ImuIncrements", metadata={"frame_id": "imu"})
-        ch_fix = w.add_channel("/gps/fix", "foxglove.LocationFix", metadata={"frame_id": "gps"})
+        ch_imu = w.add_channel("/imu/raw", "insgps.ImuIncrements", metadata=imu_md)
+        ch_fix = w.add_channel("/gps/fix", "foxglove.LocationFix", metadata=fix_md)
         ch_vel = w.add_channel("/gps/velocity", "insgps.GpsVelocity")
         ch_q = w.add_channel("/gps/quality", "insgps.GpsQuality")
-        w.write(ch_imu, t_imu, {
+        sel = np.flatnonzero(has_pos)
+        rows = [(ch_imu, t_imu, {
             "dtheta_x_rad": imu_s.dtheta[:, 0], "dtheta_y_rad": imu_s.dtheta[:, 1],
             "dtheta_z_rad": imu_s.dtheta[:, 2], "dv_x_m_per_s": imu_s.dv[:, 0],
             "dv_y_m_per_s": imu_s.dv[:, 1], "dv_z_m_per_s": imu_s.dv[:, 2],
-            "dt_s": imu_s.dt_s, "counter": imu_s.counter, "status": imu_s.status})
-        sel = np.flatnonzero(has_pos)
+            "dt_s": imu_s.dt_s, "counter": imu_s.counter, "status": imu_s.status})]
         if sel.size:
-            w.write(ch_fix, g.t_ns[sel], {
+            rows.append((ch_fix, g.t_ns[sel], {
                 "latitude": g.lat_deg[sel], "longitude": g.lon_deg[sel], "altitude": g.height_m[sel],
                 "position_covariance": cov[sel], "position_covariance_type": cov_type[sel],
-                "frame_id": "gps"})
+                "frame_id": fix_md["frame_id"]}))
         if n:
-            w.write(ch_vel, g.t_ns, {
+            rows.append((ch_vel, g.t_ns, {
                 "vel_n_m_per_s": g.vel_ned[:, 0], "vel_e_m_per_s": g.vel_ned[:, 1],
                 "vel_d_m_per_s": g.vel_ned[:, 2], "speed_m_per_s": g.speed_m_s,
-                "course_deg": g.course_deg, "sigma_speed_m_per_s": g.sigma_speed_m_s})
-            w.write(ch_q, g.t_ns, {
+                "course_deg": g.course_deg, "sigma_speed_m_per_s": g.sigma_speed_m_s}))
+            rows.append((ch_q, g.t_ns, {
                 "fix_type": g.fix_type, "num_satellites": g.num_sv, "hdop": g.hdop, "vdop": g.vdop,
                 "pdop": g.pdop, "sigma_lat_m": g.sigma_llh_m[:, 0], "sigma_lon_m": g.sigma_llh_m[:, 1],
-                "sigma_alt_m": g.sigma_llh_m[:, 2]})
+                "sigma_alt_m": g.sigma_llh_m[:, 2]}))
+        pos = [0] * len(rows)
+
+        def emit(t_end: int | None) -> None:
+            for k, (cid, t, cols) in enumerate(rows):
+                a = pos[k]
+                b = t.size if t_end is None else int(np.searchsorted(t, t_end, side="left"))
+                if b > a:
+                    w.write(cid, t[a:b], {c: (v[a:b] if isinstance(v, np.ndarray) else v) for c, v in cols.items()})
+                    pos[k] = b
+
+        if copy_from:
+            out_ids: dict[tuple, int] = {}
+            for stream in copy_from:
+                for batch in stream:
+                    t_end = None
+                    for cid, msgs in batch.messages.items():
+                        if not len(msgs):
+                            continue
+                        ch = stream.channels[cid]
+                        sch = stream.schemas.get(ch.schema_id)
+                        key = (ch.topic, ch.message_encoding, None if sch is None else (sch.name, sch.data))
+                        new = out_ids.get(key)
+                        if new is None:
+                            new = out_ids[key] = w.copy_channel_record(sch, ch)
+                        w.copy_messages(new, msgs)
+                        t_max = int(msgs.log_time.max()) + 1
+                        t_end = t_max if t_end is None else max(t_end, t_max)
+                    if t_end is not None:
+                        emit(t_end)
+                    if w.pending_bytes >= COPY_FLUSH_BYTES:
+                        w.flush()
+        emit(None)
         report["messages"] = {"/imu/raw": int(t_imu.size), "/gps/fix": int(sel.size),
                               "/gps/velocity": int(n), "/gps/quality": int(n)}
         w.add_metadata("insgps.sources", {
             "files": json.dumps(sources),
-            "imu_format": imu_src["format"],
+            "imu_format": sources[0]["format"],
             "gps_formats": ",".join(s["format"] for s in sources[1:]),
-            "start_time_source": str(imu_src.get("start_time_source", "")),
+            "start_time_source": start_time_source,
             "imu_time_start_utc": format_utc_ns(int(t_imu[0])),
         })
         w.add_metadata("insgps.ingest_report", {"json": json.dumps(report, default=_json_default)})
@@ -488,8 +554,8 @@ def ingest_captures(
             "imu_rotation_deg": json.dumps(rot.tolist()), "lever_arm_m": json.dumps(lever.tolist()),
             "imu_rotation_convention": "roll, pitch, yaw of C_vb (ZYX), degrees",
             "lever_arm_frame": "body (forward-right-down), IMU to antenna, metres"})
-    report["sources"] = sources
-    return report
+        for name, md in extra_metadata:
+            w.add_metadata(name, md)
 
 
 def _json_default(o):
