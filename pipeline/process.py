@@ -355,6 +355,7 @@ class ProcessResult:
     output_bytes: int
     in_place: bool = False
     timing: dict[str, float] = field(default_factory=dict)
+    ros2: dict | None = None  # a ROS 2 bag's conversion report (topics, time offsets, repairs)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -1002,7 +1003,7 @@ class _Stream:
     (and encoded) only for the rows of the window, so that no encoded copy of a whole channel
     exists at any time."""
 
-    def __init__(self, cid: int, t_ns: np.ndarray, columns=None, messages=None) -> None:
+    def __init__(self, cid: int, t_ns: np.ndarray, columns=None, messages=None, encoded=None) -> None:
         t_ns = np.asarray(t_ns, dtype=np.int64)
         self.order = None
         if t_ns.shape[0] > 1 and (np.diff(t_ns) < 0).any():
@@ -1012,6 +1013,7 @@ class _Stream:
         self.t_ns = t_ns
         self.columns = columns  # rows (slice or index array) -> bulk-codec columns
         self.messages = messages  # or: list of serialized messages (bytes)
+        self.encoded = encoded  # or: (rows, log times) -> (buffer, offsets), e.g. ROS 2 CDR
         self.pos = 0
 
     def __len__(self) -> int:
@@ -1029,6 +1031,9 @@ class _Stream:
             from .protocodec import messages_to_buffer
 
             buf, off = messages_to_buffer([self.messages[i] for i in np.arange(n)[rows].tolist()])
+            writer.write_encoded(self.cid, t, buf, off)
+        elif self.encoded is not None:
+            buf, off = self.encoded(rows, t)
             writer.write_encoded(self.cid, t, buf, off)
         else:
             writer.write(self.cid, t, self.columns(rows))
@@ -1165,6 +1170,113 @@ class _VariantOut:
         self.events = []
 
 
+OUTPUT_ENCODINGS = ("protobuf", "ros2")
+"""``--output-encoding``: the ``/nav`` channels as protobuf (the default: Foxglove schemas and
+``insgps.*``) or as ROS 2 messages in CDR (:mod:`pipeline.ros2out`)."""
+
+
+def _ros2_metadata(name: str, origin) -> dict[str, str]:
+    from .ros2out import MAP_FRAME
+
+    return {"variant": name, "frame_id": MAP_FRAME, "origin_lat_deg": repr(origin[0] * RAD_TO_DEG),
+            "origin_lon_deg": repr(origin[1] * RAD_TO_DEG), "origin_height_m": repr(float(origin[2]))}
+
+
+def ros2_variant_streams(writer, res: VariantResult, t0_ns: int, origin, state_rate_hz: float | None = None
+                         ) -> list[_Stream]:
+    """:func:`variant_streams` in ROS 2 messages (:mod:`pipeline.ros2out`): ``odometry``,
+    ``fix`` and ``ins_error`` of one variant; ``origin`` (lat rad, lon rad, h m) of the map
+    frame."""
+    from . import ros2out
+
+    name = res.name
+    base = f"{NAV_PREFIX}{name}"
+    md = _ros2_metadata(name, origin)
+    nav = res.nav
+    t_state = _t_ns(t0_ns, nav.t_s)
+    sidx = np.arange(t_state.shape[0]) if state_rate_hz is None else _decimate(t_state, state_rate_hz)
+    idx = _decimate(t_state, FIX_RATE_HZ)
+    streams = [
+        _Stream(ros2out.register(writer, f"{base}/odometry", ros2out.ODOMETRY, md), t_state[sidx],
+                encoded=lambda rows, t: ros2out.odometry(nav, sidx[rows], t, origin)),
+        _Stream(ros2out.register(writer, f"{base}/fix", ros2out.NAVSATFIX, {"variant": name}), t_state[idx],
+                encoded=lambda rows, t: ros2out.navsatfix(nav, idx[rows], t)),
+    ]
+    filt = res.filt
+    t_f = _t_ns(t0_ns, filt.t_s)
+    if t_f.shape[0] and _has_values(filt.ins_error):
+        streams.append(_Stream(ros2out.register(writer, f"{base}/ins_error", ros2out.INS_ERROR, {"variant": name}),
+                               t_f, encoded=lambda rows, t: ros2out.ins_error(name, filt, rows, t)))
+    return streams
+
+
+class _Ros2VariantOut(_VariantOut):
+    """:class:`_VariantOut` in ROS 2 messages (the channels of :func:`ros2_variant_streams`);
+    events are counted for the summary, not written."""
+
+    def __init__(self, writer, name: str, t0_ns: int, origin, state_rate_hz: float | None = None) -> None:
+        from . import ros2out
+
+        self.w = writer
+        self.name = name
+        self.t0_ns = t0_ns
+        self.origin = origin
+        self.state_dec = _BinDecimator(state_rate_hz) if state_rate_hz is not None else None
+        self.fix_dec = _BinDecimator(FIX_RATE_HZ)
+        base = f"{NAV_PREFIX}{name}"
+        self.cid = {"odometry": ros2out.register(writer, f"{base}/odometry", ros2out.ODOMETRY,
+                                                 _ros2_metadata(name, origin)),
+                    "fix": ros2out.register(writer, f"{base}/fix", ros2out.NAVSATFIX, {"variant": name})}
+        if name != REFERENCE_VARIANT:
+            self.cid["ins_error"] = ros2out.register(writer, f"{base}/ins_error", ros2out.INS_ERROR,
+                                                     {"variant": name})
+        self.counts = {f"{base}/{s}": 0 for s in self.cid}
+        self.events: list = []
+        self.summary = VariantSummary(name, 0, 0, 0, 0, 0, 0)
+
+    def _put_encoded(self, suffix: str, t_ns: np.ndarray, build) -> None:
+        n = int(t_ns.shape[0])
+        if not n:
+            return
+        buf, off = build()
+        self.w.write_encoded(self.cid[suffix], t_ns, buf, off)
+        self.counts[f"{NAV_PREFIX}{self.name}/{suffix}"] += n
+
+    def window(self, res: VariantResult) -> None:
+        from . import ros2out
+
+        nav = res.nav
+        t_state = _t_ns(self.t0_ns, nav.t_s)
+        if not t_state.shape[0] and not res.events:
+            return
+        sidx = np.arange(t_state.shape[0]) if self.state_dec is None else self.state_dec(t_state)
+        self._put_encoded("odometry", t_state[sidx], lambda: ros2out.odometry(nav, sidx, t_state[sidx], self.origin))
+        idx = self.fix_dec(t_state)
+        self._put_encoded("fix", t_state[idx], lambda: ros2out.navsatfix(nav, idx, t_state[idx]))
+        filt = res.filt
+        t_f = _t_ns(self.t0_ns, filt.t_s)
+        if "ins_error" in self.cid:
+            self._put_encoded("ins_error", t_f, lambda: ros2out.ins_error(self.name, filt, slice(None), t_f))
+        self.events = sorted(self.events + list(res.events), key=lambda e: e.t_s)
+        t_last = float(nav.t_s[-1]) if t_state.shape[0] else -np.inf
+        j = 0
+        while j < len(self.events) and self.events[j].t_s <= t_last:
+            j += 1
+        self._events(self.events[:j])
+        self.events = self.events[j:]
+        s = summarize_variant(res)
+        acc = self.summary
+        acc.states = self.counts[f"{NAV_PREFIX}{self.name}/odometry"]
+        acc.epochs += s.epochs
+        acc.fixes_rejected += s.fixes_rejected
+
+    def _events(self, events) -> None:
+        kinds = [e.kind for e in events]
+        self.summary.outages += kinds.count("outage_start")
+        self.summary.mode_switches += kinds.count("mode_switch")
+        self.summary.events += len(kinds)
+
+
 def _innovation_columns(inn, rows=slice(None)) -> dict:
     z = np.asarray(inn.z, dtype=np.float64).reshape(-1, 3)[rows]
     s = np.asarray(inn.sigma, dtype=np.float64).reshape(-1, 3)[rows]
@@ -1245,6 +1357,9 @@ def write_output(
     summaries: dict | None = None,
     state_rates: dict[str, float] | None = None,
     overlap: bool = False,
+    encoding: str = "protobuf",
+    origin: tuple[float, float, float] | None = None,
+    read_only_topics: Sequence[str] = (),
 ) -> dict[str, int]:
     """Write the output recording atomically; return the message count of every topic.
 
@@ -1276,8 +1391,19 @@ def write_output(
     the engine (whose kernels release the GIL) computes chunk ``k + 1`` while chunk ``k``
     and its results are encoded, compressed and written. The calls and their order are
     those of the sequential run, so the file is byte for byte the same.
+
+    ``encoding`` ``"ros2"`` writes the variants' results as ROS 2 messages
+    (:func:`ros2_variant_streams`, :class:`_Ros2VariantOut`; ``origin`` = lat, lon (rad),
+    height (m) of their map frame) instead of protobuf. ``read_only_topics`` are read (the
+    IMU still feeds the engine) but not copied into the output.
     """
     from .mcapio import McapBulkWriter, open_batches
+
+    if encoding not in OUTPUT_ENCODINGS:
+        raise ConfigError(f"--output-encoding {encoding!r}: expected one of {', '.join(OUTPUT_ENCODINGS)}")
+    ros2 = encoding == "ros2"
+    if ros2 and origin is None:
+        raise ConfigError("the ros2 output encoding needs the map frame's origin (a GPS fix)")
 
     rates = dict(state_rates or {})
 
@@ -1285,20 +1411,31 @@ def write_output(
     with McapBulkWriter(path, compression=compression, lz4_level=OUTPUT_LZ4_LEVEL,
                         threads=2 if overlap else 1) as w:
         new_ids: dict[int, int] = {}
+        read_only = [recording.channels[c].topic for c in sorted(recording.channels)
+                     if recording.channels[c].topic in read_only_topics]
         for cid in sorted(recording.channels):
             ch = recording.channels[cid]
-            if _replaced(ch.topic, replace_prefixes):
+            if _replaced(ch.topic, replace_prefixes) or ch.topic in read_only_topics:
                 continue
             # under the input's ids: the input's chunks can then be copied verbatim
             new_ids[cid] = w.copy_channel_record(recording.schemas.get(ch.schema_id), ch, same_id=True)
             counts[ch.topic] = 0
         streams: list[_Stream] = []
+        def streams_of(res):
+            if ros2:
+                return ros2_variant_streams(w, res, t0_ns, origin, rates.get(res.name))
+            return variant_streams(w, res, t0_ns, gps_t_s, outage_s, rates.get(res.name))
+
         for res in results:
-            streams.extend(variant_streams(w, res, t0_ns, gps_t_s, outage_s, rates.get(res.name)))
+            streams.extend(streams_of(res))
             if summaries is not None:
                 summaries[res.name] = summarize_variant(res, rates.get(res.name))
-        outs = ({n: _VariantOut(w, n, t0_ns, rates.get(n)) for n in feed.run.paper}
-                if feed is not None else {})
+        if feed is None:
+            outs = {}
+        elif ros2:
+            outs = {n: _Ros2VariantOut(w, n, t0_ns, origin, rates.get(n)) for n in feed.run.paper}
+        else:
+            outs = {n: _VariantOut(w, n, t0_ns, rates.get(n)) for n in feed.run.paper}
         hashers = _Digests(recording.channels) if digests is not None else None
 
         t_ends: list[int] = []  # the log-time boundaries of the copied input chunks
@@ -1338,7 +1475,7 @@ def write_output(
                 w.flush()
 
         if stream_input:
-            copied = [recording.channels[c].topic for c in new_ids]
+            copied = [recording.channels[c].topic for c in new_ids] + read_only
             t_end = None
             ahead = None
             if overlap and feed is not None:
@@ -1373,7 +1510,7 @@ def write_output(
                 if name in outs:
                     outs[name].window(r)
                 else:
-                    late.extend(variant_streams(w, r, t0_ns, gps_t_s, outage_s, rates.get(name)))
+                    late.extend(streams_of(r))
                     if summaries is not None:
                         summaries[name] = summarize_variant(r, rates.get(name))
             # the whole-recording results (ekf15, smoother) are written piece by piece, at the
@@ -1583,6 +1720,11 @@ def process_recording(
     on_progress: Callable[[float], None] | None = None,
     workers: int | None = None,
     overrides: dict[str, dict] | None = None,
+    output_encoding: str = "protobuf",
+    imu_topic: str | None = None,
+    gps_topic: str | None = None,
+    velocity_topic: str | None = None,
+    read_only_topics: Sequence[str] = (),
 ) -> ProcessResult:
     """Process one recording (see the module docstring).
 
@@ -1608,6 +1750,11 @@ def process_recording(
     workers : threads running the variants side by side (see
         :class:`navcore.engine.StreamRun`); None = the CPUs available to the process, 1 = in
         turn. The output does not depend on it.
+    output_encoding : ``"protobuf"`` (default) or ``"ros2"``: the ``/nav`` channels as ROS 2
+        messages (:mod:`pipeline.ros2out`); see :data:`OUTPUT_ENCODINGS`.
+    imu_topic, gps_topic, velocity_topic : for a ROS 2 bag (:func:`process_ros2_bag`), the
+        topics to use when the bag has several of a type.
+    read_only_topics : input topics that feed the run but are not copied.
 
     Returns
     -------
@@ -1621,6 +1768,16 @@ def process_recording(
     say = progress or (lambda _phase: None)
     input_path = Path(input_path)
     resolve_variants(variants)  # an unknown name fails before any reading
+    if output_encoding not in OUTPUT_ENCODINGS:
+        raise ConfigError(f"--output-encoding {output_encoding!r}: expected one of {', '.join(OUTPUT_ENCODINGS)}")
+    from .ros2bag import is_ros2_bag
+
+    if is_ros2_bag(input_path):
+        return process_ros2_bag(input_path, output_path, config_path=config_path, variants=variants,
+                                in_place=in_place, progress=progress, compression=compression,
+                                on_progress=on_progress, workers=workers, output_encoding=output_encoding,
+                                imu_topic=imu_topic, gps_topic=gps_topic, velocity_topic=velocity_topic,
+                                provenance_extra=provenance_extra, overrides=overrides)
     doc, text = load_config(config_path)
     if overrides:
         doc = {k: dict(v) for k, v in doc.items()}
@@ -1701,11 +1858,18 @@ def process_recording(
     digests: dict[str, str] | None = {} if in_place else None
     sums: dict[str, VariantSummary] = {}
     try:
+        origin = None
+        if output_encoding == "ros2":
+            if not inputs.gps.t_s.shape[0]:
+                raise MissingChannelError("the ros2 output encoding needs a GPS fix (the map frame's origin)",
+                                          path=input_path, topic=FIX_TOPIC)
+            origin = (float(inputs.gps.lat_rad[0]), float(inputs.gps.lon_rad[0]), float(inputs.gps.height_m[0]))
         counts = write_output(output_path, recording, whole, inputs.t0_ns, inputs.gps.t_s, prov,
                               outage_s=config.outage_threshold_s, replace_prefixes=replace_prefixes,
                               extra=extra, compression=compression, stream_input=True, digests=digests,
                               feed=feed, summaries=sums, overlap=_parallel(workers),
-                              state_rates={REFERENCE_VARIANT: REFERENCE_RATE_HZ} if reference_added(variants) else None)
+                              state_rates={REFERENCE_VARIANT: REFERENCE_RATE_HZ} if reference_added(variants) else None,
+                              encoding=output_encoding, origin=origin, read_only_topics=read_only_topics)
     except ValueError as e:
         raise RecordingError(f"cannot process: {e}", path=input_path) from e
     finally:
@@ -1745,6 +1909,61 @@ def process_recording(
         in_place=in_place,
         timing=timing,
     )
+
+
+def process_ros2_bag(
+    bag_path: str | Path,
+    output_path: str | Path | None = None,
+    *,
+    output_encoding: str = "protobuf",
+    imu_topic: str | None = None,
+    gps_topic: str | None = None,
+    velocity_topic: str | None = None,
+    in_place: bool = False,
+    provenance_extra: dict[str, str] | None = None,
+    **kw,
+) -> ProcessResult:
+    """Process a ROS 2 bag (a rosbag2 folder or its lone ``.mcap``), converting it on the fly.
+
+    The bag is converted (:func:`pipeline.ros2bag.convert_bag`, every message of the bag
+    copied as well) into a temporary recording beside the output, which is processed as
+    any recording and removed. The output holds the bag's messages unchanged (topics,
+    schemas, CDR bytes, log and publish times, sequence numbers, metadata records), the
+    ``/nav/<variant>/*`` results in ``output_encoding``, and, with the protobuf encoding,
+    the converted ``/imu/raw`` and ``/gps/*`` channels (what ``insgps view`` and
+    ``evaluate`` read); with ``ros2`` only CDR channels, so every reader of ROS 2 bags
+    reads the whole file. The provenance records the bag (name and SHA-256 of its files) and
+    the conversion report (``ros2_conversion``: topics, time offsets, repairs).
+    """
+    import tempfile
+
+    from .ros2bag import bag_files, convert_bag
+
+    if in_place:
+        raise ConfigError("--in-place is not available for a ROS 2 bag (the bag is never modified)",
+                          path=bag_path)
+    bag_path = Path(bag_path)
+    files = bag_files(bag_path)
+    output_path = Path(output_path) if output_path is not None else default_output(bag_path)
+    if any(output_path.resolve() == f.resolve() for f in files):
+        raise ConfigError("output would overwrite the bag", path=output_path)
+    say = kw.get("progress") or (lambda _phase: None)
+    say("convert")
+    with tempfile.TemporaryDirectory(prefix=".insgps-ros2-", dir=output_path.parent) as tmp:
+        conv = Path(tmp) / "converted.mcap"
+        report = convert_bag(bag_path, conv, imu_topic=imu_topic, gps_topic=gps_topic,
+                             velocity_topic=velocity_topic, copy_bag=True)
+        sha = hashlib.sha256("".join(s["sha256"] for s in report["sources"][0]["files"]).encode()).hexdigest() \
+            if len(files) > 1 else report["sources"][0]["files"][0]["sha256"]
+        prov = {"input_name": bag_path.name, "input_sha256": sha,
+                "ros2_conversion": json.dumps(report["ros2"], default=str), **(provenance_extra or {})}
+        read_only = (IMU_TOPIC, FIX_TOPIC, VEL_TOPIC, QUALITY_TOPIC) if output_encoding == "ros2" else ()
+        res = process_recording(conv, output_path, output_encoding=output_encoding, provenance_extra=prov,
+                                read_only_topics=read_only, **kw)
+    res.input = str(bag_path)
+    res.input_sha256 = sha
+    res.ros2 = report["ros2"]
+    return res
 
 
 def _suppress():
