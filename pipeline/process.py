@@ -1408,8 +1408,10 @@ def write_output(
     rates = dict(state_rates or {})
 
     counts: dict[str, int] = {}
+    # a ROS 2 bag's profile (MCAP specification, "Well-known profiles"): rosbags and
+    # rosbag2 read only files that declare it
     with McapBulkWriter(path, compression=compression, lz4_level=OUTPUT_LZ4_LEVEL,
-                        threads=2 if overlap else 1) as w:
+                        threads=2 if overlap else 1, profile="ros2" if ros2 else "") as w:
         new_ids: dict[int, int] = {}
         read_only = [recording.channels[c].topic for c in sorted(recording.channels)
                      if recording.channels[c].topic in read_only_topics]
