@@ -84,9 +84,35 @@ def _summary(report: dict) -> str:
     return "\n".join(lines)
 
 
+def _ros2_summary(report: dict) -> str:
+    r = report["ros2"]
+    lines = [f"wrote {report['output']}"]
+    st = report["imu"]["stream"]
+    lines.append(f"IMU  ros2 {r['imu_topic']}: {st.get('count', 0)} samples, "
+                 f"{_fmt_time(st.get('time_start_ns'))} .. {_fmt_time(st.get('time_end_ns'))}, "
+                 f"{st.get('span_s', 0.0):.1f} s, gaps {st.get('n_gaps', 0)}")
+    gs = report["gps_stream"]
+    lines.append(f"GPS  ros2 {r['gps_topic']}: {gs.get('count', 0)} fixes ({report['gps'][0]['no_fix']} without a fix)"
+                 + (f", velocity from {r['velocity_topic']}" if r["velocity_topic"] else ", no velocity topic"))
+    for role, t in r["time"].items():
+        off = t.get("log_minus_stamp_s")
+        lines.append(f"time {role} {t['topic']}: {t['time_source']}"
+                     + (f", log time - stamp median {off['median'] * 1e3:.3f} ms "
+                        f"(min {off['min'] * 1e3:.3f}, max {off['max'] * 1e3:.3f})" if off else ""))
+    if r["unused_topics"]:
+        lines.append("not used: " + ", ".join(r["unused_topics"]))
+    for rep in r["repairs"]:
+        lines.append(f"repair: {rep}")
+    if not report.get("overlap", True):
+        lines.append("warning: the IMU and GPS time spans do not overlap")
+    m = report["messages"]
+    lines.append("channels: " + ", ".join(f"{k} {v}" for k, v in m.items()))
+    return "\n".join(lines)
+
+
 def ingest(
-    imu: str = typer.Option(..., "--imu", help="IMU capture (BP3010, UBX, KF-GINS text or CSV)."),
-    gps: List[str] = typer.Option(..., "--gps", help="GPS log (NMEA, UBX or KF-GINS text); repeatable."),
+    imu: Optional[str] = typer.Option(None, "--imu", help="IMU capture (BP3010, UBX, KF-GINS text or CSV)."),
+    gps: Optional[List[str]] = typer.Option(None, "--gps", help="GPS log (NMEA, UBX or KF-GINS text); repeatable."),
     output: str = typer.Option(..., "-o", "--output", help="Output MCAP recording."),
     imu_format: Optional[str] = typer.Option(None, "--imu-format", help="bp3010 | ubx | kfgins | csv (default: detected)."),
     gps_format: Optional[str] = typer.Option(None, "--gps-format", help="nmea | ubx | kfgins (default: detected)."),
@@ -96,14 +122,35 @@ def ingest(
     imu_rotation: Optional[str] = typer.Option(None, "--imu-rotation", help="IMU mounting ROLL,PITCH,YAW in degrees (metadata)."),
     lever_arm: Optional[str] = typer.Option(None, "--lever-arm", help="IMU-to-antenna lever arm X,Y,Z in metres, body axes (metadata)."),
     csv: Optional[List[str]] = typer.Option(None, "--csv", help="Generic CSV option KEY=VALUE (time, gyro, accel, gyro_unit, accel_unit, kind, time_base); repeatable."),
+    ros2: Optional[str] = typer.Option(None, "--ros2", help="A ROS 2 bag (rosbag2 folder or its .mcap) instead of --imu/--gps."),
+    imu_topic: Optional[str] = typer.Option(None, "--imu-topic", help="ROS 2 bag: the sensor_msgs/msg/Imu topic (when there are several)."),
+    gps_topic: Optional[str] = typer.Option(None, "--gps-topic", help="ROS 2 bag: the sensor_msgs/msg/NavSatFix topic (when there are several)."),
+    velocity_topic: Optional[str] = typer.Option(None, "--velocity-topic", help="ROS 2 bag: the TwistWithCovarianceStamped or Odometry velocity topic."),
     as_json: bool = typer.Option(False, "--json", help="Print the integrity report as JSON."),
 ) -> None:
-    """Turn raw IMU and GPS captures into an MCAP recording and print the integrity report."""
+    """Turn raw IMU and GPS captures (or a ROS 2 bag) into an MCAP recording and print the
+    integrity report."""
+    from .errors import ConfigError
     from .ingest import _json_default, ingest_captures
 
     from rich.console import Console
 
     err = Console(stderr=True)
+    if ros2 is not None:
+        if imu is not None or gps:
+            raise ConfigError("--ros2 excludes --imu and --gps (the bag holds both)")
+        from .ros2bag import convert_bag
+
+        with err.status("ingesting") as status:
+            report = convert_bag(ros2, output, imu_topic=imu_topic, gps_topic=gps_topic,
+                                 velocity_topic=velocity_topic, imu_rotation_deg=imu_rotation,
+                                 lever_arm_m=lever_arm, progress=lambda s: status.update(s))
+        sys.stdout.write((json.dumps(report, default=_json_default) if as_json else _ros2_summary(report)) + "\n")
+        return
+    if imu is None or not gps:
+        raise ConfigError("give --imu FILE and --gps FILE (or --ros2 BAG)")
+    if imu_topic or gps_topic or velocity_topic:
+        raise ConfigError("--imu-topic, --gps-topic and --velocity-topic apply to --ros2 bags")
     with err.status("ingesting") as status:
         report = ingest_captures(
             imu=imu, gps=gps, output=output, imu_format=imu_format, gps_format=gps_format,

@@ -13,7 +13,7 @@ def register(app: typer.Typer) -> None:
 
 
 def process(
-    recording: str = typer.Argument(..., help="Input recording (.mcap with /imu/raw and /gps/fix)."),
+    recording: str = typer.Argument(..., help="Input recording (.mcap with /imu/raw and /gps/fix), or a ROS 2 bag (folder or .mcap)."),
     output: Optional[str] = typer.Option(None, "--output", "-o", help="Output recording (default: <stem>.nav.mcap beside the input)."),
     config: Optional[str] = typer.Option(None, "--config", help="Processing configuration (TOML, see docs/config.md)."),
     variants: Optional[str] = typer.Option(None, "--variants", help="Comma list of variants, or 'all' (default: combined_constrained for a BP3010 capture, ekf15 for any other IMU; ins_only is always added)."),
@@ -21,6 +21,10 @@ def process(
     heading: Optional[float] = typer.Option(None, "--heading", help="Known initial heading of the vehicle, degrees from north."),
     in_place: bool = typer.Option(False, "--in-place", help="Replace the input after the new file has been verified."),
     rrd: Optional[str] = typer.Option(None, "--rrd", help="Also write the Rerun recording to this .rrd ('auto': beside the output)."),
+    output_encoding: str = typer.Option("protobuf", "--output-encoding", help="protobuf (default) | ros2: the /nav results as ROS 2 messages (nav_msgs/Odometry, sensor_msgs/NavSatFix, insgps_msgs/InsError)."),
+    imu_topic: Optional[str] = typer.Option(None, "--imu-topic", help="ROS 2 bag input: the sensor_msgs/msg/Imu topic (when there are several)."),
+    gps_topic: Optional[str] = typer.Option(None, "--gps-topic", help="ROS 2 bag input: the sensor_msgs/msg/NavSatFix topic (when there are several)."),
+    velocity_topic: Optional[str] = typer.Option(None, "--velocity-topic", help="ROS 2 bag input: the TwistWithCovarianceStamped or Odometry velocity topic."),
     as_json: bool = typer.Option(False, "--json", help="Print a machine-readable summary."),
 ) -> None:
     """Run the variants on a recording and write a new recording with every input channel
@@ -35,7 +39,7 @@ def process(
     from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn
 
     err = Console(stderr=True)
-    labels = {"read": "reading", "run": "preparing", "write": "mechanization + filters + writing",
+    labels = {"convert": "converting the ROS 2 bag", "read": "reading", "run": "preparing", "write": "mechanization + filters + writing",
               "verify": "verifying"}
     with Progress(TextColumn("{task.description}"), BarColumn(), TaskProgressColumn(), TimeElapsedColumn(),
                   console=err, transient=True, disable=not err.is_terminal) as bar:
@@ -54,7 +58,9 @@ def process(
             flt["initial_heading_deg"] = float(heading)
         res = process_recording(recording, output, config_path=config, variants=variants,
                                 in_place=in_place, progress=progress, on_progress=fraction,
-                                overrides={"filter": flt} if flt else None)
+                                overrides={"filter": flt} if flt else None,
+                                output_encoding=output_encoding, imu_topic=imu_topic, gps_topic=gps_topic,
+                                velocity_topic=velocity_topic)
     rrd_summary = None
     if rrd is not None:
         from pathlib import Path
@@ -89,6 +95,14 @@ def process(
     if flagged:
         out.print(f"inconsistent (mean GPS position NIS per degree of freedom outside 0.5-2; the noise model does "
                   f"not match these data): {', '.join(flagged)}")
+    if res.ros2 is not None:
+        r = res.ros2
+        offs = ", ".join(f"{k} {t['topic']} {t['time_source']}"
+                         + (f" (log time - stamp {t['log_minus_stamp_s']['median'] * 1e3:.3f} ms)"
+                            if t.get("log_minus_stamp_s") else "") for k, t in r["time"].items())
+        out.print(f"ROS 2 bag: {offs}", markup=False)
+        for rep in r["repairs"]:
+            out.print(f"repair: {rep}", markup=False)
     out.print(f"time: read {t['read_s']:.2f} s, mechanization + filters {t['run_s']:.2f} s, "
               f"write {t['write_s']:.2f} s" + (f", verify {t['verify_s']:.2f} s" if "verify_s" in t else ""))
     if rrd_summary is not None:
