@@ -86,6 +86,9 @@ _KEEP = {
 }
 
 
+_STAMP = ("header.stamp.sec", "header.stamp.nanosec")
+
+
 # ---------------------------------------------------------------------------------- files
 def _relative_file_paths(text: str) -> list[str]:
     """``relative_file_paths`` of a rosbag2 ``metadata.yaml`` (a YAML list of names)."""
@@ -248,7 +251,8 @@ def scan_bag(path, *, want: Sequence[str] | None = None) -> BagContents:
                             or (want is not None and ch.topic not in want)):
                         continue
                     try:
-                        c = decode(msgtype, msgs.data, msgs.offsets, path=f, topic=ch.topic, first_index=first)
+                        c = decode(msgtype, msgs.data, msgs.offsets, path=f, topic=ch.topic, first_index=first,
+                                   fields=_KEEP[msgtype] + _STAMP)
                     except CdrError as e:
                         raise CdrError(e.message, path=f, offset=batch.offset, topic=ch.topic) from None
                     decoded.setdefault(ch.topic, _Decoded()).add(msgtype, msgs.log_time, c)

@@ -171,26 +171,32 @@ class _Views:
             v = self._v[dt] = np.ndarray((s, m), dtype=dt, buffer=self.data, offset=0, strides=(1, s))
         return v
 
-    def read(self, p: np.ndarray, kind: str, big: np.ndarray | None) -> np.ndarray:
+    def read(self, p: np.ndarray, kind: str, big: np.ndarray | None, count: int = 1) -> np.ndarray:
+        """The values of ``kind`` at byte positions ``p`` (N,): (N,), or (N, count) for
+        ``count`` consecutive values from each position."""
         s = _SIZE[kind]
         if s == 1:
-            out = self.data[p]
+            out = self.data[p if count == 1 else p[:, None] + np.arange(count)]
             return out.view(np.int8) if kind == "i1" else out
         le = self.get("<" + kind)
         m = le.shape[1]
         row, col = p % s, p // s
+        if count > 1:
+            row, col = row[:, None], col[:, None] + np.arange(count)
         tail = col >= m  # the last few bytes: not in every row of the views
-        if tail.any():
+        any_tail = bool(tail.any())
+        if any_tail:
             col = np.where(tail, 0, col)
         out = le[row, col]
         if big is not None:
             out[big] = self.get(">" + kind)[row[big], col[big]]
-        if tail.any():
-            k = np.flatnonzero(tail)
-            raw = np.ascontiguousarray(self.data[p[k, None] + np.arange(s)])
+        if any_tail:
+            k = np.nonzero(tail)
+            pk = (p[:, None] + s * np.arange(count))[k] if count > 1 else p[k]
+            raw = np.ascontiguousarray(self.data[pk[:, None] + np.arange(s)])
             val = raw.view("<" + kind).reshape(-1)
             if big is not None:
-                val = np.where(big[k], raw.view(">" + kind).reshape(-1), val)
+                val = np.where(big[k[0]], raw.view(">" + kind).reshape(-1), val)
             out[k] = val
         return out
 
@@ -229,7 +235,7 @@ def _text(b: np.ndarray) -> str:
 
 
 def decode(msgtype: str, data, offsets, *, path=None, topic: str | None = None,
-           first_index: int = 0) -> dict:
+           first_index: int = 0, fields: Sequence[str] | None = None) -> dict:
     """Decode N CDR messages of ``msgtype`` (a key of :data:`LAYOUTS`) at once.
 
     Parameters
@@ -242,6 +248,9 @@ def decode(msgtype: str, data, offsets, *, path=None, topic: str | None = None,
         :func:`decode_spans` for explicit starts and lengths).
     path, topic, first_index
         For error messages (message numbers count from ``first_index``).
+    fields : names, optional
+        Only these numeric fields are gathered (all are still checked; strings and
+        ``big_endian`` are always returned).
 
     Returns
     -------
@@ -259,12 +268,13 @@ def decode(msgtype: str, data, offsets, *, path=None, topic: str | None = None,
     """
     offsets = np.asarray(offsets, dtype=np.int64)
     return decode_spans(msgtype, data, offsets[:-1], np.diff(offsets), path=path, topic=topic,
-                        first_index=first_index)
+                        first_index=first_index, fields=fields)
 
 
 def decode_spans(msgtype: str, data, starts, lengths, *, path=None, topic: str | None = None,
-                 first_index: int = 0) -> dict:
+                 first_index: int = 0, fields: Sequence[str] | None = None) -> dict:
     """:func:`decode` for messages at ``starts`` (N,) of ``lengths`` (N,) bytes."""
+    fields_wanted = None if fields is None else set(fields)
     fields = LAYOUTS[msgtype]
     buf = data if isinstance(data, np.ndarray) else np.frombuffer(data, np.uint8)
     buf = buf.reshape(-1).view(np.uint8)
@@ -328,15 +338,8 @@ def decode_spans(msgtype: str, data, starts, lengths, *, path=None, topic: str |
         over = np.flatnonzero(pos + size > avail)
         if over.size:
             fail(over[0], f"ends inside {f.name}")
-        p = base + pos
-        if f.count == 1:
-            out[f.name] = views.read(p, f.kind, big)
-        else:
-            step = _SIZE[f.kind]
-            cols = np.empty((n, f.count), dtype=np.dtype("<" + f.kind if step > 1 else f.kind).newbyteorder("="))
-            for j in range(f.count):
-                cols[:, j] = views.read(p + j * step, f.kind, big)
-            out[f.name] = cols
+        if fields_wanted is None or f.name in fields_wanted:
+            out[f.name] = views.read(base + pos, f.kind, big, f.count)
         pos = pos + size
     # what follows the last field can only be alignment padding (< 8 bytes)
     extra = np.flatnonzero(avail - pos >= 8)
