@@ -1269,6 +1269,7 @@ class _Ros2VariantOut(_VariantOut):
         acc.states = self.counts[f"{NAV_PREFIX}{self.name}/odometry"]
         acc.epochs += s.epochs
         acc.fixes_rejected += s.fixes_rejected
+        acc.add_nis(s.gps_pos_nis_mean, s.gps_pos_nis_count)
 
     def _events(self, events) -> None:
         kinds = [e.kind for e in events]

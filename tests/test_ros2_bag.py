@@ -28,7 +28,20 @@ ATOL_M = 1e-4
 
 
 @pytest.fixture(scope="module")
-def drive(tmp_path_factory):
+def config(tmp_path_factory) -> Path:
+    """Every key of the processing configuration (the table2 profile): the BP3010 path and
+    the ROS path then run the same filters (missing keys would take the defaults of the
+    recording's IMU: table2 for a BP3010, the generic MEMS model for any other)."""
+    from navcore.filter_config import FilterConfig
+    from pipeline.calibrate import dump_config
+
+    p = tmp_path_factory.mktemp("cfg") / "table2.toml"
+    p.write_text(dump_config(FilterConfig.from_profile("table2").to_dict()))
+    return p
+
+
+@pytest.fixture(scope="module")
+def drive(tmp_path_factory, config):
     """(BP3010 recording, its bag folder, the BP3010 recording processed)."""
     from pipeline.ingest import ingest_captures
     from pipeline.process import process_recording
@@ -40,7 +53,7 @@ def drive(tmp_path_factory):
     ingest_captures(files["imu"], [files["nmea"]], rec)
     bag = write_bag(d / "drive_bag", rec, latency_ns=LATENCY_NS)
     out = d / "bp3010.nav.mcap"
-    process_recording(rec, out, workers=1)
+    process_recording(rec, out, workers=1, variants=VARIANT, config_path=config)
     return rec, bag, out
 
 
@@ -93,12 +106,12 @@ def test_ingest_ros2_gives_the_bp3010_channels(drive, tmp_path, capsys):
     assert json.loads(md["angular_velocity_covariance"])[0] == pytest.approx(1e-6)
 
 
-def test_process_bag_same_navigation_as_bp3010_and_bag_copied(drive, tmp_path):
+def test_process_bag_same_navigation_as_bp3010_and_bag_copied(drive, config, tmp_path):
     from pipeline.process import process_recording
 
     rec, bag, ref_out = drive
     out = tmp_path / "bag.nav.mcap"
-    res = process_recording(bag, out, workers=1)
+    res = process_recording(bag, out, workers=1, variants=VARIANT, config_path=config)
     assert res.input == str(bag) and res.ros2["imu_topic"] == "/imu/data"
     a = _frame(ref_out, f"/nav/{VARIANT}/state")
     b = _frame(out, f"/nav/{VARIANT}/state")
@@ -119,7 +132,7 @@ def test_process_bag_same_navigation_as_bp3010_and_bag_copied(drive, tmp_path):
     assert o.metadata["insgps.provenance"]["input_name"] == bag.name
 
 
-def test_output_encoding_ros2_reads_back_with_rosbags_and_mcap_ros2(drive, tmp_path):
+def test_output_encoding_ros2_reads_back_with_rosbags_and_mcap_ros2(drive, config, tmp_path):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
@@ -129,7 +142,8 @@ def test_output_encoding_ros2_reads_back_with_rosbags_and_mcap_ros2(drive, tmp_p
     lone = tmp_path / "drive.mcap"  # the bag's .mcap alone, without metadata.yaml
     shutil.copy(next(bag.glob("*.mcap")), lone)
     out = tmp_path / "drive.ros2.mcap"
-    assert main(["process", str(lone), "-o", str(out), "--output-encoding", "ros2"]) == 0
+    assert main(["process", str(lone), "-o", str(out), "--output-encoding", "ros2", "--variants", VARIANT,
+                 "--config", str(config)]) == 0
     src = _rosbag_messages(lone)
     back = _rosbag_messages(out)
     for topic, msgs in src.items():  # every input message unchanged
