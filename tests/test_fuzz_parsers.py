@@ -30,7 +30,9 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 from corpus import SIDECAR, FRAME, audit_frames, random_truth, truth_bytes
 from pipeline.errors import InsgpsError
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+from shared_data import shared_data  # noqa: E402  (../shared/data, also from a worktree)
+
+DATA = shared_data()
 HANG_S = 10.0  # a parser call on a few kB taking longer than this is a hang
 HARD_KILL_S = 120.0
 

@@ -15,7 +15,9 @@ from navcore.units import KNOT_TO_M_PER_S
 from pipeline.errors import InputFormatError, InsgpsError
 from pipeline.nmea import frame_sentences, nmea_checksum, parse_nmea
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "gpsd-nmea"
+from shared_data import shared_data  # noqa: E402  (../shared/data, also from a worktree)
+
+DATA = shared_data() / "gpsd-nmea"
 LOGS = sorted(p.name for p in DATA.glob("*.log"))
 GGA_RMC = re.compile(r"^\$..(GGA|RMC),")
 # gpsd prints lat/lon with 9 decimals, altHAE and track with 4, speed with 3: half a unit of the

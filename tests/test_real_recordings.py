@@ -21,7 +21,9 @@ from pipeline.ingest import GGA_QUALITY_SIGMA_M, sigma_from_quality
 from pipeline.textlogs import gps_to_utc_ns, parse_imu_csv
 
 ROOT = Path(__file__).resolve().parents[1]
-KITS = ROOT.parent / "shared" / "data" / "real"
+from shared_data import shared_data  # noqa: E402  (../shared/data, also from a worktree)
+
+KITS = shared_data() / "real"
 
 
 # ------------------------------------------------------------------ fix quality -> sigma

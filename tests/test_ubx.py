@@ -13,7 +13,9 @@ from hypothesis import given, settings, strategies as st
 from pipeline.errors import InputFormatError, InsgpsError
 from pipeline.ubx import parse_ubx, scan_ubx
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+from shared_data import shared_data  # noqa: E402  (../shared/data, also from a worktree)
+
+SHARED = shared_data()
 ESF = SHARED / "gpsd-ublox-esf"
 PYUBX2 = SHARED / "pyubx2"
 SENSOR_NAMES = {14: "gyro_x", 13: "gyro_y", 5: "gyro_z", 16: "acc_x", 17: "acc_y", 18: "acc_z", 12: "gyro_temp"}
