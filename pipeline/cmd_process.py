@@ -101,6 +101,8 @@ def process(
                          + (f" (log time - stamp {t['log_minus_stamp_s']['median'] * 1e3:.3f} ms)"
                             if t.get("log_minus_stamp_s") else "") for k, t in r["time"].items())
         out.print(f"ROS 2 bag: {offs}", markup=False)
+        if r["unused_topics"]:
+            out.print("not used: " + ", ".join(r["unused_topics"]), markup=False)
         for rep in r["repairs"]:
             out.print(f"repair: {rep}", markup=False)
     out.print(f"time: read {t['read_s']:.2f} s, mechanization + filters {t['run_s']:.2f} s, "
