@@ -87,6 +87,7 @@ _KEEP = {
 
 
 _STAMP = ("header.stamp.sec", "header.stamp.nanosec")
+_SUMMARIZED = ("angular_velocity_covariance", "linear_acceleration_covariance", "orientation_covariance")
 
 
 # ---------------------------------------------------------------------------------- files
@@ -173,12 +174,19 @@ class _Decoded:
     cols: dict = field(default_factory=dict)
     frame_ids: dict = field(default_factory=dict)  # frame id -> message count
     child_frame_ids: dict = field(default_factory=dict)
+    summaries: dict = field(default_factory=dict)  # name -> [(distinct rows, counts)] per batch
 
     def add(self, msgtype: str, log_ns: np.ndarray, c: dict) -> None:
         self.log_ns.append(np.asarray(log_ns, np.int64).copy())
         self.stamp_ns.append(stamp_ns(c))
         for k in _KEEP[msgtype]:
-            self.cols.setdefault(k, []).append(np.asarray(c[k]).copy())
+            v = np.asarray(c[k])
+            if k in _SUMMARIZED:
+                # a driver's covariance rarely changes: its distinct rows and their counts
+                rows, counts = np.unique(v, axis=0, return_counts=True)
+                self.summaries.setdefault(k, []).append((rows, counts))
+            else:
+                self.cols.setdefault(k, []).append(v.copy())
         for key, store in (("header.frame_id", self.frame_ids), ("child_frame_id", self.child_frame_ids)):
             s = c.get(key)
             if s is not None:
@@ -189,6 +197,16 @@ class _Decoded:
     def arrays(self) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         cat = {k: np.concatenate(v) for k, v in self.cols.items()}
         return np.concatenate(self.log_ns), np.concatenate(self.stamp_ns), cat
+
+    def distinct(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """(distinct rows (K, m), message counts (K,)) of a summarized field."""
+        parts = self.summaries.get(name, [])
+        if not parts:
+            return np.zeros((0, 9)), np.zeros(0, np.int64)
+        rows = np.concatenate([r for r, _ in parts])
+        counts = np.concatenate([c for _, c in parts])
+        u, inv = np.unique(rows, axis=0, return_inverse=True)
+        return u, np.bincount(inv.reshape(-1), weights=counts, minlength=u.shape[0]).astype(np.int64)
 
 
 @dataclass
@@ -342,18 +360,24 @@ def _periods_s(t_ns: np.ndarray) -> np.ndarray:
     return np.r_[first, d]
 
 
-def _covariance_report(cov: np.ndarray) -> tuple[dict, list[float] | None]:
-    """ROS covariance column (N, 9): set or not (zeros = unknown, [0] = -1 = not provided)."""
-    if not cov.shape[0]:
+def _covariance_report(rows: np.ndarray, counts: np.ndarray) -> tuple[dict, list[float] | None]:
+    """A ROS covariance field from its distinct rows (K, 9) and their message counts (K,):
+    set or not (all zeros = unknown, first element -1 = not provided), and the median of
+    each element over the messages where it is set."""
+    if not rows.shape[0]:
         return {"set": False}, None
-    provided = cov[:, 0] != -1
-    known = provided & np.any(cov != 0, axis=1)
+    provided = rows[:, 0] != -1
+    known = provided & np.any(rows != 0, axis=1)
     if not known.any():
         why = "not provided (-1)" if not provided.any() else "unknown (zeros)"
         return {"set": False, "state": why}, None
-    med = np.median(cov[known], axis=0)
-    const = bool(np.all(cov[known] == cov[known][0]))
-    return {"set": True, "messages": int(known.sum()), "constant": const,
+    r, w = rows[known], counts[known]
+    med = np.empty(r.shape[1])
+    for j in range(r.shape[1]):  # weighted median: the value at half the messages
+        o = np.argsort(r[:, j], kind="stable")
+        cw = np.cumsum(w[o])
+        med[j] = r[o[np.searchsorted(cw, 0.5 * cw[-1])], j]
+    return {"set": True, "messages": int(w.sum()), "constant": bool(r.shape[0] == 1),
             "median_diagonal": [float(med[0]), float(med[4]), float(med[8])]}, [float(x) for x in med]
 
 
@@ -458,8 +482,9 @@ def load_bag(path, *, imu_topic: str | None = None, gps_topic: str | None = None
     n = t_imu.size
     imu = ImuStream(t_ns=t_imu, dtheta=omega * dt[:, None], dv=acc * dt[:, None], dt_s=dt,
                     counter=np.zeros(n, np.uint32), status=np.zeros(n, np.uint32))
-    gyro_cov, gyro_cov_med = _covariance_report(np.asarray(c["angular_velocity_covariance"], np.float64))
-    acc_cov, acc_cov_med = _covariance_report(np.asarray(c["linear_acceleration_covariance"], np.float64))
+    dec = bag.decoded[it]
+    gyro_cov, gyro_cov_med = _covariance_report(*dec.distinct("angular_velocity_covariance"))
+    acc_cov, acc_cov_med = _covariance_report(*dec.distinct("linear_acceleration_covariance"))
     frames = bag.decoded[it].frame_ids
     imu_frame = max(frames, key=frames.get) if frames else ""
     imu_md = {"frame_id": imu_frame or "imu", "ros2_topic": it, "ros2_type": IMU_TYPE,
@@ -469,7 +494,7 @@ def load_bag(path, *, imu_topic: str | None = None, gps_topic: str | None = None
         imu_md["angular_velocity_covariance"] = json.dumps(gyro_cov_med)
     if acc_cov_med is not None:
         imu_md["linear_acceleration_covariance"] = json.dumps(acc_cov_med)
-    orient = np.asarray(c["orientation_covariance"], np.float64)
+    orient, _ = dec.distinct("orientation_covariance")
     orientation_given = bool(orient.shape[0] and np.any(orient[:, 0] != -1))
 
     # GNSS

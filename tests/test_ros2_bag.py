@@ -357,3 +357,27 @@ def test_errors_are_insgps_errors_with_the_bag(tmp_path):
         convert_bag(bag, tmp_path / "o.mcap")
     assert isinstance(e.value, InsgpsError) and str(bag) in e.value.one_line()
     assert "no sensor_msgs/msg/NavSatFix topic" in e.value.one_line()
+
+
+def test_imu_covariance_reported_when_set(tmp_path):
+    """A covariance that changes: the report says so and gives each element's median over
+    the messages; orientation not provided (-1) is said too."""
+    from pipeline.mcapio import read_recording
+    from pipeline.ros2bag import convert_bag
+
+    ts = typestore()
+    small, big = np.diag([1e-6, 2e-6, 3e-6]).reshape(9), np.diag([4e-6, 5e-6, 6e-6]).reshape(9)
+    imu = [(10**18 + i * 5_000_000,
+            bytes(ts.serialize_cdr(imu_msg(ts, 10**18 + i * 5_000_000, (0, 0, 0), (0, 0, 9.8),
+                                           gyro_cov=small if i % 5 < 3 else big, acc_cov=np.full(9, 0.0)),
+                                   "sensor_msgs/msg/Imu"))) for i in range(100)]
+    bag = _bag_with(tmp_path / "b", [("/imu", "sensor_msgs/msg/Imu", imu),
+                                     ("/fix", "sensor_msgs/msg/NavSatFix", _fix_raw(3))])
+    rep = convert_bag(bag, tmp_path / "o.mcap")
+    g = rep["ros2"]["imu_covariance"]["angular_velocity"]
+    assert g == {"set": True, "messages": 100, "constant": False, "median_diagonal": [1e-6, 2e-6, 3e-6]}
+    assert rep["ros2"]["imu_covariance"]["linear_acceleration"] == {"set": False, "state": "unknown (zeros)"}
+    assert rep["ros2"]["imu_orientation_given"] is False
+    md = read_recording(tmp_path / "o.mcap").channel("/imu/raw").metadata
+    assert json.loads(md["angular_velocity_covariance"]) == small.tolist()
+    assert "linear_acceleration_covariance" not in md
