@@ -10,7 +10,8 @@ serializer; 720,000 Imu and 36,000 NavSatFix messages), then times on the same f
 * ``mcap-ros2-support``'s per-message decoder (``mcap.reader.make_reader`` with
   ``mcap_ros2.decoder.DecoderFactory``, ``iter_decoded_messages``), once,
 
-and checks that both give the same values for every field of every message (bit for bit:
+and, once, the whole ``insgps ingest --ros2`` of the bag (:func:`pipeline.ros2bag.convert_bag`),
+and checks that both decoders give the same values for every field of every message (bit for bit:
 stamps, frame ids, orientation, the three covariances, rates, accelerations; status,
 service, position, covariance and type of the fixes).
 
@@ -198,6 +199,11 @@ def main() -> None:
             t = time.perf_counter()
             got = ours(bag)
             walls.append(time.perf_counter() - t)
+        from pipeline.ros2bag import convert_bag
+
+        t = time.perf_counter()
+        convert_bag(bag, Path(tmp) / "run.mcap")
+        t_convert = time.perf_counter() - t
         t = time.perf_counter()
         ref = reference(mcap_file)
         t_ref = time.perf_counter() - t
@@ -208,6 +214,7 @@ def main() -> None:
     res = {"duration_s": a.duration, "imu_messages": n_imu, "fix_messages": n_fix, "file_bytes": size,
            "bag_write_s (rosbags)": round(t_write, 2),
            "insgps_bulk_s": {"median": round(med, 3), "min": round(min(walls), 3), "runs": [round(x, 3) for x in walls]},
+           "ingest_ros2_s": round(t_convert, 3),
            "mcap_ros2_support_s": round(t_ref, 2), "speedup": round(t_ref / med, 1),
            "counts_equal": counts_ok, "fields_differing": differ, "target_s": TARGET_S,
            "met": med <= TARGET_S and counts_ok and not differ}
@@ -220,6 +227,8 @@ def main() -> None:
           f"(min {min(walls):.3f} s), {(n_imu + n_fix) / med / 1e6:.2f} M msg/s")
     print(f"mcap-ros2-support per message (iter_decoded_messages): {t_ref:.2f} s, "
           f"{(n_imu + n_fix) / t_ref / 1e3:.0f} k msg/s ({t_ref / med:.0f}x slower)")
+    print(f"whole ingest --ros2 (pipeline.ros2bag.convert_bag: read, decode, increments, write run.mcap): "
+          f"{t_convert:.3f} s")
     print(f"results identical: {'yes, every field of every message' if counts_ok and not differ else 'NO: ' + ', '.join(differ)}")
     print(f"target <= {TARGET_S:.1f} s: {'met' if res['met'] else 'NOT met'}")
 
