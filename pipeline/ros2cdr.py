@@ -301,8 +301,9 @@ def decode_spans(msgtype: str, data, starts, lengths, *, path=None, topic: str |
     short = np.flatnonzero(lengths < 4)
     if short.size:
         fail(short[0], f"{int(lengths[short[0]])} bytes, shorter than the CDR header")
-    if int(starts.max() + lengths[np.argmax(starts)]) > buf.shape[0] or starts.min() < 0:
-        fail(int(np.argmax(starts + lengths > buf.shape[0])), "runs past the end of the data")
+    outside = np.flatnonzero((starts < 0) | (starts + lengths > buf.shape[0]))
+    if outside.size:
+        fail(outside[0], "runs past the end of the data")
     b0, b1 = buf[starts], buf[starts + 1]
     bad = np.flatnonzero((b0 != 0) | (b1 > 1))
     if bad.size:

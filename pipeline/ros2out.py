@@ -90,7 +90,6 @@ def _zero_nan(x: np.ndarray) -> np.ndarray:
 def odometry(nav, rows, t_ns: np.ndarray, origin: tuple[float, float, float]):
     """CDR ``nav_msgs/msg/Odometry`` of the navigation states ``rows`` -> (buffer, offsets)."""
     from navcore.earth import lla_to_ned
-    from navcore.rotations import dcm_from_quat
 
     lat = np.asarray(nav.lat_rad)[rows]
     lon = np.asarray(nav.lon_rad)[rows]
@@ -101,7 +100,7 @@ def odometry(nav, rows, t_ns: np.ndarray, origin: tuple[float, float, float]):
     q_nb = np.asarray(nav.q_nb)[rows]
     q = q_map_body(q_nb)
     v_n = np.asarray(nav.vel_n)[rows]
-    C_nb = np.stack([dcm_from_quat(x) for x in q_nb]) if n < 64 else _dcm_batch(q_nb)
+    C_nb = _dcm_batch(q_nb)
     C_bodyros_n = _C_FLU_FRD @ np.transpose(C_nb, (0, 2, 1))  # FLU <- NED
     v_b = np.einsum("nij,nj->ni", C_bodyros_n, v_n)
     sp = _zero_nan(np.asarray(nav.sigma_pos_ned_m)[rows])

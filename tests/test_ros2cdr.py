@@ -181,3 +181,25 @@ def test_damaged_messages_are_named():
     huge[12:16] = (10**6).to_bytes(4, "little")
     with pytest.raises(CdrError, match="header.frame_id of 1000000 bytes runs past"):
         decode("sensor_msgs/msg/Imu", *messages_to_buffer([bytes(huge)]))
+
+
+def test_odometry_frames():
+    """The map is ENU and the body FLU (REP-103): a level vehicle facing north has its body x
+    along the map's y (a +90 deg turn about up); facing east, the identity. The quaternion's
+    matrix is C_enu_ned C_nb C_frd_flu for any attitude."""
+    from navcore.rotations import dcm_from_quat, quat_from_euler
+    from pipeline.ros2out import _dcm_batch, q_map_body
+
+    q = q_map_body(np.array([[1.0, 0.0, 0.0, 0.0]]))[0]
+    np.testing.assert_allclose(np.abs(q), [np.sqrt(0.5), 0.0, 0.0, np.sqrt(0.5)], atol=1e-15)
+    assert np.sign(q[0]) == np.sign(q[3])  # +90 deg, not -90
+    east = q_map_body(np.asarray(quat_from_euler(0.0, 0.0, np.pi / 2))[None])[0]
+    np.testing.assert_allclose(np.abs(east), [1.0, 0.0, 0.0, 0.0], atol=1e-15)
+    rng = _rng()
+    qs = rng.normal(size=(20, 4))
+    qs /= np.linalg.norm(qs, axis=1, keepdims=True)
+    C_nb = np.stack([np.asarray(dcm_from_quat(x)) for x in qs])
+    np.testing.assert_allclose(_dcm_batch(qs), C_nb, atol=1e-15)
+    enu_ned = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+    frd_flu = np.diag([1.0, -1.0, -1.0])
+    np.testing.assert_allclose(_dcm_batch(q_map_body(qs)), enu_ned @ C_nb @ frd_flu, atol=1e-15)
