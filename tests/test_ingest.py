@@ -21,7 +21,9 @@ from pipeline.simulate import simulate_capture, write_captures
 from schemas.bp3010 import LAYOUT
 from schemas.registry import get_schema
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+from shared_data import shared_data  # noqa: E402  (../shared/data, also from a worktree)
+
+SHARED = shared_data()
 PERIOD_NS = 15_625_000
 
 
