@@ -1395,7 +1395,8 @@ def write_output(
 
     ``encoding`` ``"ros2"`` writes the variants' results as ROS 2 messages
     (:func:`ros2_variant_streams`, :class:`_Ros2VariantOut`; ``origin`` = lat, lon (rad),
-    height (m) of their map frame) instead of protobuf. ``read_only_topics`` are read (the
+    height (m) of their map frame) instead of protobuf; the file has the ``ros2`` profile
+    when every channel it copies is CDR too (a ROS 2 bag's). ``read_only_topics`` are read (the
     IMU still feeds the engine) but not copied into the output.
     """
     from .mcapio import McapBulkWriter, open_batches
@@ -1409,10 +1410,13 @@ def write_output(
     rates = dict(state_rates or {})
 
     counts: dict[str, int] = {}
-    # a ROS 2 bag's profile (MCAP specification, "Well-known profiles"): rosbags and
-    # rosbag2 read only files that declare it
+    # a ROS 2 bag's profile (MCAP specification, "Well-known profiles") when every channel is
+    # CDR: rosbags and rosbag2 read only files that declare it, and only CDR channels
+    bag = ros2 and all(recording.channels[c].message_encoding == "cdr" for c in recording.channels
+                       if not _replaced(recording.channels[c].topic, replace_prefixes)
+                       and recording.channels[c].topic not in read_only_topics)
     with McapBulkWriter(path, compression=compression, lz4_level=OUTPUT_LZ4_LEVEL,
-                        threads=2 if overlap else 1, profile="ros2" if ros2 else "") as w:
+                        threads=2 if overlap else 1, profile="ros2" if bag else "") as w:
         new_ids: dict[int, int] = {}
         read_only = [recording.channels[c].topic for c in sorted(recording.channels)
                      if recording.channels[c].topic in read_only_topics]

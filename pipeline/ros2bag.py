@@ -550,6 +550,8 @@ def load_bag(path, *, imu_topic: str | None = None, gps_topic: str | None = None
         "imu_covariance": {"angular_velocity": gyro_cov, "linear_acceleration": acc_cov},
         "imu_orientation_given": orientation_given,
         "gps_status": {str(k): int(v) for k, v in zip(*np.unique(status, return_counts=True))},
+        "gps_service": {str(k): int(v) for k, v in
+                        zip(*np.unique(np.asarray(f["status.service"], np.int64), return_counts=True))},
         "gps_covariance_types": {str(k): int(v) for k, v in zip(*np.unique(ctype, return_counts=True))},
         "integration": imu_md["integration"],
         "repairs": repairs,

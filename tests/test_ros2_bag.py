@@ -99,6 +99,7 @@ def test_ingest_ros2_gives_the_bp3010_channels(drive, tmp_path, capsys):
     assert r["imu_covariance"]["angular_velocity"]["set"] is True
     assert r["imu_covariance"]["linear_acceleration"]["set"] is False
     assert r["repairs"] == []
+    assert r["gps_status"] == {"0": r["time"]["gps"]["messages"]} and r["gps_service"] == {"1": r["time"]["gps"]["messages"]}
     from pipeline.mcapio import read_recording
 
     md = read_recording(out).channel("/imu/raw").metadata
@@ -381,3 +382,24 @@ def test_imu_covariance_reported_when_set(tmp_path):
     md = read_recording(tmp_path / "o.mcap").channel("/imu/raw").metadata
     assert json.loads(md["angular_velocity_covariance"]) == small.tolist()
     assert "linear_acceleration_covariance" not in md
+
+
+def test_ros2_results_beside_protobuf_channels(drive, config, tmp_path):
+    """A recording of this project with --output-encoding ros2: its protobuf channels copied,
+    the results in CDR; no ros2 profile (not every channel is CDR)."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory as Ros2Factory
+    from mcap_protobuf.decoder import DecoderFactory as ProtoFactory
+
+    from pipeline.process import process_recording
+
+    rec, _, _ = drive
+    out = tmp_path / "mixed.mcap"
+    process_recording(rec, out, workers=1, variants=VARIANT, config_path=config, output_encoding="ros2")
+    with open(out, "rb") as f:
+        r = make_reader(f, decoder_factories=[Ros2Factory(), ProtoFactory()])
+        assert r.get_header().profile == ""
+        enc = {c.topic: c.message_encoding for c in r.get_summary().channels.values()}
+        n = sum(1 for _ in r.iter_decoded_messages(topics=[f"/nav/{VARIANT}/fix", "/gps/fix"]))
+    assert enc["/imu/raw"] == "protobuf" and enc[f"/nav/{VARIANT}/odometry"] == "cdr"
+    assert n > 0
