@@ -15,8 +15,27 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def shared_data() -> Path:
+    """The shared data folder: beside this checkout, or, in a git worktree placed elsewhere,
+    beside the main checkout the worktree belongs to (its ``.git`` file names it)."""
+    usual = ROOT.parent / "shared" / "data"
+    if usual.is_dir():
+        return usual
+    git = ROOT / ".git"
+    if git.is_file():  # a worktree: "gitdir: <main>/.git/worktrees/<name>"
+        text = git.read_text(encoding="utf-8", errors="replace").strip()
+        if text.startswith("gitdir:"):
+            main = Path(text.split(":", 1)[1].strip()).resolve().parents[2]
+            cand = main.parent / "shared" / "data"
+            if cand.is_dir():
+                return cand
+    return usual
+
+
 #: the shared captures (read in place, never written)
-DATA = ROOT.parent / "shared" / "data"
+DATA = shared_data()
 #: the marker every test needing :data:`DATA` carries (registered in ``tests/conftest.py``)
 MARKER = "shared_data"
 
