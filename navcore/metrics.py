@@ -30,8 +30,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .earth import meridian_radius, transverse_radius
-from .nav_types import NavSolution
+from navcore.earth import meridian_radius, transverse_radius
+from navcore.nav_types import NavSolution
 
 
 @dataclass

@@ -15,7 +15,7 @@ __all__ = ["read_frames", "read_frame"]
 
 def __getattr__(name):  # lazy: keep `import pipeline` cheap
     if name in ("read_frames", "read_frame"):
-        from . import frames
+        from pipeline import frames
 
         return getattr(frames, name)
     raise AttributeError(name)

@@ -59,8 +59,8 @@ from navcore.allan import AllanDeviation, AllanFit, AllanInputError, allan_devia
 from navcore.imu_profiles import TERM_NAMES
 from navcore.units import DEG_TO_RAD
 
-from .atomic import atomic_output, atomic_path
-from .errors import AnalysisError, InputFormatError
+from pipeline.atomic import atomic_output, atomic_path
+from pipeline.errors import AnalysisError, InputFormatError
 
 __all__ = [
     "ImuSeries",
@@ -166,7 +166,7 @@ def load_imu_series(path: str | Path) -> ImuSeries:
         raise InputFormatError("no such file", path=p)
     suffix = p.suffix.lower()
     if suffix == ".bp3010":
-        from .bp3010 import read_bp3010
+        from pipeline.bp3010 import read_bp3010
 
         data = read_bp3010(p, start_time=0)  # absolute time is irrelevant to Allan variance
         t_ns = np.asarray(data.t_ns, dtype=np.int64)
@@ -176,7 +176,7 @@ def load_imu_series(path: str | Path) -> ImuSeries:
         gsat = np.asarray(data.gyro_saturated, dtype=bool)
         asat = np.asarray(data.accel_saturated, dtype=bool)
     elif suffix == ".mcap":
-        from .frames import read_frame
+        from pipeline.frames import read_frame
 
         df = read_frame(p, IMU_TOPIC)
         t_ns = df["t_ns"].to_numpy().astype(np.int64)
@@ -440,7 +440,7 @@ def write_rrd(report: AllanReport, path: str | Path) -> Path:
                 indexes=[rr.TimeColumn("log10_tau_milli", sequence=seq)],
                 columns=rr.Scalars.columns(scalars=np.log10(np.maximum(vals, 1e-300))),
             )
-    from .rerun_view import save_recording
+    from pipeline.rerun_view import save_recording
 
     save_recording(rec, path)  # buffered data logged so far goes to the file
     return Path(path)

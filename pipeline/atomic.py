@@ -33,7 +33,7 @@ import tempfile
 from pathlib import Path
 from typing import BinaryIO, Iterator
 
-from .errors import OutputError
+from pipeline.errors import OutputError
 
 
 def _umask() -> int:

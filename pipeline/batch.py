@@ -77,9 +77,9 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from . import batch_server
-from .batch_server import start_server_early  # noqa: F401  (the command line's early start)
-from .errors import ConfigError, InsgpsError
+from pipeline import batch_server
+from pipeline.batch_server import start_server_early  # noqa: F401  (the command line's early start)
+from pipeline.errors import ConfigError, InsgpsError
 
 OUTPUT_SUFFIX = ".nav.mcap"
 ENGINES = ("local", "dask")
@@ -192,7 +192,7 @@ def process_one(
     one-line reason (the :class:`~pipeline.errors.InsgpsError` message, or the exception
     type and text for anything unexpected).
     """
-    from . import process
+    from pipeline import process
 
     t0 = time.perf_counter()
     c0 = os.times()
@@ -206,7 +206,7 @@ def process_one(
             if ok:
                 item.update(status="skipped", reason=why)
                 return item
-        from . import atomic
+        from pipeline import atomic
 
         # the Rerun recording reads the output back: its pages stay cached until then (and
         # are dropped after, where the worker drops what it writes)
@@ -219,7 +219,7 @@ def process_one(
             if dropping:
                 atomic.drop_written(True)
         if rrd:
-            from .rerun_view import write_rrd
+            from pipeline.rerun_view import write_rrd
 
             write_rrd(output_path, Path(output_path).with_suffix(".rrd"))
             if dropping:
@@ -244,7 +244,7 @@ def _check_outputs_unique(pairs: list[tuple[Path, Path]], config_path=None, rrd:
             raise ConfigError(f"two inputs map to the same output {o} ({seen[key]} and {i})",
                               path=str(i))
         seen[key] = i
-    from .paths import check_outputs
+    from pipeline.paths import check_outputs
 
     ins = {f"input {i}": i for i, _ in pairs}
     if config_path is not None:
@@ -323,7 +323,7 @@ def run_batch(
 
 def _run(inputs: list[Path], ctx, *, jobs, outdir, variants, config_path, engine,
          scheduler, force, rrd, on_item, on_start) -> dict[int, dict]:
-    from . import process
+    from pipeline import process
 
     # validate once, in the parent: fail fast with one clear message
     process.resolve_variants(variants)  # raises on an unknown name
@@ -422,7 +422,7 @@ def _watch_parent(parent_pid: int) -> None:
     (it needs the interpreter lock: it acts between two compiled calls)."""
     import threading
 
-    from .batch_preload import die_with_parent
+    from pipeline.batch_preload import die_with_parent
 
     die_with_parent()
 
@@ -447,9 +447,9 @@ def _worker_main(conn, parent_pid: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _on_sigterm_in_worker)
     _watch_parent(parent_pid)
-    from . import runtime
-    from .atomic import drop_written
-    from .runtime.gcpolicy import resume
+    from pipeline import runtime
+    from pipeline.atomic import drop_written
+    from pipeline.runtime.gcpolicy import resume
 
     runtime.apply()  # inherited from the fork server; a spawned worker sets it itself
     resume()  # the fork server paused the garbage collector for its boot (pipeline.runtime.gcpolicy)
@@ -513,7 +513,7 @@ class _Worker:
 
 def _clean_after(a: tuple) -> None:
     """Remove the temporary files a dead worker left for the outputs of ``a``."""
-    from .atomic import remove_stale_temporaries
+    from pipeline.atomic import remove_stale_temporaries
 
     out = Path(a[1])
     for p in (out, out.with_suffix(".rrd")):
@@ -649,7 +649,7 @@ def _process_one_tuned(*args) -> dict:
     """:func:`process_one` in a worker process that ``insgps batch`` started itself (a dask
     ``LocalCluster``'s): the process is tuned first, as the local engine's workers are
     (:func:`pipeline.runtime.apply`; once per process, nothing after the first file)."""
-    from . import runtime
+    from pipeline import runtime
 
     runtime.apply()
     return process_one(*args)

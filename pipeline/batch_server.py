@@ -50,7 +50,7 @@ def start_forkserver(variants: Sequence[str] | str | None, warm: bool = True) ->
     when ``warm`` is False). Nothing happens when it is already running."""
     from multiprocessing import forkserver
 
-    from .batch_preload import NO_WARM, VARIANTS_ENV
+    from pipeline.batch_preload import NO_WARM, VARIANTS_ENV
 
     spec = "" if variants is None else (variants if isinstance(variants, str) else ",".join(variants))
     if not warm:

@@ -72,7 +72,7 @@ import numpy as np
 
 from schemas.bp3010 import LAYOUT, FrameLayout
 
-from .errors import ConfigError, InputFormatError
+from pipeline.errors import ConfigError, InputFormatError
 
 SIDECAR_FORMAT = "bp3010-sidecar/1"
 MAX_GAPS_LISTED = 100

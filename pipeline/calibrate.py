@@ -48,8 +48,8 @@ from navcore.earth import gravity_n, omega_ie_n
 from navcore.rotations import dcm_from_euler
 from navcore.units import DEG_TO_RAD, RAD_TO_DEG
 
-from .atomic import atomic_output
-from .errors import AnalysisError, ConfigError, InputFormatError
+from pipeline.atomic import atomic_output
+from pipeline.errors import AnalysisError, ConfigError, InputFormatError
 
 TRIM_S = 1.0  # seconds dropped at each end of a scheduled segment (table settling)
 AXIS_INDEX = {"x": 0, "y": 1, "z": 2}
@@ -111,7 +111,7 @@ def _site(path: Path, lat_deg: float | None, height_m: float | None) -> tuple[fl
     if lat_deg is not None:
         return lat_deg * DEG_TO_RAD, 0.0 if height_m is None else height_m
     if path.suffix.lower() == ".mcap":
-        from .frames import read_frame
+        from pipeline.frames import read_frame
 
         try:
             fix = read_frame(path, "/gps/fix")
@@ -134,7 +134,7 @@ def _noise_coeffs(kind: str, noise_config: str | Path | None):
         prof = get_profile("table2")
         triad = prof.gyro if kind == "gyro" else prof.accel
         return [(c.Q, c.B, c.K, c.R) for c in triad], "table2 profile"
-    from .allan_report import NOISE_KEYS
+    from pipeline.allan_report import NOISE_KEYS
 
     path = Path(noise_config)
     try:
@@ -168,7 +168,7 @@ def _segment_indices(t_rel_s: np.ndarray, t_start: float, t_end: float) -> tuple
 def calibrate_gyro(path: str | Path, rates_path: str | Path, *, lat_deg=None, height_m=None,
                    noise_config: str | Path | None = None) -> CalibrationResult:
     """Gyro bias, scale factor and misalignment from a rate-table recording."""
-    from .allan_report import load_imu_series
+    from pipeline.allan_report import load_imu_series
 
     path, rates_path = Path(path), Path(rates_path)
     series = load_imu_series(path)
@@ -219,7 +219,7 @@ def calibrate_gyro(path: str | Path, rates_path: str | Path, *, lat_deg=None, he
 def calibrate_accel(path: str | Path, positions_path: str | Path, *, lat_deg=None, height_m=None,
                     noise_config: str | Path | None = None) -> CalibrationResult:
     """Accelerometer bias, scale factor (and misalignment) from a multi-position recording."""
-    from .allan_report import load_imu_series
+    from pipeline.allan_report import load_imu_series
 
     path, positions_path = Path(path), Path(positions_path)
     series = load_imu_series(path)

@@ -69,10 +69,10 @@ def __getattr__(name: str):
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else list(argv)
     if args[:1] == ["batch"]:  # first of all: its fork server boots while typer is imported
-        from .batch_server import start_server_early
+        from pipeline.batch_server import start_server_early
 
         start_server_early(args)  # (the server tunes its own process: pipeline.runtime)
-    from .errors import InsgpsError
+    from pipeline.errors import InsgpsError
 
     try:
         with _collection_for(args):
@@ -110,7 +110,7 @@ def _collection_for(args: list[str]):
     import contextlib
 
     if args[:1] and args[0] in NO_COLLECTION:
-        from .runtime.gcpolicy import paused_collection
+        from pipeline.runtime.gcpolicy import paused_collection
 
         return paused_collection()
     return contextlib.nullcontext()
@@ -152,11 +152,11 @@ def run() -> None:
     import os
     import threading
 
-    from .runtime import apply
+    from pipeline.runtime import apply
 
     apply()
     if sys.argv[1:2] and sys.argv[1] in NO_COLLECTION:
-        from .runtime.gcpolicy import enabled
+        from pipeline.runtime.gcpolicy import enabled
 
         if enabled():
             import gc

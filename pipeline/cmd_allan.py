@@ -27,14 +27,14 @@ def allan(
     import json
     import sys
 
-    from .paths import check_outputs, regular_input
+    from pipeline.paths import check_outputs, regular_input
 
     check_outputs({"the source": source}, {"--config-out": config_out, "--plot": plot, "--rrd": rrd})
     if source.exists():
         regular_input(source, "source")
     from rich.progress import Progress
 
-    from .allan_report import (
+    from pipeline.allan_report import (
         TERM_NAMES,
         UNITS,
         analyze,
@@ -44,7 +44,7 @@ def allan(
         write_plot,
         write_rrd,
     )
-    from .errors import ConfigError
+    from pipeline.errors import ConfigError
 
     if taus not in ("decade", "octave", "all"):
         raise ConfigError(f"--taus must be decade, octave or all, got {taus!r}")
@@ -66,7 +66,7 @@ def allan(
         doc["meta"]["written"] = written
         print(json.dumps(doc, indent=2))
         return
-    from .errors import printable
+    from pipeline.errors import printable
 
     s = report.series
     print(f"{printable(str(s.source))}: {s.n} samples at {1.0 / s.dt_s:g} Hz ({s.n * s.dt_s / 3600:.2f} h)"

@@ -27,8 +27,8 @@ def batch(
 ) -> None:
     """Process every recording (skipping *.nav.mcap outputs and up-to-date outputs); one
     failing file is reported and skipped, the exit status is non-zero if any failed."""
-    from .batch import run_batch
-    from .errors import printable
+    from pipeline.batch import run_batch
+    from pipeline.errors import printable
 
     progress = None
     task = None

@@ -31,14 +31,14 @@ def calibrate(
     reads."""
     import json
 
-    from .calibrate import calibrate_accel, calibrate_gyro, format_report, write_calibration
-    from .errors import ConfigError
+    from pipeline.calibrate import calibrate_accel, calibrate_gyro, format_report, write_calibration
+    from pipeline.errors import ConfigError
 
     if rates is None and positions is None:
         raise ConfigError("give --rates (gyro calibration) and/or --positions (accelerometer calibration)")
-    from .paths import check_outputs
+    from pipeline.paths import check_outputs
 
-    from .paths import regular_input
+    from pipeline.paths import regular_input
 
     ins = {"the recording": recording, "--rates": rates, "--positions": positions,
            "--accel-recording": accel_recording, "--noise-config": noise_config}
@@ -60,7 +60,7 @@ def calibrate(
         for r in results:
             print(format_report(r))
         if output is not None:
-            from .errors import printable
+            from pipeline.errors import printable
 
             print(f"wrote [calibration] to {printable(str(output))}")
 

@@ -26,7 +26,7 @@ def demo(
     100 s GPS outage, ending with the per-variant accuracy table."""
     from rich.console import Console
 
-    from .demo import run_demo
+    from pipeline.demo import run_demo
 
     err = Console(stderr=True)
     labels = {"simulate": "simulating the drive", "ingest": "ingesting the captures",

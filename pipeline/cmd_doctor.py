@@ -15,8 +15,8 @@ def doctor(
     offset. Exit status 1 when the recording is damaged."""
     import json
 
-    from .doctor import diagnose, format_diagnosis
-    from .paths import regular_input
+    from pipeline.doctor import diagnose, format_diagnosis
+    from pipeline.paths import regular_input
 
     if recording.exists():
         regular_input(recording, "recording")
@@ -35,14 +35,14 @@ def recover(
     was lost."""
     import json
 
-    from .doctor import format_diagnosis, recover as do_recover
+    from pipeline.doctor import format_diagnosis, recover as do_recover
 
     r = do_recover(recording, output)
     if json_out:
         print(json.dumps(r.to_dict(), indent=2))
     else:
         print(format_diagnosis(r.diagnosis))
-        from .errors import printable
+        from pipeline.errors import printable
 
         print(f"wrote {printable(r.output)}: {r.messages_written} messages recovered")
 

@@ -25,12 +25,12 @@ def evaluate(
     filter's 3-sigma."""
     from pathlib import Path
 
-    from .paths import regular_input
+    from pipeline.paths import regular_input
 
     for p, what in ((Path(recording), "recording"), (Path(truth), "truth")):
         if p.exists():
             regular_input(p, what)
-    from .evaluate import evaluate_recording, format_table
+    from pipeline.evaluate import evaluate_recording, format_table
 
     names = [v.strip() for v in variants.split(",") if v.strip()] if variants else None
     result = evaluate_recording(recording, truth, variants=names, t_start_s=skip_s)
@@ -41,7 +41,7 @@ def evaluate(
         from rich.markup import escape
 
         out = Console()
-        from .errors import printable
+        from pipeline.errors import printable
 
         out.print(f"insgps evaluate: {escape(printable(recording))} against {escape(printable(truth))}")
         out.print(escape(format_table(result)), highlight=False)

@@ -21,7 +21,7 @@ def export(
 ) -> None:
     """Write every channel as a zstd Parquet file with the columns of read_frames
     (/nav/x/state -> nav__x__state.parquet)."""
-    from .export import export_parquet
+    from pipeline.export import export_parquet
 
     res = export_parquet(recording, parquet, topics=topic or None, hive=hive)
     if as_json:
@@ -31,7 +31,7 @@ def export(
     from rich.markup import escape
     from rich.table import Table
 
-    from .errors import printable
+    from pipeline.errors import printable
 
     def safe(s) -> str:
         return escape(printable(str(s)))

@@ -16,7 +16,7 @@ def register(app: typer.Typer) -> None:
 
 def _csv_options(values: list[str] | None) -> dict | None:
     """``["gyro_unit=deg/s", "gyro=gx,gy,gz"]`` -> options of the generic CSV reader."""
-    from .errors import ConfigError
+    from pipeline.errors import ConfigError
 
     if not values:
         return None
@@ -39,13 +39,13 @@ def _csv_options(values: list[str] | None) -> dict | None:
 def _fmt_time(t_ns) -> str:
     if t_ns is None:
         return "-"
-    from .bp3010 import format_utc_ns
+    from pipeline.bp3010 import format_utc_ns
 
     return format_utc_ns(int(t_ns))
 
 
 def _summary(report: dict) -> str:
-    from .errors import printable
+    from pipeline.errors import printable
 
     imu = report["imu"]
     lines = [f"wrote {printable(str(report['output']))}"]
@@ -134,8 +134,8 @@ def ingest(
     integrity report."""
     from pathlib import Path
 
-    from .errors import ConfigError
-    from .paths import check_outputs
+    from pipeline.errors import ConfigError
+    from pipeline.paths import check_outputs
 
     # before the heavy imports: a refused output costs no start-up (ingest_captures checks too)
     if ros2 is not None:
@@ -143,7 +143,7 @@ def ingest(
     elif imu is not None:
         check_outputs({"--imu": imu, **{f"--gps {g}": g for g in gps}, "the IMU sidecar": Path(imu + ".json")},
                       {"-o": output})
-    from .ingest import _json_default, ingest_captures
+    from pipeline.ingest import _json_default, ingest_captures
 
     from rich.console import Console
 
@@ -151,7 +151,7 @@ def ingest(
     if ros2 is not None:
         if imu is not None or gps:
             raise ConfigError("--ros2 excludes --imu and --gps (the bag holds both)")
-        from .ros2bag import convert_bag
+        from pipeline.ros2bag import convert_bag
 
         with err.status("ingesting") as status:
             report = convert_bag(ros2, output, imu_topic=imu_topic, gps_topic=gps_topic,

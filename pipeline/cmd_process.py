@@ -31,8 +31,8 @@ def process(
     unchanged plus /nav/<variant>/* channels (existing /nav channels are replaced)."""
     from pathlib import Path
 
-    from .errors import ConfigError
-    from .paths import check_outputs
+    from pipeline.errors import ConfigError
+    from pipeline.paths import check_outputs
 
     if in_place and output is not None:
         raise ConfigError("--in-place and --output exclude each other")
@@ -41,7 +41,7 @@ def process(
     check_outputs({"the input": recording, "--config": config}, named)
     from rich.console import Console
 
-    from .process import default_output, process_recording
+    from pipeline.process import default_output, process_recording
 
     out_path = Path(recording) if in_place else Path(output) if output is not None else default_output(Path(recording))
     if rrd is not None:
@@ -57,7 +57,7 @@ def process(
                   console=err, transient=True, disable=not err.is_terminal) as bar:
         from rich.markup import escape
 
-        from .errors import printable
+        from pipeline.errors import printable
 
         shown = escape(printable(recording))
         task = bar.add_task(shown, total=1.0)
@@ -82,7 +82,7 @@ def process(
     if rrd is not None:
         from pathlib import Path
 
-        from .rerun_view import write_rrd
+        from pipeline.rerun_view import write_rrd
 
         rrd_path = Path(res.output).with_suffix(".rrd") if rrd == "auto" else Path(rrd)
         rrd_summary = write_rrd(res.output, rrd_path)
@@ -95,7 +95,7 @@ def process(
     from rich.markup import escape
     from rich.table import Table
 
-    from .errors import printable
+    from pipeline.errors import printable
 
     out = Console()
     t = res.timing

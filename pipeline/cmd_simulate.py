@@ -19,7 +19,7 @@ def register(app: typer.Typer) -> None:
 def parse_outages(values: list[str] | None) -> list[tuple[float, float]] | None:
     """``["650:750", ...]`` -> ``[(650.0, 750.0), ...]``; ``["none"]`` -> ``[]``;
     nothing -> ``None`` (the scenario's default outages)."""
-    from .errors import ConfigError
+    from pipeline.errors import ConfigError
 
     if not values:
         return None
@@ -52,7 +52,7 @@ def simulate(
 ) -> None:
     """Simulate a drive (or a lab experiment) and write imu.bp3010 (+ .json sidecar),
     gps.nmea, truth.parquet and scenario.json into OUTDIR."""
-    from .errors import ConfigError
+    from pipeline.errors import ConfigError
 
     if scenario not in _SCENARIOS:
         raise ConfigError(f"unknown scenario {scenario!r}; valid scenarios: {', '.join(_SCENARIOS)}")
@@ -62,7 +62,7 @@ def simulate(
 
     from rich.console import Console
 
-    from .simulate import simulate_capture, summary, write_captures
+    from pipeline.simulate import simulate_capture, summary, write_captures
 
     err = Console(stderr=True)
     with err.status(f"simulating {scenario} ...", spinner="dots") if sys.stderr.isatty() else _null():

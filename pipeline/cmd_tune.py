@@ -27,9 +27,9 @@ def tune(
     from rich.console import Console
     from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn
 
-    from .atomic import atomic_output
-    from .errors import ConfigError
-    from .tune import config_toml, tune_recording
+    from pipeline.atomic import atomic_output
+    from pipeline.errors import ConfigError
+    from pipeline.tune import config_toml, tune_recording
 
     if output is not None and Path(output).resolve() == Path(recording).resolve():
         raise ConfigError("the configuration would overwrite the recording", path=output)
@@ -47,7 +47,7 @@ def tune(
         with atomic_output(output) as f:
             f.write(text.encode())
     if rrd is not None:
-        from .tune_view import write_tune_rrd
+        from pipeline.tune_view import write_tune_rrd
 
         write_tune_rrd(recording, res, rrd, config_path=config)
     if as_json:
@@ -61,7 +61,7 @@ def tune(
     t = Table(title=f"{recording}: tuned in {res.seconds:.1f} s ({res.runs} filter runs)")
     for col in ("term", "scale", "1-sigma factor", "source"):
         t.add_column(col)
-    from .tune import _KEYS
+    from pipeline.tune import _KEYS
 
     for p, key in _KEYS.items():
         s = res.sigmas.get(p)

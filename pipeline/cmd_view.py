@@ -30,8 +30,8 @@ def view(
     import json
     import sys
 
-    from .errors import InputFormatError
-    from .paths import check_outputs, regular_input
+    from pipeline.errors import InputFormatError
+    from pipeline.paths import check_outputs, regular_input
 
     if not recording.exists():
         raise InputFormatError("no such file", path=recording)
@@ -40,14 +40,14 @@ def view(
         regular_input(truth, "truth")
     if save is not None:
         check_outputs({"the recording": recording, "--truth": truth}, {"--save": save})
-    from .rerun_view import write_rrd
+    from pipeline.rerun_view import write_rrd
 
     truth_df = None
     if truth is not None:
         import polars as pl
 
-        from .evaluate import load_truth
-        from .truth import truth_state_columns
+        from pipeline.evaluate import load_truth
+        from pipeline.truth import truth_state_columns
 
         t_ns, track = load_truth(truth)
         truth_df = pl.DataFrame({"t_ns": t_ns, **truth_state_columns(track)})
@@ -63,7 +63,7 @@ def view(
         if json_out:
             print(json.dumps(summary.to_dict(), indent=2))
         else:
-            from .errors import printable
+            from pipeline.errors import printable
 
             print(f"wrote {printable(str(summary.path))} ({summary.size_bytes / 1e6:.1f} MB): variants {', '.join(summary.variants)}; "
                   f"filter health of {summary.main_variant}")
@@ -71,9 +71,9 @@ def view(
     if spawn or serve:
         import rerun as rr
 
-        from .frames import read_frames
-        from .rerun_blueprint import build_blueprint
-        from .rerun_view import APPLICATION_ID, log_frames, time_range
+        from pipeline.frames import read_frames
+        from pipeline.rerun_blueprint import build_blueprint
+        from pipeline.rerun_view import APPLICATION_ID, log_frames, time_range
 
         rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording.stem)
         frames = read_frames(recording)

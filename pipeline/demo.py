@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from .errors import ConfigError
+from pipeline.errors import ConfigError
 
 
 @dataclass
@@ -44,7 +44,7 @@ class DemoResult:
 
 
 def _ingest(capture_dir: Path, files: dict[str, Path], out: Path) -> None:
-    from .ingest import ingest_captures
+    from pipeline.ingest import ingest_captures
 
     ingest_captures(imu=files["imu"], gps=files["nmea"], output=out)
 
@@ -74,10 +74,10 @@ def run_demo(
     -------
     DemoResult
     """
-    from .evaluate import evaluate_recording, format_table
-    from .process import process_recording
-    from .simulate import simulate_capture, write_captures
-    from .truth import TRUTH_PREFIX, truth_writer
+    from pipeline.evaluate import evaluate_recording, format_table
+    from pipeline.process import process_recording
+    from pipeline.simulate import simulate_capture, write_captures
+    from pipeline.truth import TRUTH_PREFIX, truth_writer
 
     say = progress or (lambda _s: None)
     outdir = Path(outdir)
@@ -119,7 +119,7 @@ def run_demo(
     res.evaluation = ev
     res.table = format_table(ev)
     ev_path = outdir / "evaluation.json"
-    from .atomic import atomic_output
+    from pipeline.atomic import atomic_output
 
     with atomic_output(ev_path, "w") as f:
         json.dump(ev, f, indent=2, default=str)
@@ -128,7 +128,7 @@ def run_demo(
 
     if rrd:
         try:
-            from .rerun_view import write_rrd
+            from pipeline.rerun_view import write_rrd
         except ModuleNotFoundError as e:
             if e.name != "pipeline.rerun_view":
                 raise

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ConfigError, RecordingError
+from pipeline.errors import ConfigError, RecordingError
 
 
 @dataclass
@@ -88,7 +88,7 @@ class Diagnosis:
 
 def _scan(path: Path, on_batch=None):
     """Salvaging scan; calls ``on_batch(batch)`` per chunk; returns (scanner, health)."""
-    from .mcapio import _Scanner
+    from pipeline.mcapio import _Scanner
 
     if not path.exists():
         raise RecordingError("no such file", path=path)
@@ -123,7 +123,7 @@ def _scan(path: Path, on_batch=None):
 
 def diagnose(path: str | Path) -> Diagnosis:
     """Scan ``path`` with CRC validation and report its contents and problems."""
-    from .paths import regular_input
+    from pipeline.paths import regular_input
 
     path = Path(path)
     if path.exists():
@@ -165,10 +165,10 @@ class Recovery:
 
 def recover(path: str | Path, out: str | Path) -> Recovery:
     """Write everything readable of ``path`` to a new recording ``out`` (atomically)."""
-    from .atomic import _output_error
-    from .errors import InsgpsError
-    from .mcapio import McapBulkWriter
-    from .paths import check_outputs, regular_input
+    from pipeline.atomic import _output_error
+    from pipeline.errors import InsgpsError
+    from pipeline.mcapio import McapBulkWriter
+    from pipeline.paths import check_outputs, regular_input
 
     path, out = Path(path), Path(out)
     try:
@@ -222,7 +222,7 @@ def recover(path: str | Path, out: str | Path) -> Recovery:
 def format_diagnosis(d: Diagnosis) -> str:
     """The diagnosis as text; names and topics from the file with control characters
     escaped (:func:`pipeline.errors.printable`)."""
-    from .errors import printable
+    from pipeline.errors import printable
 
     lines = [
         f"{printable(d.path)}: {'healthy' if d.healthy else 'DAMAGED'} ({d.size_bytes} bytes, {d.chunks} chunks, "

@@ -27,7 +27,7 @@ from navcore.metrics import NavMetrics, TruthTrack, evaluate_nav
 from navcore.nav_types import NavSolution, VariantResult
 from navcore.units import DEG_TO_RAD, RAD_TO_DEG
 
-from .errors import AnalysisError, InputFormatError, MissingChannelError
+from pipeline.errors import AnalysisError, InputFormatError, MissingChannelError
 
 # Accepted truth column names, most specific first. Angles without a unit suffix are
 # degrees (lat/lon/roll/pitch/yaw/heading as usually written in CSV logs).
@@ -494,7 +494,7 @@ def evaluate_recording(
     if not path.exists():
         raise InputFormatError("recording not found", path=path)
     truth_t_ns, truth = load_truth(truth_path)
-    from .frames import read_frames
+    from pipeline.frames import read_frames
 
     frames = read_frames(path)
     return evaluate_frames(frames, truth_t_ns, truth, variants, t_start_s, path=path)

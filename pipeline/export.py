@@ -34,7 +34,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Iterable
 
-from .errors import ConfigError
+from pipeline.errors import ConfigError
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9_.\-]")
 
@@ -42,7 +42,7 @@ _UNSAFE = re.compile(r"[^A-Za-z0-9_.\-]")
 def topic_file_stem(topic: str) -> str:
     """File-name stem of a topic: ``/nav/x/state`` -> ``nav__x__state``; always one path
     component that is not ``.`` or ``..`` (:func:`pipeline.paths.safe_component`)."""
-    from .paths import safe_component
+    from pipeline.paths import safe_component
 
     name = "__".join(p for p in topic.split("/") if p)
     name = _UNSAFE.sub("_", name)
@@ -100,18 +100,18 @@ def export_parquet(
     RecordingError, MissingChannelError (a requested topic absent), ConfigError (two topics
     map to the same file name), OutputError.
     """
-    from .paths import check_outputs, inside, regular_input, safe_component
+    from pipeline.paths import check_outputs, inside, regular_input, safe_component
 
     recording = Path(recording)
     outdir = Path(outdir)
     check_outputs({"the recording": recording}, {"--parquet": outdir})
     if recording.exists():
         regular_input(recording, "recording")
-    from .frames import read_frames
+    from pipeline.frames import read_frames
 
     frames = read_frames(recording, topics=None if topics is None else list(topics))
     if topics is not None:
-        from .errors import MissingChannelError
+        from pipeline.errors import MissingChannelError
 
         for t in topics:
             if t not in frames:
@@ -155,8 +155,8 @@ def _write_all(outdir: Path, name: str, files) -> None:
     import os
     import shutil
 
-    from .atomic import _output_error, reserve_temporary
-    from .errors import OutputError
+    from pipeline.atomic import _output_error, reserve_temporary
+    from pipeline.errors import OutputError
 
     created = not outdir.exists()
     try:

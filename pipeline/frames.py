@@ -43,8 +43,8 @@ from typing import Any, Iterable, Iterator
 import numpy as np
 import polars as pl
 
-from .errors import MissingChannelError, RecordingError
-from .mcapio import ChannelMessages, ChannelRecord, Recording, SchemaRecord, iter_batches, read_recording
+from pipeline.errors import MissingChannelError, RecordingError
+from pipeline.mcapio import ChannelMessages, ChannelRecord, Recording, SchemaRecord, iter_batches, read_recording
 
 LOCATION_FIX_COLUMNS = {
     "latitude": "latitude_deg",
@@ -85,7 +85,7 @@ def _flatten_message(msg, prefix: str, out: dict[str, Any]) -> None:
 
 
 def _generic_protobuf(cls, messages: ChannelMessages) -> dict[str, Any]:
-    from .protocodec import MessageCodec
+    from pipeline.protocodec import MessageCodec
 
     decoded = MessageCodec(cls).decode(messages.data, messages.offsets)
     rows = []
@@ -108,7 +108,7 @@ def messages_frame(schema: SchemaRecord | None, channel: ChannelRecord, messages
     RecordingError
         If the schema or a message cannot be decoded (topic named).
     """
-    from .protocodec import CodecError, FixedCodec, LocationFixCodec, MessageCodec, codec_for_schema
+    from pipeline.protocodec import CodecError, FixedCodec, LocationFixCodec, MessageCodec, codec_for_schema
 
     cols: dict[str, Any] = _time_columns(messages.log_time)
     try:
@@ -134,7 +134,7 @@ def messages_frame(schema: SchemaRecord | None, channel: ChannelRecord, messages
         elif channel.message_encoding == "json":
             import json
 
-            from .protocodec import buffer_to_messages
+            from pipeline.protocodec import buffer_to_messages
 
             rows = [json.loads(b) for b in buffer_to_messages(messages.data, messages.offsets)]
             if rows:
@@ -142,7 +142,7 @@ def messages_frame(schema: SchemaRecord | None, channel: ChannelRecord, messages
                 for k in keys:
                     cols[k] = pl.Series(k, [r.get(k) for r in rows], strict=False)
         else:
-            from .protocodec import buffer_to_messages
+            from pipeline.protocodec import buffer_to_messages
 
             cols["data"] = pl.Series("data", buffer_to_messages(messages.data, messages.offsets), dtype=pl.Binary)
     except (CodecError, ValueError, KeyError, TypeError) as e:

@@ -39,7 +39,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .errors import ConfigError, InputFormatError
+from pipeline.errors import ConfigError, InputFormatError
 
 IMU_FORMATS = ("bp3010", "ubx", "kfgins", "csv")
 GPS_FORMATS = ("nmea", "ubx", "kfgins")
@@ -73,12 +73,12 @@ def detect_format(data: bytes, role: str, path=None) -> str:
     head = bytes(data[:_DETECT_BYTES])
     if not head:
         raise InputFormatError("empty file", path=path, offset=0)
-    from .ubx import count_ubx_frames
+    from pipeline.ubx import count_ubx_frames
 
     if count_ubx_frames(head) >= 2 or (count_ubx_frames(head) >= 1 and len(data) < 512):
         return "ubx"
     if role == "imu":
-        from .bp3010 import LAYOUT, _scan_frames
+        from pipeline.bp3010 import LAYOUT, _scan_frames
 
         buf = np.frombuffer(head, np.uint8)
         offs, _ = _scan_frames(buf, LAYOUT.frame_length, LAYOUT.sync, LAYOUT.checksum_first,
@@ -87,12 +87,12 @@ def detect_format(data: bytes, role: str, path=None) -> str:
         if offs.size >= 3 and offs.size * LAYOUT.frame_length >= 0.5 * len(head):
             return "bp3010"
     else:
-        from .nmea import frame_sentences
+        from pipeline.nmea import frame_sentences
 
         sentences, _, _ = frame_sentences(head)
         if sentences:
             return "nmea"
-    from .textlogs import sniff_text
+    from pipeline.textlogs import sniff_text
 
     kind = sniff_text(head)
     if kind == "numeric":
@@ -278,20 +278,20 @@ def load_imu(path, fmt: str | None = None, *, start_time=None, gps_week=None, cs
         raise ConfigError(f"--imu-format {fmt!r}: expected one of {', '.join(IMU_FORMATS)}")
     extra = {}
     if fmt == "bp3010":
-        from .bp3010 import load_sidecar, parse_bp3010, parse_iso8601_ns
+        from pipeline.bp3010 import load_sidecar, parse_bp3010, parse_iso8601_ns
 
         t0 = parse_iso8601_ns(start_time) if isinstance(start_time, str) else start_time
         sidecar = None if t0 is not None else load_sidecar(p)
         d = parse_bp3010(data, path=p, start_time_ns=t0, sidecar=sidecar)
         extra["start_time_source"] = d.report.start_time_source
         if sidecar is not None:
-            from .bp3010 import sidecar_path
+            from pipeline.bp3010 import sidecar_path
 
             sp = sidecar_path(p)
             extra["sidecar"] = {"file": sp.name, "sha256": hashlib.sha256(sp.read_bytes()).hexdigest()}
         return _imu_from_bp3010(d), d.report.to_dict(), _source_entry(p, data, "imu", fmt, **extra)
     if fmt == "ubx":
-        from .ubx import parse_ubx
+        from pipeline.ubx import parse_ubx
 
         d = parse_ubx(data, path=p)
         imu = d.imu_stream()
@@ -299,7 +299,7 @@ def load_imu(path, fmt: str | None = None, *, start_time=None, gps_week=None, cs
             raise InputFormatError("UBX log has no ESF-RAW/ESF-MEAS IMU samples with time", path=p)
         return (ImuStream(**imu), d.report.to_dict(),
                 _source_entry(p, data, "imu", fmt, start_time_source="ubx time tags + NAV-PVT"))
-    from .textlogs import parse_imu_csv, parse_kfgins_imu
+    from pipeline.textlogs import parse_imu_csv, parse_kfgins_imu
 
     week = gps_week if gps_week is not None else week_hint
     if fmt == "kfgins":
@@ -320,18 +320,18 @@ def load_gps(path, fmt: str | None = None, *, gps_week=None, date=None):
     if fmt not in GPS_FORMATS:
         raise ConfigError(f"--gps-format {fmt!r}: expected one of {', '.join(GPS_FORMATS)}")
     if fmt == "nmea":
-        from .nmea import parse_nmea
+        from pipeline.nmea import parse_nmea
 
         d = parse_nmea(data, path=p, date=date)
         return _gps_from_nmea(d), d.report.to_dict(), _source_entry(p, data, "gps", fmt,
                                                                      date_source=d.report.date_source)
     if fmt == "ubx":
-        from .ubx import parse_ubx
+        from pipeline.ubx import parse_ubx
 
         d = parse_ubx(data, path=p)
         g = d.gps_stream()
         return GpsStream(**g), d.report.to_dict(), _source_entry(p, data, "gps", fmt)
-    from .textlogs import parse_kfgins_gnss
+    from pipeline.textlogs import parse_kfgins_gnss
 
     d = parse_kfgins_gnss(data, path=p, gps_week=gps_week)
     return GpsStream(**d.gps_columns()), d.report, _source_entry(p, data, "gps", fmt)
@@ -341,7 +341,7 @@ def gps_week_of(t_ns: np.ndarray) -> int | None:
     """GPS week of the first time in ``t_ns`` (UTC ns), for text logs in seconds of week."""
     if t_ns.size == 0:
         return None
-    from .textlogs import utc_ns_to_gps_week
+    from pipeline.textlogs import utc_ns_to_gps_week
 
     return utc_ns_to_gps_week(int(t_ns[0]))
 
@@ -407,7 +407,7 @@ def ingest_captures(
     gps_paths = [gps] if isinstance(gps, (str, Path)) else list(gps or [])
     if not gps_paths:
         raise ConfigError("at least one --gps file is needed")
-    from .paths import check_outputs, regular_input
+    from pipeline.paths import check_outputs, regular_input
 
     ins = {"--imu": Path(imu)}
     ins.update({f"--gps {gp}": Path(gp) for gp in gps_paths})
@@ -473,8 +473,8 @@ def write_recording(output, imu_s: ImuStream, g: GpsStream, report: dict, source
     sequence) onto channels of the same topic, schema and metadata, interleaved by log time
     with the recording's own messages (bounded memory).
     """
-    from . import mcapio
-    from .bp3010 import format_utc_ns
+    from pipeline import mcapio
+    from pipeline.bp3010 import format_utc_ns
 
     t_imu = imu_s.t_ns
     n = g.t_ns.size

@@ -84,13 +84,13 @@ from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 import numba as nb
 import numpy as np
 
-from .errors import ConfigError, InsgpsError, OutputError, RecordingError
+from pipeline.errors import ConfigError, InsgpsError, OutputError, RecordingError
 
 try:  # ISA-L's CRC-32 (carry-less multiply): zlib.crc32's checksum at ~3x its speed
     from isal.isal_zlib import crc32 as _crc32
 except ImportError:  # pragma: no cover - isal is a dependency; zlib gives the same values
     from zlib import crc32 as _crc32
-from .protocodec import load_u32, load_u64, memcpy_from_address, memcpy_u8, store_u32, store_u64
+from pipeline.protocodec import load_u32, load_u64, memcpy_from_address, memcpy_u8, store_u32, store_u64
 
 MAGIC = b"\x89MCAP0\r\n"
 LIBRARY = "insgps-mcapio/0.1"
@@ -486,7 +486,7 @@ class McapBulkWriter:
         self._stack = contextlib.ExitStack()
         try:
             if atomic:
-                from .atomic import atomic_output
+                from pipeline.atomic import atomic_output
 
                 self._f = self._stack.enter_context(atomic_output(self.path))
             else:
@@ -612,7 +612,7 @@ class McapBulkWriter:
     def _codec(self, channel_id: int):
         c = self._codecs.get(channel_id)
         if c is None:
-            from .protocodec import codec_for_schema
+            from pipeline.protocodec import codec_for_schema
 
             ch = self._channels[channel_id]
             sch = self._schemas[ch.schema_id]
@@ -645,7 +645,7 @@ class McapBulkWriter:
         n = t.shape[0] if t.ndim else None
         codec = self._codec(channel_id)
         cols = dict(columns)
-        from .protocodec import FixedCodec, LocationFixCodec
+        from pipeline.protocodec import FixedCodec, LocationFixCodec
 
         if isinstance(codec, FixedCodec):
             if "t_ns" in codec.fields and "t_ns" not in cols:
@@ -667,7 +667,7 @@ class McapBulkWriter:
                        publish_time_ns=None, sequence=None) -> None:
         """Queue protobuf message objects (serialized with ``SerializeToString``)."""
         self._check_channel(channel_id)
-        from .protocodec import messages_to_buffer
+        from pipeline.protocodec import messages_to_buffer
 
         buf, off = messages_to_buffer([m.SerializeToString() for m in messages])
         self.write_encoded(channel_id, log_time_ns, buf, off, publish_time_ns=publish_time_ns, sequence=sequence)
@@ -1250,7 +1250,7 @@ class Recording:
 
     def channel(self, topic_or_id: str | int) -> ChannelRecord:
         """The channel of a topic (first one if several) or id; ``MissingChannelError`` if absent."""
-        from .errors import MissingChannelError
+        from pipeline.errors import MissingChannelError
 
         if isinstance(topic_or_id, int):
             if topic_or_id in self.channels:

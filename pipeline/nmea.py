@@ -43,7 +43,7 @@ import numpy as np
 
 from navcore.units import KM_PER_H_TO_M_PER_S, KNOT_TO_M_PER_S
 
-from .errors import InputFormatError
+from pipeline.errors import InputFormatError
 
 MAX_SENTENCE = 102  # gpsd's NMEA_MAX: longest sentence it frames, start char to checksum
 TALKERS = ("GP", "GN", "GL", "GA", "GB", "BD")

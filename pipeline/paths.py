@@ -23,7 +23,7 @@ import stat
 from pathlib import Path
 from typing import Iterable, Mapping
 
-from .errors import ConfigError, InputFormatError, printable
+from pipeline.errors import ConfigError, InputFormatError, printable
 
 #: longest file name the common Linux file systems accept (NAME_MAX)
 NAME_MAX = 255

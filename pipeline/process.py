@@ -80,7 +80,7 @@ from navcore.nav_types import (
 from navcore.arrays import count_distinct, isin
 from navcore.units import DEG_TO_RAD, RAD_TO_DEG
 
-from .errors import ConfigError, InputFormatError, InsgpsError, MissingChannelError, RecordingError
+from pipeline.errors import ConfigError, InputFormatError, InsgpsError, MissingChannelError, RecordingError
 
 IMU_TOPIC = "/imu/raw"
 FIX_TOPIC = "/gps/fix"
@@ -194,7 +194,7 @@ def load_config(path: str | Path | None) -> tuple[dict, str]:
         return {}, ""
     path = Path(path)
     if path.exists():
-        from .paths import regular_input
+        from pipeline.paths import regular_input
 
         try:
             regular_input(path, "configuration")
@@ -392,7 +392,7 @@ class EngineInputs:
 
 def _decode(recording, topic: str) -> tuple[np.ndarray, dict]:
     """(log_time (N,), columns) of one channel with its bulk codec (schema from the file)."""
-    from .protocodec import CodecError, codec_for_schema
+    from pipeline.protocodec import CodecError, codec_for_schema
 
     ch = recording.channel(topic)
     sch = recording.schemas.get(ch.schema_id)
@@ -623,7 +623,7 @@ def read_engine_inputs(path: str | Path, doc: dict | None = None):
     ------
     MissingChannelError, RecordingError
     """
-    from .mcapio import ChannelMessages, Recording, open_batches, summary_message_counts
+    from pipeline.mcapio import ChannelMessages, Recording, open_batches, summary_message_counts
 
     path = Path(path)
     stream = open_batches(path, topics=(IMU_TOPIC, *_GPS_TOPICS))
@@ -677,7 +677,7 @@ class _ImuDecoder:
         self.codec = None
 
     def __call__(self, cid: int, msgs) -> dict:
-        from .protocodec import CodecError, codec_for_schema
+        from pipeline.protocodec import CodecError, codec_for_schema
 
         path = self.path
         if self.codec is None:
@@ -719,7 +719,7 @@ def read_stream_inputs(path: str | Path, doc: dict | None = None, head_s: float 
     """
     from navcore.engine import ALIGN_HEAD_S
 
-    from .mcapio import ChannelMessages, ChunkCache, Recording, open_batches
+    from pipeline.mcapio import ChannelMessages, ChunkCache, Recording, open_batches
 
     path = Path(path)
     head_ns = int(round((ALIGN_HEAD_S[-1] if head_s is None else head_s) * 1e9))
@@ -856,7 +856,7 @@ class _SideRun:
     def _work(self, names, head, gps, config, mounting, t0_ns, recording, path, imu_cid, workers) -> dict:
         from navcore.engine import StreamRun
 
-        from .mcapio import open_batches
+        from pipeline.mcapio import open_batches
 
         run = StreamRun(names, head, gps, config, mounting, workers=workers)
         try:
@@ -985,7 +985,7 @@ def _has_values(x: np.ndarray) -> bool:
 
 def _log_messages(res: VariantResult, t0_ns: int) -> tuple[np.ndarray, list[bytes]]:
     """Log times and serialized ``foxglove.Log`` messages of a variant's events."""
-    from .protocodec import encode_log
+    from pipeline.protocodec import encode_log
 
     t = np.array([t0_ns + int(round(ev.t_s * 1e9)) for ev in res.events], dtype=np.int64)
     msgs = [encode_log(tn, _LOG_WARNING if ev.kind in _WARNING_EVENTS else _LOG_INFO, ev.message,
@@ -1047,7 +1047,7 @@ class _Stream:
         rows = slice(self.pos, j) if self.order is None else self.order[self.pos : j]
         t = self.t_ns[self.pos : j]
         if self.messages is not None:
-            from .protocodec import messages_to_buffer
+            from pipeline.protocodec import messages_to_buffer
 
             buf, off = messages_to_buffer([self.messages[i] for i in np.arange(n)[rows].tolist()])
             writer.write_encoded(self.cid, t, buf, off)
@@ -1131,7 +1131,7 @@ class _VariantOut:
         if not n:
             return
         if messages is not None:
-            from .protocodec import messages_to_buffer
+            from pipeline.protocodec import messages_to_buffer
 
             buf, off = messages_to_buffer(messages)
             self.w.write_encoded(self.cid[suffix], t_ns, buf, off)
@@ -1195,7 +1195,7 @@ OUTPUT_ENCODINGS = ("protobuf", "ros2")
 
 
 def _ros2_metadata(name: str, origin) -> dict[str, str]:
-    from .ros2out import MAP_FRAME
+    from pipeline.ros2out import MAP_FRAME
 
     return {"variant": name, "frame_id": MAP_FRAME, "origin_lat_deg": repr(origin[0] * RAD_TO_DEG),
             "origin_lon_deg": repr(origin[1] * RAD_TO_DEG), "origin_height_m": repr(float(origin[2]))}
@@ -1206,7 +1206,7 @@ def ros2_variant_streams(writer, res: VariantResult, t0_ns: int, origin, state_r
     """:func:`variant_streams` in ROS 2 messages (:mod:`pipeline.ros2out`): ``odometry``,
     ``fix`` and ``ins_error`` of one variant; ``origin`` (lat rad, lon rad, h m) of the map
     frame."""
-    from . import ros2out
+    from pipeline import ros2out
 
     name = res.name
     base = f"{NAV_PREFIX}{name}"
@@ -1234,7 +1234,7 @@ class _Ros2VariantOut(_VariantOut):
     events are counted for the summary, not written."""
 
     def __init__(self, writer, name: str, t0_ns: int, origin, state_rate_hz: float | None = None) -> None:
-        from . import ros2out
+        from pipeline import ros2out
 
         self.w = writer
         self.name = name
@@ -1262,7 +1262,7 @@ class _Ros2VariantOut(_VariantOut):
         self.counts[f"{NAV_PREFIX}{self.name}/{suffix}"] += n
 
     def window(self, res: VariantResult) -> None:
-        from . import ros2out
+        from pipeline import ros2out
 
         nav = res.nav
         t_state = _t_ns(self.t0_ns, nav.t_s)
@@ -1418,7 +1418,7 @@ def write_output(
     when every channel it copies is CDR too (a ROS 2 bag's). ``read_only_topics`` are read (the
     IMU still feeds the engine) but not copied into the output.
     """
-    from .mcapio import McapBulkWriter, open_batches
+    from pipeline.mcapio import McapBulkWriter, open_batches
 
     if encoding not in OUTPUT_ENCODINGS:
         raise ConfigError(f"--output-encoding {encoding!r}: expected one of {', '.join(OUTPUT_ENCODINGS)}")
@@ -1593,7 +1593,7 @@ class _Digests:
 def channel_digests(path: str | Path, topics: Sequence[str] | None = None) -> tuple[dict[str, str], dict[str, int]]:
     """Stream a recording (CRCs checked) and return ``(digest per topic, count per topic)``
     for ``topics`` (all when None); a topic without messages has no digest."""
-    from .mcapio import open_batches
+    from pipeline.mcapio import open_batches
 
     stream = open_batches(path, topics=topics)
     h = _Digests(stream.channels)
@@ -1638,7 +1638,7 @@ def verify_output(path: str | Path, source, counts: dict[str, int],
     RecordingError
         Naming the first topic that differs.
     """
-    from .mcapio import read_recording
+    from pipeline.mcapio import read_recording
 
     out = read_recording(path)
     by_topic = {c.topic: c.id for c in out.channels.values()}
@@ -1796,7 +1796,7 @@ def process_recording(
     resolve_variants(variants)  # an unknown name fails before any reading
     if output_encoding not in OUTPUT_ENCODINGS:
         raise ConfigError(f"--output-encoding {output_encoding!r}: expected one of {', '.join(OUTPUT_ENCODINGS)}")
-    from .ros2bag import is_ros2_bag
+    from pipeline.ros2bag import is_ros2_bag
 
     if is_ros2_bag(input_path):
         return process_ros2_bag(input_path, output_path, config_path=config_path, variants=variants,
@@ -1810,7 +1810,7 @@ def process_recording(
         for section, body in overrides.items():
             doc.setdefault(section, {}).update(body)
         _filter_config(doc, config_path)
-    from .paths import check_outputs, regular_input
+    from pipeline.paths import check_outputs, regular_input
 
     if in_place:
         if config_path is not None:
@@ -1902,7 +1902,7 @@ def process_recording(
     if in_place:
         # a unique name beside the input: concurrent in-place runs never share a file, and a
         # killed run's file is removed by the next run (pipeline.atomic)
-        from .atomic import reserve_temporary
+        from pipeline.atomic import reserve_temporary
 
         output_path = reserve_temporary(input_path)
     try:
@@ -1990,7 +1990,7 @@ def process_ros2_bag(
     """
     import tempfile
 
-    from .ros2bag import bag_files, convert_bag
+    from pipeline.ros2bag import bag_files, convert_bag
 
     if in_place:
         raise ConfigError("--in-place is not available for a ROS 2 bag (the bag is never modified)",

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import polars as pl
 
-from .errors import MissingChannelError, RecordingError
+from pipeline.errors import MissingChannelError, RecordingError
 
 APPLICATION_ID = "insgps"
 
@@ -385,11 +385,11 @@ def write_rrd(
     default blueprint stored in it."""
     import rerun as rr
 
-    from .rerun_blueprint import build_blueprint
+    from pipeline.rerun_blueprint import build_blueprint
 
     processed_mcap = Path(processed_mcap)
     if frames is None:
-        from .frames import read_frames
+        from pipeline.frames import read_frames
 
         frames = read_frames(processed_mcap)
     if not variants_in(frames):
@@ -416,7 +416,7 @@ def save_recording(rec, path: str | Path, default_blueprint=None) -> None:
     The encoded bytes come back to this process (``binary_stream``) and are written here: a
     write error (a full disk) is an :class:`~pipeline.errors.OutputError` naming ``path``.
     (Rerun's own file sink only logs a failed write, and its flush then waits forever.)"""
-    from .atomic import atomic_output
+    from pipeline.atomic import atomic_output
 
     stream = rec.binary_stream()
     if default_blueprint is not None:

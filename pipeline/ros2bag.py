@@ -61,8 +61,8 @@ from typing import Sequence
 
 import numpy as np
 
-from .errors import ConfigError, InputFormatError, MissingChannelError, RecordingError
-from .ros2cdr import CdrError, decode, stamp_ns
+from pipeline.errors import ConfigError, InputFormatError, MissingChannelError, RecordingError
+from pipeline.ros2cdr import CdrError, decode, stamp_ns
 
 IMU_TYPE = "sensor_msgs/msg/Imu"
 FIX_TYPE = "sensor_msgs/msg/NavSatFix"
@@ -243,7 +243,7 @@ def scan_bag(path, *, want: Sequence[str] | None = None) -> BagContents:
         A message of a decoded topic is not its type's CDR (file, byte offset of the chunk,
         topic and message number).
     """
-    from .mcapio import open_batches
+    from pipeline.mcapio import open_batches
 
     files = bag_files(path)
     topics: dict[str, TopicInfo] = {}
@@ -458,7 +458,7 @@ def load_bag(path, *, imu_topic: str | None = None, gps_topic: str | None = None
     InputFormatError, MissingChannelError, CdrError
         One line each, naming the bag (and the topic / byte offset where it applies).
     """
-    from .ingest import GpsStream, ImuStream, _stream_report
+    from pipeline.ingest import GpsStream, ImuStream, _stream_report
 
     bag = scan_bag(path)
     it = choose_topic(bag, IMU_TYPE, imu_topic, "--imu-topic")
@@ -574,7 +574,7 @@ def RosGpsStream(**kw):
     """A :class:`pipeline.ingest.GpsStream` that also carries the full ENU covariance and its
     type as the bag gave them (``covariance_enu`` (N, 9), ``covariance_type`` (N,): written
     to ``/gps/fix`` as they are)."""
-    from .ingest import GpsStream
+    from pipeline.ingest import GpsStream
 
     cov, ctype = kw.pop("covariance_enu"), kw.pop("covariance_type")
     g = GpsStream(**kw)
@@ -595,15 +595,15 @@ def convert_bag(path, output, *, imu_topic: str | None = None, gps_topic: str | 
     Returns the report (also stored as ``insgps.ingest_report``; ``report["ros2"]`` holds the
     topics, the chosen ones, the time offsets and the repairs).
     """
-    from .ingest import _parse_vector, write_recording
-    from .mcapio import open_batches
+    from pipeline.ingest import _parse_vector, write_recording
+    from pipeline.mcapio import open_batches
 
     say = progress or (lambda s: None)
     rot = _parse_vector(imu_rotation_deg, "imu-rotation")
     lever = _parse_vector(lever_arm_m, "lever-arm")
     say("reading the bag")
     b = load_bag(path, imu_topic=imu_topic, gps_topic=gps_topic, velocity_topic=velocity_topic)
-    from .paths import check_outputs
+    from pipeline.paths import check_outputs
 
     # every file of the bag is an input (a bag folder's .mcap files, its metadata.yaml)
     check_outputs({f"the bag's {Path(f).name}": f for f in b.bag.files}, {"-o": output})

@@ -38,7 +38,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from .errors import RecordingError
+from pipeline.errors import RecordingError
 
 # ---------------------------------------------------------------------------------- types
 _SIZE = {"i1": 1, "u1": 1, "u2": 2, "i4": 4, "u4": 4, "f8": 8, "string": 4}

@@ -44,7 +44,7 @@ import numpy as np
 
 from navcore.units import RAD_TO_DEG
 
-from .ros2cdr import MSGDEFS, encode
+from pipeline.ros2cdr import MSGDEFS, encode
 
 MAP_FRAME = "map"
 BODY_FRAME = "base_link"

@@ -42,9 +42,9 @@ from navcore import sim as _sim
 from navcore.units import KNOT_TO_M_PER_S, RAD_TO_DEG, S_TO_NS
 from schemas.bp3010 import LAYOUT
 
-from .atomic import atomic_output, atomic_path
-from .bp3010 import format_utc_ns  # re-exported: the sidecar's time format
-from .errors import ConfigError
+from pipeline.atomic import atomic_output, atomic_path
+from pipeline.bp3010 import format_utc_ns  # re-exported: the sidecar's time format
+from pipeline.errors import ConfigError
 
 __all__ = [
     "NO_FIX_HDOP_TEXT",

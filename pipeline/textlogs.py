@@ -26,7 +26,7 @@ import numpy as np
 
 from navcore.units import DEG_TO_RAD, G_TO_M_PER_S2
 
-from .errors import ConfigError, InputFormatError
+from pipeline.errors import ConfigError, InputFormatError
 
 GPS_EPOCH_UNIX_S = calendar.timegm((1980, 1, 6, 0, 0, 0))
 WEEK_S = 604_800

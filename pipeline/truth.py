@@ -83,7 +83,7 @@ def write_truth(writer, t_ns: np.ndarray, truth: TruthTrack, source: str = "") -
 def truth_writer(truth_path: str | Path) -> Callable[[object], dict[str, int]]:
     """An ``extra`` hook for :func:`pipeline.process.process_recording` that adds the truth
     read from ``truth_path`` (read now, so a bad file fails before processing)."""
-    from .evaluate import load_truth
+    from pipeline.evaluate import load_truth
 
     truth_path = Path(truth_path)
     t_ns, truth = load_truth(truth_path)

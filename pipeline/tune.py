@@ -301,8 +301,8 @@ def tune_recording(path: str | Path, *, config_path: str | Path | None = None, b
     """
     from navcore.engine import prepare
 
-    from .errors import RecordingError
-    from .process import _filter_config, load_config, read_engine_inputs
+    from pipeline.errors import RecordingError
+    from pipeline.process import _filter_config, load_config, read_engine_inputs
 
     t_start = time.monotonic()
     doc, _text = load_config(config_path)

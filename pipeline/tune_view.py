@@ -17,9 +17,9 @@ def write_tune_rrd(recording: str | Path, res, rrd_path: str | Path, *, config_p
     from navcore.engine import prepare
     from navcore.nav_types import MEAS_GPS_POS
 
-    from .atomic import atomic_path
-    from .process import _filter_config, load_config, read_engine_inputs
-    from .tune import _Runner
+    from pipeline.atomic import atomic_path
+    from pipeline.process import _filter_config, load_config, read_engine_inputs
+    from pipeline.tune import _Runner
 
     doc, _ = load_config(config_path)
     inputs, recording_hdr = read_engine_inputs(recording, doc)

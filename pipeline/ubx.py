@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import InputFormatError
+from pipeline.errors import InputFormatError
 
 MAX_PAYLOAD = 8192
 GYRO_TYPES = {14: 0, 13: 1, 5: 2}
