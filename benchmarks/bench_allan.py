@@ -23,9 +23,9 @@ runtime.apply()  # tuned as an insgps process is (pipeline.runtime), before nump
 
 import numpy as np  # noqa: E402
 
-from navcore.allan import allan_deviation, fit_allan_terms  # noqa: E402
-from navcore.imu_profiles import get_profile  # noqa: E402
-from navcore.noise import imu_noise  # noqa: E402
+from navcore.imu.allan import allan_deviation, fit_allan_terms  # noqa: E402
+from navcore.imu.profiles import get_profile  # noqa: E402
+from navcore.imu.noise import imu_noise  # noqa: E402
 
 DT_S = 1.0 / 64.0
 
@@ -70,8 +70,8 @@ def main() -> None:
               f"peak traced memory {peak / 2**20:.1f} MiB (input arrays {2 * dth.nbytes / 2**20:.0f} MiB not counted)")
 
     if a.capture:
-        from pipeline.allan_report import analyze, load_imu_series
-        from pipeline.bp3010 import encode_bp3010
+        from pipeline.imu.allan_report import analyze, load_imu_series
+        from pipeline.formats.bp3010 import encode_bp3010
         from schemas.bp3010 import LAYOUT
 
         lsb = np.concatenate([LAYOUT.gyro_lsb_rad, LAYOUT.accel_lsb_m_per_s])

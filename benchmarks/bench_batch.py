@@ -25,7 +25,7 @@ Configurations
 Breakdown (from the per-file ``worker``, ``started`` and ``seconds`` of ``--json``):
 start-up = launch to the first file's start; first file = median over workers of each
 worker's first file (it pays the numba cache load); other files = median of the rest, with
-the read / run / write medians of :func:`pipeline.process.process_recording`; busiest worker
+the read / run / write medians of :func:`pipeline.processing.process.process_recording`; busiest worker
 = the largest sum of file times of one worker; tail = last file's end to process exit. The
 machine's CPU time during each run (``/proc/stat`` before and after, all CPUs, the median
 per configuration: user, system, idle, I/O wait, stolen by the host; see
@@ -35,7 +35,7 @@ best (smallest) wall of each configuration is printed too: on a machine shared w
 work it is the run least disturbed.
 
 The machine's own limit (each repeat, unless ``--no-ceiling``): one file's processing as a
-batch worker does it (:func:`pipeline.batch.process_one`), in a process that has already
+batch worker does it (:func:`pipeline.batch.runner.process_one`), in a process that has already
 loaded everything, timed alone, beside a second process doing the same (what each of two
 workers sees), and beside a neighbour that only keeps the other CPU busy (an interpreter
 loop touching no memory). On a virtual machine whose two CPUs share a physical core, or a
@@ -76,11 +76,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_process import build_input  # noqa: E402
 from machine import CPU_FIELDS, cpu_times, describe, fresh_memory_ms_per_mb, prefault  # noqa: E402
 
-# the console script's entry (pipeline.cli.run: main, then os._exit), as `insgps batch` runs
-CLI = "from pipeline.cli import run; run()"
-SPAWN = "import pipeline.batch as b; b.START_METHOD = 'spawn'; from pipeline.cli import run; run()"
-INPROC = "import pipeline.batch as b; b.IN_PROCESS_SINGLE = True; from pipeline.cli import run; run()"
-COLD = "import pipeline.batch as b; b.WARM = False; from pipeline.cli import run; run()"
+# the console script's entry (pipeline.cli.app.run: main, then os._exit), as `insgps batch` runs
+CLI = "from pipeline.cli.app import run; run()"
+SPAWN = "import pipeline.batch.runner as b; b.START_METHOD = 'spawn'; from pipeline.cli.app import run; run()"
+INPROC = "import pipeline.batch.runner as b; b.IN_PROCESS_SINGLE = True; from pipeline.cli.app import run; run()"
+COLD = "import pipeline.batch.runner as b; b.WARM = False; from pipeline.cli.app import run; run()"
 CONFIGS = {
     "jobs1": (CLI, ["--jobs", "1"]),
     "jobs2": (CLI, ["--jobs", "2"]),
@@ -102,18 +102,18 @@ SPIN = "import time, sys\nend = time.monotonic() + float(sys.argv[1])\nwhile tim
 def loop_child(argv: list[str]) -> int:
     """``--child loop INPUT OUTDIR VARIANTS N READY GO``: process INPUT once untimed (imports,
     numba's cache), create READY, wait for GO to exist, then process it N more times as a
-    batch worker does (:func:`pipeline.batch.process_one`, ``force``: never skipped; each
+    batch worker does (:func:`pipeline.batch.runner.process_one`, ``force``: never skipped; each
     into a new output, kept until the end, as in a batch) and print, for each, its
     seconds and where they went (:func:`_where_time_goes`) as JSON. The process takes the
     workers' settings (pipeline.runtime: threads, allocator, numba; outputs' pages dropped once on disk)."""
     inp, outdir, variants, n, ready, go = argv[0], Path(argv[1]), argv[2], int(argv[3]), argv[4], argv[5]
     from pipeline import runtime
 
-    runtime.apply()  # as pipeline.batch._worker_main (and the fork server it is forked from)
-    from pipeline.atomic import drop_written
-    from pipeline.batch import process_one
+    runtime.apply()  # as pipeline.batch.runner._worker_main (and the fork server it is forked from)
+    from pipeline.mcap.atomic import drop_written
+    from pipeline.batch.runner import process_one
 
-    drop_written()  # as pipeline.batch._worker_main: outputs leave the page cache once on disk
+    drop_written()  # as pipeline.batch.runner._worker_main: outputs leave the page cache once on disk
     outdir.mkdir(parents=True, exist_ok=True)
     v = variants or None
     first = process_one(inp, str(outdir / "loop0.nav.mcap"), variants=v, force=True)

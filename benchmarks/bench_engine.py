@@ -15,9 +15,9 @@ runtime.apply()  # tuned as an insgps process is (pipeline.runtime), before nump
 
 import numpy as np  # noqa: E402
 
-from navcore import engine  # noqa: E402
-from navcore.filter_config import FilterConfig  # noqa: E402
-from navcore.sim import simulate  # noqa: E402
+from navcore.engine import engine  # noqa: E402
+from navcore.filters.config import FilterConfig  # noqa: E402
+from navcore.sim.sim import simulate  # noqa: E402
 
 
 def main() -> None:

@@ -1,7 +1,7 @@
 """Ingest rate: a one-hour BP3010 capture (230,400 frames at 64 Hz) plus its NMEA log into MCAP.
 
 Builds the captures once (``simulate long-drive --duration 3600``), runs
-:func:`pipeline.ingest.ingest_captures` once to warm up (numba cache load, imports) and then
+:func:`pipeline.formats.ingest.ingest_captures` once to warm up (numba cache load, imports) and then
 ``--repeats`` times, and prints the median wall time of the whole ingest and of its parts
 (BP3010 parse, NMEA parse, MCAP write = the rest), the frame rate and the byte rate.
 
@@ -36,10 +36,10 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
 
-    from pipeline.bp3010 import read_bp3010
-    from pipeline.ingest import ingest_captures
-    from pipeline.nmea import read_nmea
-    from pipeline.simulate import simulate_capture, write_captures
+    from pipeline.formats.bp3010 import read_bp3010
+    from pipeline.formats.ingest import ingest_captures
+    from pipeline.formats.nmea import read_nmea
+    from pipeline.sim.simulate import simulate_capture, write_captures
 
     with tempfile.TemporaryDirectory(prefix="insgps-bench-ingest-") as tmp:
         tmp = Path(tmp)

@@ -8,8 +8,8 @@ Part 1, "process output" (the write path of ``insgps process``): one run of
 ``$TMPDIR/insgps-perf``; built here when missing) is recorded call by call at the writer's
 public API (channel registrations, ``write`` of columns, ``write_messages``,
 ``copy_messages`` of the input's batches, ``flush``, metadata). The same call sequence is
-then replayed into the writer of git revision ``--baseline`` (``pipeline/mcapio.py`` and
-``pipeline/protocodec.py`` of that commit, loaded side by side) and into the current one,
+then replayed into the writer of git revision ``--baseline`` (``pipeline/mcap/mcapio.py`` and
+``pipeline/mcap/protocodec.py`` of that commit, loaded side by side) and into the current one,
 alternately, ``--repeat`` times each: medians, MB/s of output file and of message records,
 and whether the two files are byte-identical. Also timed: copying the input's chunks
 (``copy_messages`` of every batch vs ``copy_chunk`` of the raw chunks), and lz4 frame
@@ -41,8 +41,8 @@ from pipeline import runtime  # noqa: E402
 
 runtime.apply()  # tuned as an insgps process is (pipeline.runtime), before numpy and numba
 
-from pipeline.mcapio import McapBulkWriter, read_recording  # noqa: E402
-from pipeline.protocodec import FixedCodec, LocationFixCodec  # noqa: E402
+from pipeline.mcap.mcapio import McapBulkWriter, read_recording  # noqa: E402
+from pipeline.mcap.protocodec import FixedCodec, LocationFixCodec  # noqa: E402
 from schemas.registry import get_schema  # noqa: E402
 
 T0 = 1_700_000_000_000_000_000
@@ -106,7 +106,7 @@ WRITER_CALLS = ("register_schema", "add_channel", "copy_channel_record", "copy_c
 
 
 def load_revision(rev: str):
-    """``pipeline.mcapio`` (and the ``pipeline.protocodec`` it uses) of git revision ``rev``,
+    """``pipeline.mcap.mcapio`` (and the ``pipeline.mcap.protocodec`` it uses) of git revision ``rev``,
     imported beside the current modules as ``pipeline._rev_mcapio``."""
     import importlib.util
     import subprocess
@@ -128,8 +128,8 @@ def load_revision(rev: str):
 
 def record_process_calls(recording: Path, out: Path, variants: str):
     """Run ``process_recording`` once and record every call it makes on its writer."""
-    import pipeline.mcapio as mcapio
-    from pipeline.process import process_recording
+    import pipeline.mcap.mcapio as mcapio
+    from pipeline.processing.process import process_recording
 
     calls: list = []
     base = mcapio.McapBulkWriter
@@ -246,7 +246,7 @@ def record_bytes(path: Path) -> int:
 def process_part(args) -> None:
     import lz4.frame
 
-    from pipeline import mcapio
+    from pipeline.mcap import mcapio
 
     rec = benchmark_recording(args.workdir)
     tmp = Path(tempfile.mkdtemp(prefix="bench_mcapio_proc_"))

@@ -1,4 +1,4 @@
-"""Benchmark of the strapdown mechanization (navcore.strapdown).
+"""Benchmark of the strapdown mechanization (navcore.ins.strapdown).
 
 Prints, for the ``full`` and ``paper`` methods:
 
@@ -27,7 +27,8 @@ RUNS = 7
 def _inputs(n):
     import numpy as np
 
-    from navcore import earth, rotations
+    from navcore.ins import earth
+    from navcore.ins import rotations
 
     lat0, lon0, h0 = np.deg2rad(45.0), np.deg2rad(7.0), 200.0
     q0 = rotations.quat_from_euler(0.02, -0.03, 1.0)
@@ -44,7 +45,7 @@ def _inputs(n):
 def phase_first_call() -> dict:
     """First call of each method in this process (compile or cache load), seconds."""
     t = time.perf_counter()
-    from navcore import strapdown
+    from navcore.ins import strapdown
 
     out = {"import_s": time.perf_counter() - t}
     args = _inputs(10)
@@ -58,7 +59,7 @@ def phase_first_call() -> dict:
 def phase_throughput() -> dict:
     import numpy as np
 
-    from navcore import strapdown
+    from navcore.ins import strapdown
 
     args = _inputs(STEPS_PER_HOUR)
     out = {}
@@ -82,8 +83,10 @@ def phase_throughput() -> dict:
 def phase_paper_vs_full() -> dict:
     import numpy as np
 
-    from navcore import earth, rotations, strapdown
-    from navcore.sim import simulate
+    from navcore.ins import earth
+    from navcore.ins import rotations
+    from navcore.ins import strapdown
+    from navcore.sim.sim import simulate
 
     sim = simulate("paper-drive", seed=0)
     dt = np.full(sim.t_s.shape[0], sim.dt)
@@ -158,13 +161,13 @@ def main() -> None:
     if a.json:
         print(json.dumps(result, indent=2))
         return
-    print("strapdown mechanization benchmark (navcore.strapdown)")
+    print("strapdown mechanization benchmark (navcore.ins.strapdown)")
     for m in ("full", "paper"):
         print(
             f"  {m:5s}  compile (first call, empty cache) {cold[f'first_call_{m}_s']:7.2f} s"
             f"   first call from cache (2nd process) {warm[f'first_call_{m}_s']:6.3f} s"
         )
-    print(f"  import navcore.strapdown: cold {cold['import_s']:.2f} s, cached {warm['import_s']:.2f} s")
+    print(f"  import navcore.ins.strapdown: cold {cold['import_s']:.2f} s, cached {warm['import_s']:.2f} s")
     print(
         f"  per step, median of {RUNS} runs of 1 h of 64 Hz data ({STEPS_PER_HOUR} steps);"
         f" load average {thr['load_average_1min']:.1f} on {thr['cpu_count']} CPUs"

@@ -2,7 +2,7 @@
 
 Builds the input once: ``simulate long-drive --duration 3600`` -> captures -> ``ingest`` ->
 ``long-drive.mcap`` (230,400 IMU samples, 3,600 GPS epochs). Then runs
-:func:`pipeline.process.process_recording` (one warm-up run first, so numba's cache is
+:func:`pipeline.processing.process.process_recording` (one warm-up run first, so numba's cache is
 loaded and not counted) ``--repeats`` times for the default variants
 (``combined_constrained`` + ``ins_only``) and for ``--variants all``, and prints the median
 of the total and of each phase (read + decode, mechanization + filters, encode + write)
@@ -37,8 +37,8 @@ TARGETS_S = {"default": 1.0, "all": 2.5}
 
 def build_input(workdir: Path, duration_s: float, seed: int = 0) -> Path:
     """Simulate, write the captures and ingest them; return the recording path."""
-    from pipeline.demo import _ingest
-    from pipeline.simulate import simulate_capture, write_captures
+    from pipeline.sim.demo import _ingest
+    from pipeline.sim.simulate import simulate_capture, write_captures
 
     sim = simulate_capture("long-drive", duration_s=duration_s, seed=seed)
     files = write_captures(sim, workdir / "capture")
@@ -48,7 +48,7 @@ def build_input(workdir: Path, duration_s: float, seed: int = 0) -> Path:
 
 
 def bench(rec: Path, out: Path, variants: str | None, repeats: int) -> dict:
-    from pipeline.process import process_recording
+    from pipeline.processing.process import process_recording
 
     process_recording(rec, out, variants=variants)  # warm-up: numba cache load
     runs = [process_recording(rec, out, variants=variants) for _ in range(repeats)]
@@ -67,7 +67,7 @@ def bench(rec: Path, out: Path, variants: str | None, repeats: int) -> dict:
 
 def cold_cli(rec: Path, out: Path) -> float:
     t = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "pipeline.cli", "process", str(rec), "-o", str(out), "--json"],
+    subprocess.run([sys.executable, "-m", "pipeline.cli.app", "process", str(rec), "-o", str(out), "--json"],
                    check=True, stdout=subprocess.DEVNULL)
     return time.perf_counter() - t
 

@@ -1,7 +1,7 @@
 """Rerun logging cost and .rrd size per hour of recording.
 
 Builds (once, in --workdir) a simulated long drive of --hours hours, ingests and processes it
-with the default variants, then times :func:`pipeline.rerun_view.write_rrd` on the processed
+with the default variants, then times :func:`pipeline.view.rerun_view.write_rrd` on the processed
 recording in this (warm) process: the frames are read once beforehand, so the figure is the
 logging + saving cost alone. Prints the median of --repeat runs, the .rrd size and both per
 hour of data, and whether the target (1 h logged in under 0.5 s) is met.
@@ -21,9 +21,9 @@ TARGET_S_PER_HOUR = 0.5
 
 
 def build(workdir: Path, hours: float, variants: str) -> Path:
-    from pipeline.ingest import ingest_captures
-    from pipeline.process import process_recording
-    from pipeline.simulate import simulate_capture, write_captures
+    from pipeline.formats.ingest import ingest_captures
+    from pipeline.processing.process import process_recording
+    from pipeline.sim.simulate import simulate_capture, write_captures
 
     tag = f"{hours:g}h-{variants.replace(',', '+')}"
     out = workdir / f"drive-{tag}.nav.mcap"
@@ -52,8 +52,8 @@ def main() -> None:
     args = ap.parse_args()
     args.workdir.mkdir(parents=True, exist_ok=True)
 
-    from pipeline.frames import read_frames
-    from pipeline.rerun_view import write_rrd
+    from pipeline.tables.frames import read_frames
+    from pipeline.view.rerun_view import write_rrd
 
     processed = build(args.workdir, args.hours, args.variants)
     frames = read_frames(processed)

@@ -3,14 +3,14 @@
 Writes the bag once with ``rosbags`` (its rosbag2 Writer, MCAP storage, its own CDR
 serializer; 720,000 Imu and 36,000 NavSatFix messages), then times on the same file
 
-* this project's bulk decoder (:func:`pipeline.ros2cdr.decode` on each chunk's messages:
+* this project's bulk decoder (:func:`pipeline.ros2.cdr.decode` on each chunk's messages:
   read, decompress and decode every field of every message of both topics into arrays,
   frame ids included), the median of ``--repeats`` runs after
   one warm-up; and
 * ``mcap-ros2-support``'s per-message decoder (``mcap.reader.make_reader`` with
   ``mcap_ros2.decoder.DecoderFactory``, ``iter_decoded_messages``), once,
 
-and, once, the whole ``insgps ingest --ros2`` of the bag (:func:`pipeline.ros2bag.convert_bag`),
+and, once, the whole ``insgps ingest --ros2`` of the bag (:func:`pipeline.ros2.bag.convert_bag`),
 and checks that both decoders give the same values for every field of every message (bit for bit:
 stamps, frame ids, orientation, the three covariances, rates, accelerations; status,
 service, position, covariance and type of the fixes).
@@ -89,11 +89,11 @@ def write_bag(path: Path, duration_s: float) -> tuple[int, int]:
 
 def ours(bag: Path) -> dict:
     """Every field of every message of the bag, decoded chunk by chunk in bulk
-    (:func:`pipeline.ros2cdr.decode` on the batches of :func:`pipeline.mcapio.open_batches`),
+    (:func:`pipeline.ros2.cdr.decode` on the batches of :func:`pipeline.mcap.mcapio.open_batches`),
     concatenated per topic."""
-    from pipeline.mcapio import open_batches
-    from pipeline.ros2bag import bag_files
-    from pipeline.ros2cdr import decode, stamp_ns
+    from pipeline.mcap.mcapio import open_batches
+    from pipeline.ros2.bag import bag_files
+    from pipeline.ros2.cdr import decode, stamp_ns
 
     parts: dict[str, dict[str, list]] = {}
     for f in bag_files(bag):
@@ -199,7 +199,7 @@ def main() -> None:
             t = time.perf_counter()
             got = ours(bag)
             walls.append(time.perf_counter() - t)
-        from pipeline.ros2bag import convert_bag
+        from pipeline.ros2.bag import convert_bag
 
         t = time.perf_counter()
         convert_bag(bag, Path(tmp) / "run.mcap")
@@ -223,11 +223,11 @@ def main() -> None:
         return
     print(f"bag: {n_imu} Imu + {n_fix} NavSatFix messages ({a.duration:.0f} s), {size / 1e6:.1f} MB "
           f"(written by rosbags in {t_write:.1f} s)")
-    print(f"insgps bulk decoder (pipeline.ros2cdr.decode, every field): median {med:.3f} s of {a.repeats} "
+    print(f"insgps bulk decoder (pipeline.ros2.cdr.decode, every field): median {med:.3f} s of {a.repeats} "
           f"(min {min(walls):.3f} s), {(n_imu + n_fix) / med / 1e6:.2f} M msg/s")
     print(f"mcap-ros2-support per message (iter_decoded_messages): {t_ref:.2f} s, "
           f"{(n_imu + n_fix) / t_ref / 1e3:.0f} k msg/s ({t_ref / med:.0f}x slower)")
-    print(f"whole ingest --ros2 (pipeline.ros2bag.convert_bag: read, decode, increments, write run.mcap): "
+    print(f"whole ingest --ros2 (pipeline.ros2.bag.convert_bag: read, decode, increments, write run.mcap): "
           f"{t_convert:.3f} s")
     print(f"results identical: {'yes, every field of every message' if counts_ok and not differ else 'NO: ' + ', '.join(differ)}")
     print(f"target <= {TARGET_S:.1f} s: {'met' if res['met'] else 'NOT met'}")

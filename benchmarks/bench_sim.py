@@ -1,4 +1,4 @@
-"""Benchmark of the simulator (navcore.sim) and of writing the captures (pipeline.simulate).
+"""Benchmark of the simulator (navcore.sim.sim) and of writing the captures (pipeline.sim.simulate).
 
 Prints the compile cost (first call in a fresh process with an empty numba cache, then in a
 second process reusing the cache), the median of 5 runs of ``simulate("paper-drive")``, the
@@ -51,8 +51,8 @@ def main() -> None:
     from pipeline import runtime
 
     runtime.apply()  # tuned as an insgps process is (pipeline.runtime), before numpy and numba
-    from navcore import sim
-    from pipeline.simulate import simulate_capture, write_captures
+    from navcore.sim import sim
+    from pipeline.sim.simulate import simulate_capture, write_captures
 
     with tempfile.TemporaryDirectory() as cache:
         cold = _first_call_s(cache)

@@ -1,7 +1,7 @@
 """Time of ``insgps tune`` on a 10-minute recording (target: <= 60 s on 2 cores).
 
 Builds the input once (``simulate paper-drive --duration 600`` -> captures -> ingest), then
-times :func:`pipeline.tune.tune_recording` ``--repeats`` times in this process (the first run
+times :func:`pipeline.imu.tune.tune_recording` ``--repeats`` times in this process (the first run
 loads numba's cache and is not counted) and prints the median, the filter runs and the
 per-run time.
 
@@ -27,9 +27,9 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--duration", type=float, default=600.0)
     a = ap.parse_args(argv)
-    from pipeline.demo import _ingest
-    from pipeline.simulate import simulate_capture, write_captures
-    from pipeline.tune import tune_recording
+    from pipeline.sim.demo import _ingest
+    from pipeline.sim.simulate import simulate_capture, write_captures
+    from pipeline.imu.tune import tune_recording
 
     with tempfile.TemporaryDirectory(prefix="insgps-bench-tune-") as tmp:
         work = Path(tmp)

@@ -16,7 +16,7 @@ qualitative description, in two set-ups:
   estimating the drift in-run with zero-velocity updates, starting from the turn-on sigma
   (``gyro_bias_sigma_rad_per_s``).
 * **static-start estimate** (this project's default processing): the biases are estimated
-  from the rest period first (:mod:`navcore.alignment`), for every variant.
+  from the rest period first (:mod:`navcore.ins.alignment`), for every variant.
 
 At rest the yaw error is unobservable by ZUPT except through the Earth rate
 (gyrocompassing: a yaw error ``psi_D`` tilts the platform east at ``Omega cos L psi_D``,
@@ -42,10 +42,10 @@ from pipeline import runtime  # noqa: E402
 
 runtime.apply()  # tuned as an insgps process is (pipeline.runtime), before numpy and numba
 
-from navcore.engine import run_variants  # noqa: E402
-from navcore.filter_config import FilterConfig  # noqa: E402
+from navcore.engine.engine import run_variants  # noqa: E402
+from navcore.filters.config import FilterConfig  # noqa: E402
 from navcore.metrics import wrap_angle  # noqa: E402
-from navcore.sim import RATE_TABLE_RATES_DEG_PER_S, simulate  # noqa: E402
+from navcore.sim.sim import RATE_TABLE_RATES_DEG_PER_S, simulate  # noqa: E402
 
 VARS = ("ins_only", "feedback", "combined_constrained", "ekf15")
 

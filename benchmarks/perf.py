@@ -6,7 +6,7 @@ Targets (issue "an hour of recording in under a second"):
   read and write included: < 1.0 s; all variants < 2.5 s; breakdown read / mechanization /
   filters / write.
 * the floor: read and rewrite the same messages with the fastest reader/writer installed
-  (this project's ``pipeline.mcapio``); ``process`` / floor.
+  (this project's ``pipeline.mcap.mcapio``); ``process`` / floor.
 * ``ingest`` of a 1 h BP3010 capture + NMEA: < 1.0 s.
 * linear cost: time per hour at 10 min, 1 h and 6 h; the marginal cost per hour of the two
   steps (10 min -> 1 h, 1 h -> 6 h) within 25 % of each other, judged on warm runs (a first
@@ -16,7 +16,7 @@ Targets (issue "an hour of recording in under a second"):
 * ``batch`` of 8 one-hour files: ``--jobs 2`` >= 1.7x faster than ``--jobs 1``.
 * ``insgps --help`` start-up < 0.5 s.
 
-Inputs are simulated long drives (``navcore.sim.simulate("long-drive")``) written as
+Inputs are simulated long drives (``navcore.sim.sim.simulate("long-drive")``) written as
 recordings with the project's input channels (``/imu/raw``, ``/gps/fix``, ``/gps/velocity``,
 ``/gps/quality``), built once and cached in ``--workdir`` (the 24 h simulation takes a few
 minutes); the ingest case writes the simulator's BP3010 + NMEA captures.
@@ -24,7 +24,7 @@ minutes); the ingest case writes the simulator's BP3010 + NMEA captures.
 The ``process`` cases run interleaved, one child of each case per round (a burst of other
 load then hits them alike), and so do the 10 min / 1 h / 6 h runs of the linear-cost case.
 Every timed run is a fresh child process (``python benchmarks/perf.py --child ...``): the
-figure for ``process`` is the first call of :func:`pipeline.process.process_recording` in that
+figure for ``process`` is the first call of :func:`pipeline.processing.process.process_recording` in that
 process (numba's set-up and cache loading are inside it, as in a CLI run; imports, those the
 call makes lazily included, are not counted: they are printed apart, and the CLI wall time
 beside), the median over ``--repeats`` children; the warm
@@ -84,9 +84,9 @@ def build_recording(path: Path, duration_s: float, seed: int = 0) -> None:
     as ``insgps ingest`` writes, built straight from the simulator)."""
     import numpy as np
 
-    from navcore.sim import simulate
-    from navcore.units import RAD_TO_DEG
-    from pipeline.mcapio import McapBulkWriter
+    from navcore.sim.sim import simulate
+    from navcore.ins.units import RAD_TO_DEG
+    from pipeline.mcap.mcapio import McapBulkWriter
 
     sim = simulate("long-drive", duration_s=duration_s, seed=seed)
     t_imu = sim.t0_ns + np.round(sim.t_s * 1e9).astype(np.int64)
@@ -138,7 +138,7 @@ def build_recording(path: Path, duration_s: float, seed: int = 0) -> None:
 
 def build_captures(outdir: Path, duration_s: float, seed: int = 0) -> dict[str, str]:
     """Simulator captures (BP3010 + sidecar, NMEA) for the ingest case."""
-    from pipeline.simulate import simulate_capture, write_captures
+    from pipeline.sim.simulate import simulate_capture, write_captures
 
     files = write_captures(simulate_capture("long-drive", duration_s=duration_s, seed=seed), outdir)
     return {k: str(v) for k, v in files.items()}
@@ -191,7 +191,7 @@ def _maxrss_mb() -> float:
 def child_main(argv: list[str]) -> int:
     what = argv[0]
     # every child stands for an `insgps` command, which tunes its process first (one BLAS
-    # thread, the allocator's thresholds, numba's start-up: pipeline.cli.run ->
+    # thread, the allocator's thresholds, numba's start-up: pipeline.cli.app.run ->
     # pipeline.runtime.apply)
     from pipeline import runtime
 
@@ -209,12 +209,12 @@ def child_main(argv: list[str]) -> int:
         if cores is not None:  # pinned to the first `cores` CPUs of the machine
             os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[:cores])
         t = time.perf_counter()
-        from pipeline.process import process_recording
+        from pipeline.processing.process import process_recording
 
         # and the modules process_recording imports on its first call (lazily, to keep the
         # CLI's start fast): numba's import is counted with the imports, its set-up and
         # cache loading with the first call
-        import navcore.engine, navcore.ekf15, navcore.smoother, pipeline.mcapio, pipeline.protocodec  # noqa: E401,F401
+        import navcore.engine.engine, navcore.filters.ekf15, navcore.filters.smoother, pipeline.mcap.mcapio, pipeline.mcap.protocodec  # noqa: E401,F401
 
         import_s = time.perf_counter() - t
         v = None if variants == "default" else variants
@@ -233,9 +233,9 @@ def child_main(argv: list[str]) -> int:
         return 0
     if what == "engine":
         # mechanization alone (ins_only) and mechanization + filters (default variant)
-        from navcore import engine
-        from navcore.filter_config import FilterConfig
-        from pipeline.process import default_variant, read_engine_inputs
+        from navcore.engine import engine
+        from navcore.filters.config import FilterConfig
+        from pipeline.processing.process import default_variant, read_engine_inputs
 
         inp, recording = read_engine_inputs(argv[1])
         DEFAULT_VARIANT = default_variant(recording.metadata)  # the recording's (a BP3010: the paper's)
@@ -257,7 +257,7 @@ def child_main(argv: list[str]) -> int:
         print(json.dumps(res))
         return 0
     if what == "floor":
-        from pipeline.mcapio import McapBulkWriter, read_recording
+        from pipeline.mcap.mcapio import McapBulkWriter, read_recording
 
         rec, out, compression = argv[1], argv[2], argv[3]
         runs = []
@@ -279,13 +279,13 @@ def child_main(argv: list[str]) -> int:
         files = json.loads(argv[1])
         out = argv[2]
         t = time.perf_counter()
-        from pipeline.ingest import ingest_captures
+        from pipeline.formats.ingest import ingest_captures
 
         import_s = time.perf_counter() - t
         # the modules ingest imports on its first call (it imports them lazily, to keep the
         # CLI's start fast), imported here so that "first" counts as process's does: the
         # call in a fresh process, numba's set-up and cache loading included, imports apart
-        import pipeline.bp3010, pipeline.mcapio, pipeline.nmea, pipeline.textlogs, pipeline.ubx  # noqa: E401,F401
+        import pipeline.formats.bp3010, pipeline.mcap.mcapio, pipeline.formats.nmea, pipeline.formats.textlogs, pipeline.formats.ubx  # noqa: E401,F401
 
         lazy_import_s = time.perf_counter() - t - import_s
         walls = []

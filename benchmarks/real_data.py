@@ -75,7 +75,7 @@ def kit_dirs(kits: Path) -> list[Path]:
 
 def kit_mounting(meta: dict) -> tuple[list[float], list[float]]:
     """(--imu-rotation roll, pitch, yaw in deg, --lever-arm) from a kit's meta.json."""
-    from navcore.rotations import euler_from_dcm
+    from navcore.ins.rotations import euler_from_dcm
 
     C = meta.get("imu_to_body_matrix", meta.get("imu_to_body_rotation"))
     C = np.eye(3) if C is None else np.asarray(C, dtype=np.float64)
@@ -85,7 +85,7 @@ def kit_mounting(meta: dict) -> tuple[list[float], list[float]]:
 
 
 def _sow(t_ns: np.ndarray, week: int) -> np.ndarray:
-    from pipeline.textlogs import GPS_EPOCH_UNIX_S, WEEK_S, leap_seconds_at_utc
+    from pipeline.formats.textlogs import GPS_EPOCH_UNIX_S, WEEK_S, leap_seconds_at_utc
 
     t_ns = np.asarray(t_ns, np.int64)
     gps_s = t_ns * 1e-9 + leap_seconds_at_utc(t_ns) - GPS_EPOCH_UNIX_S
@@ -94,7 +94,7 @@ def _sow(t_ns: np.ndarray, week: int) -> np.ndarray:
 
 def trajectory(nav_path: Path, variant: str, week: int) -> dict:
     """A variant's state channel as the scorer's trajectory dict (time in GPS sow)."""
-    from pipeline.frames import read_frame
+    from pipeline.tables.frames import read_frame
 
     s = read_frame(str(nav_path), f"/nav/{variant}/state")
     t = _sow(s["t_ns"].to_numpy(), week)
@@ -105,8 +105,8 @@ def trajectory(nav_path: Path, variant: str, week: int) -> dict:
 
 
 def run_kit(kit: Path, scorer, variants: str, work: Path, say, tune: bool = False) -> dict:
-    from pipeline.ingest import ingest_captures
-    from pipeline.process import process_recording
+    from pipeline.formats.ingest import ingest_captures
+    from pipeline.processing.process import process_recording
 
     meta = json.loads((kit / "meta.json").read_text())
     week = int(meta["gps_week"])
@@ -124,7 +124,7 @@ def run_kit(kit: Path, scorer, variants: str, work: Path, say, tune: bool = Fals
         ingest_captures(kit / "imu.csv", kit / gnss, rec, imu_rotation_deg=rpy, lever_arm_m=lever)
         if tune and name == "outage":
             # tuned on the recording a user has (the outage windows' fixes are not in it)
-            from pipeline.tune import config_toml, tune_recording
+            from pipeline.imu.tune import config_toml, tune_recording
 
             tr = tune_recording(rec)
             cfg_path = work / f"{kit.name}.tuned.toml"
@@ -174,7 +174,7 @@ def run_kit(kit: Path, scorer, variants: str, work: Path, say, tune: bool = Fals
 def _estimated(nav: Path, variant: str) -> dict:
     """What the default processing estimated from the data (the alignment event's text,
     the platform and the noise), from the output's events."""
-    from pipeline.frames import read_frame
+    from pipeline.tables.frames import read_frame
 
     ev = read_frame(str(nav), f"/nav/{variant}/events")
     keep = ("alignment", "platform", "noise_estimate", "heading_init", "velocity_lag", "time_offset", "mounting")
@@ -184,7 +184,7 @@ def _estimated(nav: Path, variant: str) -> dict:
 
 def _default_variant(recording: Path) -> str:
     """The variant ``insgps process`` runs on this recording without ``--variants``."""
-    from pipeline.process import default_variant, read_metadata_record
+    from pipeline.processing.process import default_variant, read_metadata_record
 
     return default_variant({"insgps.sources": read_metadata_record(recording, "insgps.sources") or {}})
 

@@ -83,7 +83,7 @@ def verdict(ok: bool) -> str:
 
 # ------------------------------------------------------------------------- bad inputs
 def corpus_through_ingest(work: Path) -> dict:
-    from pipeline.cli import main
+    from pipeline.cli.app import main
 
     stats = dict(tried=0, handled=0, tracebacks=0, hangs=0, unclear=0)
     companion_nmea = b"".join(corpus.nmea_log(60))
@@ -140,11 +140,11 @@ def mutate(data: bytes, rng: np.random.Generator, n_ops: int) -> bytes:
 
 
 def parser_fuzz(n_per_parser: int) -> dict:
-    from pipeline.bp3010 import parse_bp3010
+    from pipeline.formats.bp3010 import parse_bp3010
     from pipeline.errors import InsgpsError
-    from pipeline.nmea import parse_nmea
-    from pipeline.textlogs import parse_imu_csv, parse_kfgins_gnss, parse_kfgins_imu
-    from pipeline.ubx import parse_ubx
+    from pipeline.formats.nmea import parse_nmea
+    from pipeline.formats.textlogs import parse_imu_csv, parse_kfgins_gnss, parse_kfgins_imu
+    from pipeline.formats.ubx import parse_ubx
 
     data_dir = ROOT.parent / "shared" / "data"
     nmea = [p.read_bytes() for p in sorted((data_dir / "gpsd-nmea").glob("*.log"))]
@@ -184,7 +184,7 @@ def parser_fuzz(n_per_parser: int) -> dict:
 
 
 def byte_faults(n_random: int) -> dict:
-    from pipeline.bp3010 import parse_bp3010
+    from pipeline.formats.bp3010 import parse_bp3010
     from pipeline.errors import InsgpsError
 
     worst = 0
@@ -262,8 +262,8 @@ def pool_kill_runs(work: Path, n: int) -> tuple[dict, float]:
     complete outputs, inputs unchanged, a rerun byte-identical to a sequential run."""
     import signal as sg
 
-    from pipeline.batch import run_batch
-    from pipeline.simulate import simulate_capture
+    from pipeline.batch.runner import run_batch
+    from pipeline.sim.simulate import simulate_capture
     from test_batch_faults import (DURATION_S, RUN_TIMEOUT_S, STOP_BOUND_S, VARIANTS, copy_inputs,
                                    descendants, running, start_batch, wait_for_temp)
     from test_faults import sha
@@ -336,11 +336,11 @@ def pool_kill_runs(work: Path, n: int) -> tuple[dict, float]:
 def outliers() -> dict:
     import dataclasses as dc
 
-    from navcore.earth import meridian_radius
-    from navcore.engine import run_variants
-    from navcore.filter_config import FilterConfig
-    from navcore.nav_types import MEAS_GPS_POS
-    from pipeline.simulate import simulate_capture
+    from navcore.ins.earth import meridian_radius
+    from navcore.engine.engine import run_variants
+    from navcore.filters.config import FilterConfig
+    from navcore.engine.nav_types import MEAS_GPS_POS
+    from pipeline.sim.simulate import simulate_capture
 
     sim = simulate_capture("long-drive", duration_s=900.0, seed=5, outages=[])
     gps = sim.gps_data()
@@ -367,11 +367,11 @@ def peak_memory(duration_s: float, work: Path) -> tuple[float, float, float]:
     # ru_maxrss across exec (the 24 h simulation holds ~3.4 GB)
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     build = ("import sys; sys.path.insert(0, sys.argv[1] + '/tests'); import corpus; "
-             "from pipeline.simulate import simulate_capture; "
+             "from pipeline.sim.simulate import simulate_capture; "
              "corpus.write_sim_recording(sys.argv[2], simulate_capture('long-drive', duration_s=float(sys.argv[3]), seed=1))")
     subprocess.run([sys.executable, "-c", build, str(ROOT), str(rec), str(duration_s)], env=env, check=True)
     t0 = time.perf_counter()
-    p = subprocess.Popen([sys.executable, "-c", "from pipeline.cli import run; run()",
+    p = subprocess.Popen([sys.executable, "-c", "from pipeline.cli.app import run; run()",
                           "process", str(rec), "-o", str(work / "out.nav.mcap")],
                          env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     _, status, ru = os.wait4(p.pid, 0)
@@ -462,7 +462,7 @@ def hostile_cases(work: Path, quick: bool) -> list[tuple[str, str, list, list, d
     case("outputs", "allan --plot = --rrd", ["allan", imu, "--plot", d / "a.png", "--rrd", d / "a.png"], [imu])
     case("outputs", "allan --config-out the source", ["allan", imu, "--config-out", imu], [imu])
     # 2. hangs
-    from pipeline.nmea import read_nmea
+    from pipeline.formats.nmea import read_nmea
 
     t0 = int(read_nmea(gps).fixes["t_ns"][0])
     for gyro in ("1e300", "1e150"):  # 1e150: finite noise figures, the filters fail in their threads
@@ -638,7 +638,7 @@ def main() -> None:
         print(f"frames lost per byte fault       max {b['max_lost']} over {b['single_faults']} single-byte faults  "
               f"{verdict(b['max_lost'] <= 1)}")
         print(f"silent corruptions               {b['silent']}  {verdict(b['silent'] == 0)}")
-        from pipeline.simulate import simulate_capture
+        from pipeline.sim.simulate import simulate_capture
 
         rec = work / "drive.mcap"
         corpus.write_sim_recording(rec, simulate_capture("long-drive", duration_s=75.0, seed=2, outages=[]))

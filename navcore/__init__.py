@@ -28,7 +28,7 @@ Euler angles
     clockwise seen from above, wrapped to (-pi, pi].
 Units
     SI and radians inside: m, m/s, m/s^2, rad, rad/s, s. Degrees, g, deg/h, ppm, knots only
-    at the edges (config, schemas, labels), converted by constants in :mod:`navcore.units`
+    at the edges (config, schemas, labels), converted by constants in :mod:`navcore.ins.units`
     whose names carry both units (``DEG_TO_RAD``, ``DEG_PER_H_TO_RAD_PER_S``).
     Geodetic position: latitude and longitude in radians, ellipsoidal height in metres.
 Array shapes

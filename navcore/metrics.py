@@ -21,7 +21,7 @@ NEES
     Normalized estimation error squared with the diagonal covariance the solution carries,
     ``eps = sum_i e_i^2 / sigma_i^2`` (Bar-Shalom, Li, Kirubarajan 2001, §5.4.2); for a
     consistent filter ``E[eps] = dof``. Cross-covariances are not in a
-    :class:`~navcore.nav_types.NavSolution`, so this is the diagonal NEES.
+    :class:`~navcore.engine.nav_types.NavSolution`, so this is the diagonal NEES.
 """
 
 from __future__ import annotations
@@ -30,8 +30,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from navcore.earth import meridian_radius, transverse_radius
-from navcore.nav_types import NavSolution
+from navcore.ins.earth import meridian_radius, transverse_radius
+from navcore.engine.nav_types import NavSolution
 
 
 @dataclass

@@ -2,9 +2,9 @@
 
 Public API (documented in the README):
 
-- :func:`pipeline.frames.read_frames` / :func:`pipeline.frames.read_frame` —
+- :func:`pipeline.tables.frames.read_frames` / :func:`pipeline.tables.frames.read_frame` —
   recordings as polars DataFrames.
-- :func:`pipeline.process.process_recording` — run strapdown + filters on a recording.
+- :func:`pipeline.processing.process.process_recording` — run strapdown + filters on a recording.
 
 Importing it changes nothing outside it; the ``insgps`` processes tune numba, the allocator,
 the BLAS threads and the garbage collector themselves (:mod:`pipeline.runtime`).
@@ -15,7 +15,7 @@ __all__ = ["read_frames", "read_frame"]
 
 def __getattr__(name):  # lazy: keep `import pipeline` cheap
     if name in ("read_frames", "read_frame"):
-        from pipeline import frames
+        from pipeline.tables import frames
 
         return getattr(frames, name)
     raise AttributeError(name)

@@ -1,6 +1,6 @@
 """Reading ``google.protobuf.FileDescriptorSet`` bytes without the protobuf runtime.
 
-The bulk codecs (:mod:`pipeline.protocodec`) need of a schema only its top-level fields
+The bulk codecs (:mod:`pipeline.mcap.protocodec`) need of a schema only its top-level fields
 (name, number, type, repeated), and the writer needs the schema's bytes. Both are read here
 straight from the wire format, so that processing a recording never imports
 ``google.protobuf`` (0.03-0.04 s of every command's start on this project's machines, with
@@ -67,7 +67,7 @@ class FieldSpec:
 
 def fixed_layout(fields) -> bool:
     """True when a message has fields and all of them are non-repeated fixed-width scalars:
-    what the bulk codec :class:`pipeline.protocodec.FixedCodec` handles."""
+    what the bulk codec :class:`pipeline.mcap.protocodec.FixedCodec` handles."""
     return bool(fields) and all(f.dtype is not None and not f.repeated for f in fields)
 
 

@@ -243,7 +243,7 @@ class FrameAudit:
 
 
 def audit_frames(decoded, truth: Bp3010Truth, sidecar: dict) -> FrameAudit:
-    """Compare a :class:`pipeline.bp3010.Bp3010Data` with the clean frames.
+    """Compare a :class:`pipeline.formats.bp3010.Bp3010Data` with the clean frames.
 
     A decoded frame's position in the clean stream is ``dropped_before_first + u - u0``
     (``u`` the unwrapped counter; the sidecar's first counter is the clean stream's first),
@@ -454,13 +454,13 @@ def write_case(case: Case, directory: Path) -> dict[str, Path]:
 
 def write_sim_recording(path: Path, sim, *, imu_keep=None, imu_t_ns=None, gps_lat=None) -> Path:
     """A recording with the project's input channels written straight from a
-    :class:`navcore.sim.SimResult` (no ingest parser involved).
+    :class:`navcore.sim.sim.SimResult` (no ingest parser involved).
 
     ``imu_keep`` (N,) bool keeps a subset of IMU samples; ``imu_t_ns`` replaces their log
     times; ``gps_lat`` (M,) rad replaces the fixes' latitudes.
     """
-    from navcore.units import RAD_TO_DEG
-    from pipeline.mcapio import McapBulkWriter
+    from navcore.ins.units import RAD_TO_DEG
+    from pipeline.mcap.mcapio import McapBulkWriter
 
     t_imu = sim.t0_ns + np.round(sim.t_s * 1e9).astype(np.int64)
     d, v = sim.dtheta_meas, sim.dv_meas

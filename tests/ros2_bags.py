@@ -61,8 +61,8 @@ def twist_msg(ts, t_ns, v_enu, cov, frame_id="gnss"):
 
 def recording_arrays(path) -> dict:
     """The decoded input channels of a recording of this project."""
-    from pipeline.mcapio import read_recording
-    from pipeline.protocodec import codec_for_schema
+    from pipeline.mcap.mcapio import read_recording
+    from pipeline.mcap.protocodec import codec_for_schema
 
     rec = read_recording(path)
     out = {}

@@ -4,12 +4,12 @@ synthetic static IMUs with known errors and on the simulator's straight drive.""
 import numpy as np
 import pytest
 
-from navcore.alignment import align, initial_rest_period, level
-from navcore.earth import normal_gravity, omega_ie_n
-from navcore.filter_config import FilterConfig
-from navcore.nav_types import GpsData, ImuData
-from navcore.rotations import dcm_from_euler
-from navcore.sim import simulate
+from navcore.ins.alignment import align, initial_rest_period, level
+from navcore.ins.earth import normal_gravity, omega_ie_n
+from navcore.filters.config import FilterConfig
+from navcore.engine.nav_types import GpsData, ImuData
+from navcore.ins.rotations import dcm_from_euler
+from navcore.sim.sim import simulate
 
 LAT, LON, H = 0.8, 0.1, 200.0
 DT = 1.0 / 64.0

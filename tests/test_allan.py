@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from navcore import chi2
-from navcore.allan import (
+from navcore.filters import chi2
+from navcore.imu.allan import (
     MIN_SAMPLES,
     AllanInputError,
     allan_deviation,
@@ -21,8 +21,8 @@ from navcore.allan import (
     edf_overlapping,
     fit_allan_terms,
 )
-from navcore.imu_profiles import TERM_NAMES, AllanCoeffs, get_profile
-from navcore.noise import allan_noise, imu_noise
+from navcore.imu.profiles import TERM_NAMES, AllanCoeffs, get_profile
+from navcore.imu.noise import allan_noise, imu_noise
 
 DT_S = 1.0 / 64.0
 RATE_HZ = 64.0
@@ -90,7 +90,7 @@ def test_chi2_edge_cases_and_analytic_values():
 def test_navcore_imports_no_scipy():
     # navcore is numpy + numba only: scipy stays a test oracle
     root = Path(__file__).resolve().parents[1] / "navcore"
-    for f in sorted(root.glob("*.py")):
+    for f in sorted(root.rglob("*.py")):
         tree = ast.parse(f.read_text(), str(f))
         for node in ast.walk(tree):
             names = []
@@ -183,7 +183,7 @@ def test_too_short_input_is_a_clear_value_error():
 def _write_capture(path, n, rng, rate_rad_per_s=(0.0, 0.0, 0.0), saturate_at=None):
     """A static BP3010 capture: table2 noise on gravity (z down: f_z = -g), quantized to the
     frame LSBs with the residual carried over (the accumulated error stays within one LSB)."""
-    from pipeline.bp3010 import encode_bp3010
+    from pipeline.formats.bp3010 import encode_bp3010
     from schemas.bp3010 import LAYOUT
 
     p = get_profile("table2")
@@ -201,7 +201,7 @@ def _write_capture(path, n, rng, rate_rad_per_s=(0.0, 0.0, 0.0), saturate_at=Non
 
 
 def _run(args):
-    from pipeline.cli import main
+    from pipeline.cli.app import main
 
     return main(args)
 
@@ -210,7 +210,7 @@ def test_cli_allan_json_config_plot(tmp_path, capsys):
     import json
     import tomllib
 
-    from pipeline.process import load_config
+    from pipeline.processing.process import load_config
 
     cap = tmp_path / "static.bp3010"
     lsb = _write_capture(cap, 64 * 1800, np.random.default_rng(21))

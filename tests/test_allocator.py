@@ -152,8 +152,8 @@ sys.path.insert(0, sys.argv[2])
 from pipeline.runtime.allocator import tune
 tune()
 import corpus
-from pipeline.simulate import simulate_capture
-from pipeline.process import process_recording
+from pipeline.sim.simulate import simulate_capture
+from pipeline.processing.process import process_recording
 d = Path(sys.argv[1])
 sim = simulate_capture("long-drive", duration_s=300.0, seed=3, outages=[])
 rec = corpus.write_sim_recording(d / "r.mcap", sim)

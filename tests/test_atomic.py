@@ -1,4 +1,4 @@
-"""pipeline.atomic: temp-then-rename outputs, and the removal of temporary files left by
+"""pipeline.mcap.atomic: temp-then-rename outputs, and the removal of temporary files left by
 writers that were killed (never those of a live writer, another host or another name)."""
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
-from pipeline import atomic
-from pipeline.atomic import atomic_output, atomic_path, remove_stale_temporaries, stale_temporaries
+from pipeline.mcap import atomic
+from pipeline.mcap.atomic import atomic_output, atomic_path, remove_stale_temporaries, stale_temporaries
 
 ROOT = Path(__file__).resolve().parents[1]
 CHUNKS = 64
@@ -29,7 +29,7 @@ CHUNK = 4096
 WRITER = r"""
 import hashlib, sys
 from pathlib import Path
-from pipeline.atomic import atomic_output, atomic_path
+from pipeline.mcap.atomic import atomic_output, atomic_path
 final, api, mode = sys.argv[1], sys.argv[2], sys.argv[3]
 def blocks():
     h = b"seed-7"

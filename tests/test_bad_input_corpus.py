@@ -39,7 +39,7 @@ def _digest(paths) -> dict[str, str]:
 
 
 def run_ingest(case: Case, tmp_path: Path, capsys):
-    from pipeline.cli import main
+    from pipeline.cli.app import main
 
     files = corpus.write_case(case, tmp_path / "in")
     if case.kind == "bp3010":
@@ -78,7 +78,7 @@ def check_failure(case: Case, rc: int, cap, out: Path, files: dict) -> None:
 
 
 def read_topics(out: Path) -> dict[str, int]:
-    from pipeline.mcapio import read_recording
+    from pipeline.mcap.mcapio import read_recording
 
     rec = read_recording(out)  # CRCs validated
     assert rec.report.complete
@@ -87,7 +87,7 @@ def read_topics(out: Path) -> dict[str, int]:
 
 @pytest.mark.parametrize("case", BP_CASES, ids=[c.name for c in BP_CASES])
 def test_bp3010_case(case: Case, tmp_path, capsys):
-    from pipeline.bp3010 import parse_bp3010
+    from pipeline.formats.bp3010 import parse_bp3010
 
     rc, cap, out, files = run_ingest(case, tmp_path, capsys)
     if rc != 0:
@@ -121,7 +121,7 @@ def test_bp3010_case(case: Case, tmp_path, capsys):
 
 
 def _gga_times(data: bytes) -> np.ndarray:
-    from pipeline.nmea import parse_nmea
+    from pipeline.formats.nmea import parse_nmea
 
     return np.asarray(parse_nmea(data).gga["t_ns"], np.int64)
 

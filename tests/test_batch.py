@@ -29,7 +29,7 @@ def folder(tmp_path_factory) -> Path:
 
 
 def _main(argv):
-    from pipeline.cli import main
+    from pipeline.cli.app import main
 
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
@@ -45,7 +45,7 @@ def local_run(folder, tmp_path_factory):
 
 
 def test_discovery_skips_outputs(folder, tmp_path):
-    from pipeline.batch import discover_inputs, output_name
+    from pipeline.batch.runner import discover_inputs, output_name
 
     (tmp_path / "a.mcap").write_bytes(b"x")
     (tmp_path / "a.nav.mcap").write_bytes(b"x")
@@ -73,7 +73,7 @@ def test_one_corrupt_file_is_reported_others_finish(local_run, folder):
 
 
 def test_rerun_skips_up_to_date_and_config_change_reprocesses(local_run, folder, tmp_path):
-    from pipeline.batch import run_batch
+    from pipeline.batch.runner import run_batch
 
     _rc, _d, _err, outdir = local_run
     before = {p.name: p.stat().st_mtime_ns for p in outdir.iterdir()}
@@ -91,7 +91,7 @@ def test_rerun_skips_up_to_date_and_config_change_reprocesses(local_run, folder,
 
 
 def test_dask_local_cluster_gives_identical_outputs(local_run, folder, tmp_path):
-    from pipeline.batch import run_batch
+    from pipeline.batch.runner import run_batch
 
     _rc, _d, _err, local_out = local_run
     res = run_batch(folder, jobs=2, outdir=tmp_path, variants=VARIANTS, engine="dask")
@@ -105,7 +105,7 @@ def test_dask_local_cluster_gives_identical_outputs(local_run, folder, tmp_path)
 
 
 def test_bad_arguments_fail_fast(folder, tmp_path):
-    from pipeline.batch import run_batch
+    from pipeline.batch.runner import run_batch
     from pipeline.errors import ConfigError
 
     with pytest.raises(ConfigError, match="unknown variant"):
@@ -119,10 +119,10 @@ def test_bad_arguments_fail_fast(folder, tmp_path):
 
 
 def test_sequential_and_pool_outputs_identical(local_run, folder, tmp_path):
-    from pipeline.batch import run_batch
+    from pipeline.batch.runner import run_batch
 
     _rc, _d, _err, pool_out = local_run
-    import pipeline.batch as batch
+    import pipeline.batch.runner as batch
 
     old = batch.IN_PROCESS_SINGLE
     batch.IN_PROCESS_SINGLE = True
@@ -154,8 +154,8 @@ def test_pool_workers_forked_from_a_single_threaded_server(local_run):
 def test_warm_recording_processes(tmp_path):
     """The fork server's warm-up recording goes through the whole processing (else the
     warm-up would silently do nothing)."""
-    from pipeline.batch_preload import warm, write_warm_recording
-    from pipeline.process import process_recording
+    from pipeline.batch.preload import warm, write_warm_recording
+    from pipeline.processing.process import process_recording
 
     rec = write_warm_recording(tmp_path / "w.mcap", duration_s=40.0)
     res = process_recording(rec, tmp_path / "w.nav.mcap", variants=VARIANTS)
@@ -175,7 +175,7 @@ def _topic_counts(path) -> dict[str, int]:
 def test_batch_output_is_process_output(local_run, folder, tmp_path):
     # a batch writes what `insgps process` writes for the same variants: the same channels
     # with the same message counts (ins_only, the heading reference, at its reference rate)
-    from pipeline.process import REFERENCE_RATE_HZ, process_recording
+    from pipeline.processing.process import REFERENCE_RATE_HZ, process_recording
 
     _rc, _d, _err, pool_out = local_run
     res = process_recording(folder / "run1.mcap", tmp_path / "run1.nav.mcap", variants=VARIANTS)
@@ -197,7 +197,7 @@ def test_workers_do_not_run_the_parents_main_file_again(folder, tmp_path):
     script.write_text(
         "import os, sys\n"
         f"open({str(marker)!r}, 'a').write(f'{{__name__}} {{os.getpid()}}\\n')\n"
-        "from pipeline.batch import run_batch\n"
+        "from pipeline.batch.runner import run_batch\n"
         "if __name__ == '__main__':\n"
         "    res = run_batch(sys.argv[1:3], jobs=2, outdir=sys.argv[3], variants='ins_only')\n"
         "    print(sorted(it.status for it in res.items), len({it.worker for it in res.items}))\n")
@@ -212,7 +212,7 @@ def test_workers_do_not_run_the_parents_main_file_again(folder, tmp_path):
 
 def test_workers_outputs_leave_the_page_cache_a_process_output_stays(folder, tmp_path):
     # the batch's workers drop their outputs' pages once they are on disk
-    # (pipeline.atomic.drop_written); `insgps process` leaves its output cached for its user
+    # (pipeline.mcap.atomic.drop_written); `insgps process` leaves its output cached for its user
     from pagecache import resident_fraction
 
     # (a batch of its own: the other tests read local_run's outputs, back into the cache)
@@ -243,7 +243,9 @@ def test_rrd_reads_the_output_from_the_cache_then_the_worker_drops_it(folder, tm
     # cached until the recording is written, and are dropped after
     from pagecache import resident_fraction
 
-    from pipeline import atomic, batch, rerun_view
+    from pipeline.mcap import atomic
+    from pipeline.batch import runner as batch
+    from pipeline.view import rerun_view
 
     seen = {}
 

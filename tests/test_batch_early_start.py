@@ -1,5 +1,5 @@
 """``insgps batch`` starts its fork server before the command-line parser is imported
-(:func:`pipeline.batch_server.start_server_early`): which command lines do, which do not, that the
+(:func:`pipeline.batch.server.start_server_early`): which command lines do, which do not, that the
 batch then uses that server (one fork server, its variants warmed), and that a command that
 fails after the early start leaves no server process behind."""
 
@@ -16,13 +16,13 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-INSGPS = [sys.executable, "-c", "from pipeline.cli import run; run()"]
+INSGPS = [sys.executable, "-c", "from pipeline.cli.app import run; run()"]
 
 
 _HEAD = (
     "import json, os, sys\n"
     "from multiprocessing import forkserver\n"
-    "import pipeline.batch as b\n"
+    "import pipeline.batch.runner as b\n"
 )
 
 
@@ -112,7 +112,7 @@ def test_batch_uses_the_early_server(tmp_path):
     """The batch's own start finds the early server running and forks its workers from it
     (the same server process before and after), and the outputs are complete."""
     import corpus
-    from pipeline.simulate import simulate_capture
+    from pipeline.sim.simulate import simulate_capture
 
     d = tmp_path / "in"
     d.mkdir()
@@ -136,16 +136,16 @@ def test_batch_uses_the_early_server(tmp_path):
 
 
 def test_the_command_line_starts_the_server_before_the_batch_module():
-    """``pipeline.cli.main`` starts the server first: when the early start runs, neither the
+    """``pipeline.cli.app.main`` starts the server first: when the early start runs, neither the
     batch module (with its imports) nor the parser is loaded, and the server is up after it."""
     p = subprocess.run([sys.executable, "-c", (
         "import json, sys\n"
         "from multiprocessing import forkserver\n"
-        "import pipeline.batch_server as s, pipeline.cli as c\n"
+        "import pipeline.batch.server as s, pipeline.cli.app as c\n"
         "seen = {}\n"
         "orig = s.start_server_early\n"
         "def probe(argv):\n"
-        "    seen['loaded'] = sorted(m for m in ('pipeline.batch', 'typer', 'numpy') if m in sys.modules)\n"
+        "    seen['loaded'] = sorted(m for m in ('pipeline.batch.runner', 'typer', 'numpy') if m in sys.modules)\n"
         "    seen['started'] = orig(argv)\n"
         "    seen['server'] = forkserver._forkserver._forkserver_pid is not None\n"
         "    return seen['started']\n"
@@ -162,20 +162,20 @@ def test_the_early_start_module_alone_starts_the_server():
     d = json.loads(subprocess.run([sys.executable, "-c", (
         "import json, sys\n"
         "from multiprocessing import forkserver\n"
-        "import pipeline.batch_server as s\n"
+        "import pipeline.batch.server as s\n"
         "started = s.start_server_early(['batch', 'drives/'])\n"
         "print(json.dumps({'started': started, 'server': forkserver._forkserver._forkserver_pid is not None,\n"
-        "                  'batch': 'pipeline.batch' in sys.modules}))\n")],
+        "                  'batch': 'pipeline.batch.runner' in sys.modules}))\n")],
         capture_output=True, text=True, cwd=ROOT, timeout=120, check=True).stdout)
     assert d == {"started": True, "server": True, "batch": False}
 
 
 def test_the_early_start_defaults_are_the_batch_settings():
-    """Without ``pipeline.batch`` loaded, the early start takes ``BATCH_DEFAULTS``: they must be
+    """Without ``pipeline.batch.runner`` loaded, the early start takes ``BATCH_DEFAULTS``: they must be
     the module's own settings as it defines them."""
     d = json.loads(subprocess.run([sys.executable, "-c", (
         "import json\n"
-        "import pipeline.batch_server as s, pipeline.batch as b\n"
+        "import pipeline.batch.server as s, pipeline.batch.runner as b\n"
         "print(json.dumps({'defaults': s.BATCH_DEFAULTS, 'batch': {k: getattr(b, k) for k in s.BATCH_DEFAULTS}}))\n")],
         capture_output=True, text=True, cwd=ROOT, timeout=120, check=True).stdout)
     assert d["defaults"] == d["batch"]
@@ -184,7 +184,7 @@ def test_the_early_start_defaults_are_the_batch_settings():
 
 @pytest.mark.parametrize("setting", ["b.START_METHOD = 'spawn'", "b.IN_PROCESS_SINGLE = True"])
 def test_the_early_start_follows_changed_batch_settings(setting):
-    """Settings changed on ``pipeline.batch`` before the command line runs (as the benchmarks'
+    """Settings changed on ``pipeline.batch.runner`` before the command line runs (as the benchmarks'
     configurations do) hold for the early start too: no fork server for a spawn pool or an
     in-process batch."""
     d = _child(f"{setting}\n" + (

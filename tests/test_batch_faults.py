@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 
 import corpus
-from pipeline import atomic
+from pipeline.mcap import atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 VARIANTS = "combined_constrained"
@@ -28,11 +28,11 @@ N_FILES = 4
 DURATION_S = 300.0  # the write phase lasts ~0.1 s: time to see a temporary file and act
 STOP_BOUND_S = 10.0  # workers must be gone this long after the batch process
 RUN_TIMEOUT_S = 300.0
-INSGPS = [sys.executable, "-c", "import sys; from pipeline.cli import main; sys.exit(main())"]
+INSGPS = [sys.executable, "-c", "import sys; from pipeline.cli.app import main; sys.exit(main())"]
 #: the same command line with the local pool's spawn start method (the fallback where the
 #: platform has no fork server): its workers are fresh interpreters, children of the batch
-SPAWN = [sys.executable, "-c", "import sys; import pipeline.batch as b; b.START_METHOD = 'spawn'; "
-                               "from pipeline.cli import main; sys.exit(main())"]
+SPAWN = [sys.executable, "-c", "import sys; import pipeline.batch.runner as b; b.START_METHOD = 'spawn'; "
+                               "from pipeline.cli.app import main; sys.exit(main())"]
 METHODS = {"forkserver": INSGPS, "spawn": SPAWN}
 
 
@@ -42,7 +42,7 @@ def sha(p: Path) -> str:
 
 @pytest.fixture(scope="module")
 def fleet(tmp_path_factory) -> Path:
-    from pipeline.simulate import simulate_capture
+    from pipeline.sim.simulate import simulate_capture
 
     d = tmp_path_factory.mktemp("fleet")
     for seed in (2, 3):
@@ -56,7 +56,7 @@ def fleet(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def reference(fleet, tmp_path_factory) -> dict[str, str]:
     """SHA-256 of every output of a sequential run in this process (no pool)."""
-    import pipeline.batch as batch
+    import pipeline.batch.runner as batch
 
     out = tmp_path_factory.mktemp("ref")
     old, batch.IN_PROCESS_SINGLE = batch.IN_PROCESS_SINGLE, True

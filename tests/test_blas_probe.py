@@ -19,7 +19,7 @@ if sys.argv[1] != "library":
     from pipeline import runtime
     runtime.patch_numba()  # as an insgps process does
 import numpy as np
-from navcore.rotations import dcm_from_euler
+from navcore.ins.rotations import dcm_from_euler
 C = dcm_from_euler(0.1, 0.2, 0.3)  # numba sets up its CPU target here (cache load or compile)
 after_init = "scipy.linalg" in sys.modules
 import numba

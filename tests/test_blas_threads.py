@@ -35,7 +35,7 @@ if mode == "limit":
     from pipeline.runtime.blas_threads import limit_threads
     set_here = limit_threads()
 elif mode == "import":
-    import pipeline, pipeline.process  # a library import: nothing changes
+    import pipeline, pipeline.processing.process  # a library import: nothing changes
 import numpy
 out = {"set": set_here, "threads": blas_threads(), "env": __import__("os").environ.get("OPENBLAS_NUM_THREADS")}
 if mode == "limit":

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from pipeline.bp3010 import encode_bp3010, load_sidecar, parse_bp3010, parse_iso8601_ns, read_bp3010
+from pipeline.formats.bp3010 import encode_bp3010, load_sidecar, parse_bp3010, parse_iso8601_ns, read_bp3010
 from pipeline.errors import ConfigError, InputFormatError, InsgpsError
 from schemas.bp3010 import LAYOUT
 

@@ -10,11 +10,11 @@ import tomllib
 import numpy as np
 import pytest
 
-from navcore.calibration import CalibrationError, allan_bias_sigma, fit_triad
-from navcore.filter_config import FilterConfig
-from navcore.imu_profiles import get_profile
-from pipeline.cli import main
-from pipeline.simulate import simulate_capture, write_captures
+from navcore.imu.calibration import CalibrationError, allan_bias_sigma, fit_triad
+from navcore.filters.config import FilterConfig
+from navcore.imu.profiles import get_profile
+from pipeline.cli.app import main
+from pipeline.sim.simulate import simulate_capture, write_captures
 
 SITE = ["--lat", "21.0381", "--height", "-10"]
 ATOL_SCALE_PPM = 200.0

@@ -1,4 +1,4 @@
-"""The ``insgps`` console script (:func:`pipeline.cli.run`) ends the process without the
+"""The ``insgps`` console script (:func:`pipeline.cli.app.run`) ends the process without the
 interpreter's module teardown, and loses nothing of what the teardown would have done."""
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-RUN = "from pipeline.cli import run; run()"
-MAIN = "import sys; from pipeline.cli import main; sys.exit(main())"
+RUN = "from pipeline.cli.app import run; run()"
+MAIN = "import sys; from pipeline.cli.app import main; sys.exit(main())"
 
 
 def _py(code: str, *args: str, **kw) -> subprocess.CompletedProcess:
@@ -20,7 +20,7 @@ def _py(code: str, *args: str, **kw) -> subprocess.CompletedProcess:
 
 def test_console_script_is_run():
     scripts = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
-    assert scripts["insgps"] == "pipeline.cli:run"
+    assert scripts["insgps"] == "pipeline.cli.app:run"
 
 
 def test_piped_output_and_status_are_those_of_main():
@@ -66,7 +66,7 @@ keep = Teardown()  # a module global: only the interpreter's teardown would coll
 
 def test_an_escaping_exception_ends_the_usual_way():
     code = """
-import pipeline.cli as cli
+import pipeline.cli.app as cli
 def boom(*a, **k):
     raise RuntimeError("not the parser's")
 cli.app = boom

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from pipeline.cli import main
+from pipeline.cli.app import main
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -26,7 +26,7 @@ def test_help_exits_zero(capsys):
 
 
 def test_other_exceptions_propagate(monkeypatch):
-    import pipeline.cli as cli
+    import pipeline.cli.app as cli
 
     def boom(*a, **k):
         raise RuntimeError("not the parser's")

@@ -17,7 +17,7 @@ DURATION_S = 90.0
 
 @pytest.fixture(scope="module")
 def demo_run(tmp_path_factory):
-    from pipeline.cli import main
+    from pipeline.cli.app import main
 
     out = tmp_path_factory.mktemp("demo") / "out"
     buf = io.StringIO()
@@ -27,7 +27,7 @@ def demo_run(tmp_path_factory):
 
 
 def test_demo_prints_table_and_files(demo_run):
-    from navcore.nav_types import VARIANTS
+    from navcore.engine.nav_types import VARIANTS
 
     rc, text, out = demo_run
     assert rc == 0, text
@@ -44,8 +44,8 @@ def test_demo_prints_table_and_files(demo_run):
 
 
 def test_demo_evaluation_and_truth_channel(demo_run):
-    from navcore.nav_types import VARIANTS
-    from pipeline.frames import read_frames
+    from navcore.engine.nav_types import VARIANTS
+    from pipeline.tables.frames import read_frames
 
     _rc, _text, out = demo_run
     ev = json.loads((out / "evaluation.json").read_text())
@@ -66,7 +66,7 @@ def test_demo_evaluation_and_truth_channel(demo_run):
 def test_demo_rerun_recording(demo_run):
     _rc, _text, out = demo_run
     try:
-        import pipeline.rerun_view  # noqa: F401
+        import pipeline.view.rerun_view  # noqa: F401
     except ModuleNotFoundError:
         assert not (out / "long-drive.rrd").exists()
         return

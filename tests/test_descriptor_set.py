@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from google.protobuf import descriptor_pb2, descriptor_pool
 
-from pipeline.protocodec import FixedCodec, LocationFixCodec, MessageCodec, codec_for, codec_for_schema, encode_log
+from pipeline.mcap.protocodec import FixedCodec, LocationFixCodec, MessageCodec, codec_for, codec_for_schema, encode_log
 from schemas import build_descriptors
 from schemas.descriptor_set import (
     file_set_for,
@@ -183,10 +183,10 @@ def test_a_whole_run_never_imports_the_protobuf_runtime(tmp_path):
     the output's channels in bulk, in a fresh interpreter."""
     code = (
         "import json, sys\n"
-        "from pipeline.batch_preload import write_warm_recording\n"
-        "from pipeline.process import process_recording\n"
-        "from pipeline.mcapio import read_recording\n"
-        "from pipeline.frames import frame_of\n"
+        "from pipeline.batch.preload import write_warm_recording\n"
+        "from pipeline.processing.process import process_recording\n"
+        "from pipeline.mcap.mcapio import read_recording\n"
+        "from pipeline.tables.frames import frame_of\n"
         f"rec = write_warm_recording({str(tmp_path / 'in.mcap')!r})\n"
         f"out = {str(tmp_path / 'out.nav.mcap')!r}\n"
         "process_recording(rec, out, variants='all', workers=2)\n"
@@ -201,7 +201,7 @@ def test_a_whole_run_never_imports_the_protobuf_runtime(tmp_path):
     assert res["rows"]["/nav/smoother/state"] > 0 and res["rows"]["/gps/fix"] > 0
     assert res["protobuf"] is False
     # the events, written by hand, read back through the runtime
-    from pipeline.frames import read_frames
+    from pipeline.tables.frames import read_frames
 
     ev = read_frames(tmp_path / "out.nav.mcap", topics=["/nav/combined/events"])["/nav/combined/events"]
     assert ev.height > 0 and ev["name"].str.starts_with("combined/").all()

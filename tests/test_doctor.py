@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from pipeline.cli import main
-from pipeline.doctor import diagnose, recover
+from pipeline.cli.app import main
+from pipeline.mcap.doctor import diagnose, recover
 from pipeline.errors import InsgpsError
-from pipeline.mcapio import OP_CHUNK, McapBulkWriter, iter_batches, read_recording
+from pipeline.mcap.mcapio import OP_CHUNK, McapBulkWriter, iter_batches, read_recording
 
 IMU_FIELDS = ("dtheta_x_rad", "dtheta_y_rad", "dtheta_z_rad", "dv_x_m_per_s", "dv_y_m_per_s", "dv_z_m_per_s", "dt_s")
 

@@ -4,7 +4,7 @@ import numpy as np
 import pymap3d
 import pytest
 
-from navcore import earth
+from navcore.ins import earth
 
 ATOL_GRAVITY_M_PER_S2 = 1e-9
 ATOL_RADIUS_M = 1e-3

@@ -1,16 +1,16 @@
-"""navcore.ekf15: known-answer cases and a fixed-seed consistency test."""
+"""navcore.filters.ekf15: known-answer cases and a fixed-seed consistency test."""
 
 import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from navcore.earth import gravity_n, omega_ie_n
-from navcore.ekf15 import error_model_F, run_ekf15_full
-from navcore.filter_config import FilterConfig
+from navcore.ins.earth import gravity_n, omega_ie_n
+from navcore.filters.ekf15 import error_model_F, run_ekf15_full
+from navcore.filters.config import FilterConfig
 from navcore.metrics import TruthTrack, evaluate_nav, interpolate_truth, nees_diag, position_error_ned
-from navcore.nav_types import GpsData, ImuData, Mounting
-from navcore.rotations import dcm_from_euler, skew
-from navcore.sim import simulate
+from navcore.engine.nav_types import GpsData, ImuData, Mounting
+from navcore.ins.rotations import dcm_from_euler, skew
+from navcore.sim.sim import simulate
 
 LAT = np.deg2rad(45.0)
 atol_rad = 1e-12
@@ -198,8 +198,8 @@ def test_gps_reacquired_after_consecutive_rejections():
     """A 300 m north jump of every GPS fix from 60 s on (as after an outage whose error grew
     beyond the model): the first GATE_RECOVERY_FIXES - 1 fixes are rejected, the next
     inflates the covariance and is taken, and the solution follows the GPS."""
-    from navcore.kalman import GATE_RECOVERY_FIXES
-    from navcore.earth import meridian_radius
+    from navcore.filters.kalman import GATE_RECOVERY_FIXES
+    from navcore.ins.earth import meridian_radius
 
     sim = simulate("straight", duration_s=120.0, seed=2)
     g = sim.gps_data()
@@ -226,8 +226,8 @@ def test_zaru_holds_heading_at_rest():
     with ZUPT only the vertical gyro bias is unobservable and the yaw drifts by ``b_z t``
     (the analytic drift of the unaided heading); the zero angular rate update estimates the
     bias and holds the heading."""
-    from navcore.ekf15 import IG
-    from navcore.nav_types import MEAS_ZUPT
+    from navcore.filters.ekf15 import IG
+    from navcore.engine.nav_types import MEAS_ZUPT
 
     sim = _static_case(300.0)
     bg = np.array([3.0e-5, -2.0e-5, 1.0e-4])  # rad/s (b_z = 20.6 deg/h)
@@ -258,8 +258,8 @@ def test_no_zupt_while_the_ins_moves():
     """A rest detector fooled by a cruise (at_rest everywhere) inside a GPS outage: the EKF
     offers no ZUPT while the INS velocity says the vehicle moves, and does at the initial
     rest; the cruise keeps its speed."""
-    from navcore.ekf15 import EPOCH_ZUPT
-    from navcore.nav_types import MEAS_ZUPT
+    from navcore.filters.ekf15 import EPOCH_ZUPT
+    from navcore.engine.nav_types import MEAS_ZUPT
 
     sim = simulate("straight", duration_s=120.0, seed=2)
     cfg = FilterConfig.from_profile("table2")
@@ -292,9 +292,9 @@ def test_no_zupt_when_the_velocity_sigma_is_large():
     outage): a cruise at 15 m/s with a 10 m/s velocity sigma is "consistent" with rest at
     1.5 sigma. With a rest detector fooled by the cruise and no GPS, the EKF takes no ZUPT
     while the INS shows the cruise speed, keeps the speed, and takes ZUPTs at the final
-    stop (INS speed below navcore.measurements.ZUPT_INS_SPEED_M_PER_S)."""
-    from navcore.ekf15 import EPOCH_ZUPT, ZUPT_MOTION_PROBABILITY
-    from navcore.measurements import ZUPT_INS_SPEED_M_PER_S
+    stop (INS speed below navcore.filters.measurements.ZUPT_INS_SPEED_M_PER_S)."""
+    from navcore.filters.ekf15 import EPOCH_ZUPT, ZUPT_MOTION_PROBABILITY
+    from navcore.filters.measurements import ZUPT_INS_SPEED_M_PER_S
 
     sim = simulate("straight", duration_s=140.0, seed=2)  # cruise 15 m/s 25-115 s, stop 130 s
     # the cruise threshold of the discrimination test out of the way: this case is about
@@ -330,7 +330,7 @@ def test_sensor_error_noise_analytic():
     """Scale / misalignment noise: a yaw rate w about body z with C_nb = I gives attitude
     PSDs diag(sm^2 w^2, sm^2 w^2, ss^2 w^2) T; a forward specific force a gives velocity
     PSDs diag(ss^2 a^2, sm^2 a^2, sm^2 a^2) T; rotated by C_nb, C Q C^T; zero at rest."""
-    from navcore.ekf15 import sensor_error_noise
+    from navcore.filters.ekf15 import sensor_error_noise
 
     ss_g, sm_g, ss_a, sm_a, T = 5e-3, 3e-3, 4e-3, 2e-3, 10.0
     sig = np.array([ss_g, sm_g, ss_a, sm_a])
@@ -352,7 +352,7 @@ def test_no_zupt_when_the_ins_velocity_drifted_to_zero():
     INS speed and the NIS both say rest; the test cannot tell rest from a cruise at
     heading_speed_threshold_m_per_s with that sigma, so no ZUPT is taken. With the cruise
     threshold out of the way (1e6 m/s) the same run does take ZUPTs."""
-    from navcore.ekf15 import EPOCH_ZUPT
+    from navcore.filters.ekf15 import EPOCH_ZUPT
 
     sim = simulate("straight", duration_s=140.0, seed=2)
     i0 = int(np.searchsorted(sim.t_s, 40.0))
@@ -378,7 +378,7 @@ def test_no_zupt_when_the_ins_velocity_drifted_to_zero():
 def _static_gps_with_offset(sim, offset, white_sigma, seed):
     """1 Hz fixes of a static IMU's true point plus ``offset`` (M, 3) NED metres (GPS minus
     truth) and white noise; reported sigma 1.5, 1.5, 3 m."""
-    from navcore.earth import meridian_radius, transverse_radius
+    from navcore.ins.earth import meridian_radius, transverse_radius
 
     tg = np.arange(1.0, sim.duration_s + 0.5, 1.0)
     m = tg.size
@@ -398,7 +398,7 @@ def test_gps_error_states_track_a_slowly_varying_gps_offset():
     of the offset follows it within 3 sigma and the position stays within 3 sigma of the
     truth; treating the fixes as white and independent instead pulls the position onto the
     offset, far outside its (small) sigma."""
-    from navcore.ekf15 import GPS_ERR_N
+    from navcore.filters.ekf15 import GPS_ERR_N
 
     sim = _static_case(300.0)
     n = sim.n_samples
@@ -412,7 +412,7 @@ def test_gps_error_states_track_a_slowly_varying_gps_offset():
     ini = dict(lat=lat0, lon=lon0, h=h0, v_n=np.zeros(3), q_nb=sim.truth_q_nb[0], heading_known=True,
                heading_sigma_rad=np.deg2rad(0.5), sigmas={"pos_m": np.full(3, 0.1)})
     cfg = FilterConfig.from_profile("table2")
-    from navcore.measurements import ned_difference
+    from navcore.filters.measurements import ned_difference
 
     def pos_err(run):
         nav = run.nav
@@ -447,8 +447,8 @@ def test_gps_error_state_layout_and_initial_covariance():
     """18 / 24 states with the GPS error states (after the scale factors), the same first
     15; the default start (position = a fix) correlates position and GPS error by sqrt(f);
     the configuration chooses the variants."""
-    from navcore.ekf15 import initial_covariance, state_layout, uses_gps_error_states
-    from navcore.kalman import L_N, LAYOUT_EKF15
+    from navcore.filters.ekf15 import initial_covariance, state_layout, uses_gps_error_states
+    from navcore.filters.kalman import L_N, LAYOUT_EKF15
 
     for sf, ge, n, ige in ((False, False, 15, -1), (False, True, 18, 15), (True, False, 21, -1), (True, True, 24, 21)):
         lay, i = state_layout(sf, ge)

@@ -6,10 +6,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from navcore import engine
-from navcore.filter_config import FilterConfig
-from navcore.nav_types import MODE_NAMES, ImuData
-from navcore.sim import simulate
+from navcore.engine import engine
+from navcore.filters.config import FilterConfig
+from navcore.engine.nav_types import MODE_NAMES, ImuData
+from navcore.sim.sim import simulate
 
 CONFIG = FilterConfig.from_profile("table2")
 PAPER = ("ins_only", "feedback", "feedforward", "combined", "combined_constrained")
@@ -30,7 +30,7 @@ def test_calibration_inverts_the_imu_error_model():
     Mg = np.array([[0, 5e-4, -3e-4], [-4e-4, 0, 8e-4], [6e-4, -1e-3, 0]])
     ba, sa = np.array([0.01, -0.02, 0.03]), np.array([1000.0, -700.0, 600.0])
     Ma = np.array([[0, -6e-4, 4e-4], [3e-4, 0, -5e-4], [-8e-4, 7e-4, 0]])
-    # measured = (I + diag(scale 1e-6) + M) true + bias   (navcore.imu_profiles convention)
+    # measured = (I + diag(scale 1e-6) + M) true + bias   (navcore.imu.profiles convention)
     meas_w = w @ (np.eye(3) + np.diag(sg * 1e-6) + Mg).T + bg
     meas_f = f @ (np.eye(3) + np.diag(sa * 1e-6) + Ma).T + ba
     imu = ImuData(t_s=np.cumsum(dt), dtheta_b=meas_w * dt[:, None], dv_b=meas_f * dt[:, None], dt_s=dt)
@@ -76,7 +76,7 @@ def test_variant_results_follow_the_contract(drive):
 def test_final_covariances_symmetric_positive_definite(drive):
     s = drive
     prep = engine.prepare(s.imu_data(), s.gps_data(), CONFIG)
-    from navcore import parallel_kf as pk
+    from navcore.filters import parallel_kf as pk
 
     out = engine._run_paper("combined_constrained", prep)
     assert out.alignment["n_fixes_rejected"] == 0

@@ -1,4 +1,4 @@
-"""pipeline.evaluate: truth readers, channel reading, JSON form and the CLI."""
+"""pipeline.processing.evaluate: truth readers, channel reading, JSON form and the CLI."""
 
 import json
 import math
@@ -7,11 +7,11 @@ import numpy as np
 import polars as pl
 import pytest
 
-from navcore.earth import meridian_radius, transverse_radius
+from navcore.ins.earth import meridian_radius, transverse_radius
 from navcore.metrics import TruthTrack
-from navcore.nav_types import Event, NavSolution, VariantResult
+from navcore.engine.nav_types import Event, NavSolution, VariantResult
 from pipeline.errors import InputFormatError, MissingChannelError
-from pipeline.evaluate import (
+from pipeline.processing.evaluate import (
     evaluate_frames,
     evaluate_results,
     load_truth,
@@ -207,7 +207,7 @@ def test_evaluate_results_in_memory_outages_from_events():
 
 
 def test_cli_evaluate_bad_truth_one_line_error(tmp_path, capsys):
-    from pipeline.cli import main
+    from pipeline.cli.app import main
 
     rec = tmp_path / "out.mcap"
     rec.write_bytes(b"")

@@ -13,7 +13,7 @@ from test_process import FOREIGN_TOPIC, write_sim_recording
 
 @pytest.fixture(scope="module")
 def processed(tmp_path_factory) -> Path:
-    from pipeline.process import process_recording
+    from pipeline.processing.process import process_recording
 
     d = tmp_path_factory.mktemp("exp")
     rec = write_sim_recording(d / "trip.mcap", duration_s=60.0, seed=3)
@@ -21,7 +21,7 @@ def processed(tmp_path_factory) -> Path:
 
 
 def test_topic_file_names():
-    from pipeline.export import recording_stem, topic_file_stem
+    from pipeline.tables.export import recording_stem, topic_file_stem
 
     assert topic_file_stem("/nav/combined/state") == "nav__combined__state"
     assert topic_file_stem("/imu/raw") == "imu__raw"
@@ -32,8 +32,8 @@ def test_topic_file_names():
 def test_flat_export_equals_read_frames(processed, tmp_path):
     import pyarrow.parquet as pq
 
-    from pipeline.export import export_parquet
-    from pipeline.frames import read_frames
+    from pipeline.tables.export import export_parquet
+    from pipeline.tables.frames import read_frames
 
     frames = read_frames(processed)
     res = export_parquet(processed, tmp_path / "pq")
@@ -55,8 +55,8 @@ def test_flat_export_equals_read_frames(processed, tmp_path):
 
 
 def test_hive_layout_scans_as_a_fleet(processed, tmp_path):
-    from pipeline.export import export_parquet
-    from pipeline.frames import read_frame
+    from pipeline.tables.export import export_parquet
+    from pipeline.tables.frames import read_frame
 
     other = tmp_path / "other.nav.mcap"
     other.write_bytes(processed.read_bytes())
@@ -75,7 +75,7 @@ def test_cli_export_and_missing_topic(processed, tmp_path):
     import contextlib
     import io
 
-    from pipeline.cli import main
+    from pipeline.cli.app import main
 
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):

@@ -8,7 +8,7 @@ could be left). Afterwards: nothing under the final name unless it is the comple
 (byte-identical to an uninterrupted run), the inputs byte-identical, and a rerun in the same
 directory completes with byte-identical output and removes the temporary files the SIGKILL
 left behind (``.<name>.<host>.p<pid>...tmp``, never under the final name; see
-:mod:`pipeline.atomic`). Runs go four at a time to keep the test short.
+:mod:`pipeline.mcap.atomic`). Runs go four at a time to keep the test short.
 
 Disk full: a 256 KiB tmpfs when ``mount -t tmpfs`` is allowed (root), else and always also
 an injected ``ENOSPC`` in the atomic writer: non-zero exit, one line naming the output and
@@ -42,7 +42,7 @@ N_BATCH_KILLS = 3
 PARALLEL_RUNS = 4
 RUN_TIMEOUT_S = 600.0
 VARIANTS = "combined_constrained"
-INSGPS = [sys.executable, "-c", "import sys; from pipeline.cli import main; sys.exit(main())"]
+INSGPS = [sys.executable, "-c", "import sys; from pipeline.cli.app import main; sys.exit(main())"]
 
 
 def sha(p: Path) -> str:
@@ -51,7 +51,7 @@ def sha(p: Path) -> str:
 
 @pytest.fixture(scope="module")
 def recordings(tmp_path_factory) -> list[Path]:
-    from pipeline.simulate import simulate_capture
+    from pipeline.sim.simulate import simulate_capture
 
     d = tmp_path_factory.mktemp("recordings")
     out = []
@@ -218,7 +218,7 @@ def tiny_tmpfs(size: str = "256k"):
 
 @pytest.fixture
 def injected_enospc(monkeypatch):
-    import pipeline.atomic as atomic
+    import pipeline.mcap.atomic as atomic
 
     real = os.fdopen
     monkeypatch.setattr(atomic.os, "fdopen", lambda fd, mode="r", *a, **k: FailingFile(real(fd, mode, *a, **k), 64 * 1024))
@@ -235,7 +235,7 @@ def _check_disk_full(rc: int, err: str, out: Path) -> None:
 
 @pytest.mark.parametrize("how", ["tmpfs", "injected"])
 def test_process_disk_full(recordings, tmp_path, capsys, request, how):
-    from pipeline.cli import main
+    from pipeline.cli.app import main
 
     inp = recordings[0]
     before = sha(inp)
@@ -253,7 +253,7 @@ def test_process_disk_full(recordings, tmp_path, capsys, request, how):
 
 @pytest.mark.parametrize("how", ["tmpfs", "injected"])
 def test_ingest_disk_full(tmp_path, capsys, request, how):
-    from pipeline.cli import main
+    from pipeline.cli.app import main
 
     (tmp_path / "in").mkdir()
     truth = corpus.random_truth(np.random.default_rng(4), 64 * 60, false_sync=False)

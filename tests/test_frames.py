@@ -11,8 +11,8 @@ from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
 from foxglove_schemas_protobuf.Log_pb2 import Log
 
 from pipeline.errors import MissingChannelError
-from pipeline.frames import frame_of, iter_frames, read_frame, read_frames
-from pipeline.mcapio import McapBulkWriter, read_recording
+from pipeline.tables.frames import frame_of, iter_frames, read_frame, read_frames
+from pipeline.mcap.mcapio import McapBulkWriter, read_recording
 from schemas.registry import get_schema
 
 T0 = 1_700_000_000_000_000_000

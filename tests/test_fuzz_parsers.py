@@ -9,7 +9,7 @@ with a traceback if a native (numba) loop never returns to Python.
 Inputs: unstructured bytes, and valid streams with mutations (bit flips, inserted, deleted
 and repeated bytes): simulated BP3010 frames, the real NMEA and UBX captures of
 ``../shared/data`` (third-party logs, read in place), and an MCAP recording written by
-:class:`pipeline.mcapio.McapBulkWriter`. For BP3010 the mutated stream is also audited
+:class:`pipeline.mcap.mcapio.McapBulkWriter`. For BP3010 the mutated stream is also audited
 against the clean frames: each single-byte fault costs at most one frame, the loss shows in
 the report's counters, and no decoded frame differs from its clean original.
 """
@@ -116,7 +116,7 @@ def snippet(logs: list[bytes], k: int, start: float, length: int = 3000) -> byte
 
 # ----------------------------------------------------------------------------- BP3010
 def parse_bp(data: bytes):
-    from pipeline.bp3010 import parse_bp3010
+    from pipeline.formats.bp3010 import parse_bp3010
 
     return parse_bp3010(data, sidecar=SIDECAR, path="fuzz.bp3010")
 
@@ -183,7 +183,7 @@ def test_bp3010_mutated_stream_never_silently_corrupt(seed, ops):
 
 # ----------------------------------------------------------------------------- NMEA
 def parse_nm(data: bytes):
-    from pipeline.nmea import parse_nmea
+    from pipeline.formats.nmea import parse_nmea
 
     return parse_nmea(data, path="fuzz.nmea")
 
@@ -227,7 +227,7 @@ def test_nmea_mutated_real_logs(k, start, ops):
 
 # ----------------------------------------------------------------------------- UBX
 def parse_ub(data: bytes):
-    from pipeline.ubx import parse_ubx
+    from pipeline.formats.ubx import parse_ubx
 
     return parse_ubx(data, path="fuzz.ubx")
 
@@ -287,7 +287,7 @@ def csv_text(rows: int) -> bytes:
 
 
 def text_parsers():
-    import pipeline.textlogs as tl
+    import pipeline.formats.textlogs as tl
 
     return [lambda b: tl.parse_kfgins_imu(b, path="fuzz.txt", gps_week=GPS_WEEK),
             lambda b: tl.parse_kfgins_gnss(b, path="fuzz.txt", gps_week=GPS_WEEK),
@@ -315,7 +315,7 @@ def test_text_logs_mutated(which, ops):
 def test_text_log_generators_are_valid_inputs():
     """The mutation sources above are accepted by their parsers (so the mutations test
     damage, not garbage)."""
-    import pipeline.textlogs as tl
+    import pipeline.formats.textlogs as tl
 
     assert len(tl.parse_kfgins_imu(kfgins_imu_text(50, 0), gps_week=GPS_WEEK).t_ns) == 50
     assert len(tl.parse_kfgins_gnss(kfgins_gnss_text(50), gps_week=GPS_WEEK).t_ns) == 50
@@ -326,7 +326,7 @@ def test_text_log_generators_are_valid_inputs():
 @FUZZ
 @given(st.binary(max_size=2000), st.sampled_from(["imu", "gps"]))
 def test_format_detection_any_bytes(blob, role):
-    from pipeline.ingest import detect_format
+    from pipeline.formats.ingest import detect_format
 
     k, res = outcome(detect_format, blob, role, path="fuzz")
     if k == "ok":
@@ -336,7 +336,7 @@ def test_format_detection_any_bytes(blob, role):
 # ----------------------------------------------------------------------------- MCAP reader
 @pytest.fixture(scope="module")
 def mcap_bytes() -> bytes:
-    from pipeline.mcapio import McapBulkWriter
+    from pipeline.mcap.mcapio import McapBulkWriter
 
     d = Path(tempfile.mkdtemp(prefix="insgps-fuzz-"))
     p = d / "small.mcap"
@@ -360,7 +360,7 @@ def scratch() -> Path:
 
 
 def read_mcap(data: bytes, scratch: Path, salvage: bool):
-    from pipeline.mcapio import read_recording
+    from pipeline.mcap.mcapio import read_recording
 
     p = scratch / "case.mcap"
     p.write_bytes(data)
@@ -380,7 +380,7 @@ def test_mcap_reader_mutated_recording(mcap_bytes, scratch, ops, salvage):
     """Damage never reads back as wrong data: with CRC validation a damaged recording is
     refused (or salvaged with an incomplete report); what is returned is a prefix-exact
     subset of the clean messages."""
-    from pipeline.mcapio import read_recording
+    from pipeline.mcap.mcapio import read_recording
 
     p = scratch / "clean.mcap"
     if not p.exists():

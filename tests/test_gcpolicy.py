@@ -23,7 +23,7 @@ def _child(code: str, **env) -> dict:
 
 
 def test_library_import_leaves_the_collector_alone():
-    r = _child("import gc, json\nimport pipeline, pipeline.runtime.gcpolicy, pipeline.batch, pipeline.batch_preload\n"
+    r = _child("import gc, json\nimport pipeline, pipeline.runtime.gcpolicy, pipeline.batch.runner, pipeline.batch.preload\n"
                "print(json.dumps({'enabled': gc.isenabled(), 'frozen': gc.get_freeze_count()}))")
     assert r == {"enabled": True, "frozen": 0}
 
@@ -63,10 +63,10 @@ def test_pause_leaves_a_collector_the_user_turned_off():
 
 _SERVER_THEN_WORKER = """
 import gc, json, os
-import pipeline.batch_preload  # the fork server's preload (INSGPS_BATCH_VARIANTS is set)
+import pipeline.batch.preload  # the fork server's preload (INSGPS_BATCH_VARIANTS is set)
 server = {"enabled": gc.isenabled(), "frozen": gc.get_freeze_count(), "tracked": len(gc.get_objects())}
 from multiprocessing import Pipe
-from pipeline import batch
+from pipeline.batch import runner as batch
 ours, theirs = Pipe()
 ours.send(None)  # stop at once
 batch._worker_main(theirs, os.getpid())  # what a worker forked from the server runs
@@ -146,9 +146,9 @@ def _seen_by(monkeypatch, module: str, name: str) -> list[bool]:
 def test_process_command_runs_without_collection_and_turns_it_back_on(monkeypatch, tmp_path):
     import gc
 
-    from pipeline.cli import main
+    from pipeline.cli.app import main
 
-    seen = _seen_by(monkeypatch, "pipeline.process", "process_recording")
+    seen = _seen_by(monkeypatch, "pipeline.processing.process", "process_recording")
     rc = main(["process", str(tmp_path / "in.mcap"), "-o", str(tmp_path / "out.mcap")])
     assert rc != 0 and seen == [False]
     assert gc.isenabled()
@@ -157,9 +157,9 @@ def test_process_command_runs_without_collection_and_turns_it_back_on(monkeypatc
 def test_ingest_command_runs_without_collection_and_turns_it_back_on(monkeypatch, tmp_path):
     import gc
 
-    from pipeline.cli import main
+    from pipeline.cli.app import main
 
-    seen = _seen_by(monkeypatch, "pipeline.ingest", "ingest_captures")
+    seen = _seen_by(monkeypatch, "pipeline.formats.ingest", "ingest_captures")
     rc = main(["ingest", "--imu", str(tmp_path / "a.bp3010"), "--gps", str(tmp_path / "a.nmea"),
                "-o", str(tmp_path / "out.mcap")])
     assert rc != 0 and seen == [False]
@@ -170,7 +170,7 @@ _CONSOLE = """
 import atexit, gc, sys
 atexit.register(lambda: print("collector on at the end:", gc.isenabled()))
 sys.argv = ["insgps"] + sys.argv[1:]
-from pipeline.cli import run
+from pipeline.cli.app import run
 run()
 """
 

@@ -23,9 +23,9 @@ ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = r"""
 import hashlib
 import numpy as np
-from navcore import engine
-from navcore.filter_config import FilterConfig
-from navcore.sim import simulate
+from navcore.engine import engine
+from navcore.filters.config import FilterConfig
+from navcore.sim.sim import simulate
 
 drive = simulate("long-drive", seed=1, duration_s=1200)
 imu, gps = drive.imu_data(), drive.gps_data()
@@ -47,7 +47,7 @@ print(h.hexdigest())
 PROCESS = r"""
 import hashlib, sys
 from pathlib import Path
-from pipeline.process import process_recording
+from pipeline.processing.process import process_recording
 
 res = process_recording(sys.argv[1], sys.argv[2], variants="all")
 print(hashlib.sha256(Path(res.output).read_bytes()).hexdigest())

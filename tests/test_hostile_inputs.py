@@ -35,7 +35,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-INSGPS = Path(sys.executable).parent / "insgps"  # pipeline.cli:run, as users run it
+INSGPS = Path(sys.executable).parent / "insgps"  # pipeline.cli.app:run, as users run it
 AS_LIMIT = 3 << 30  # a normal `process --rrd` needs 2.0-2.5 GiB of address space
 TIMEOUT_S = 120
 MAGIC = b"\x89MCAP0\r\n"
@@ -143,7 +143,7 @@ def one_chunk_mcap(path: Path, compression: str, declared: int, comp: bytes) -> 
 def renamed_topics(src: Path, dst: Path, rename: dict[str, str]) -> Path:
     """A copy of the recording ``src`` with some topics renamed (names from a hostile source)."""
     sys.path.insert(0, str(ROOT))
-    from pipeline.mcapio import ChannelRecord, McapBulkWriter, open_batches
+    from pipeline.mcap.mcapio import ChannelRecord, McapBulkWriter, open_batches
 
     ids: dict[int, int] = {}
     with McapBulkWriter(dst) as w:
@@ -206,7 +206,7 @@ def test_recover_export_allan_calibrate_batch_outputs_are_guarded(d):
 @pytest.mark.parametrize("gyro", ["1e300", "1e150"])  # 1e150: finite noise figures, the filters fail
 def test_an_engine_error_on_two_threads_ends_the_process(d, gyro):
     sys.path.insert(0, str(ROOT))
-    from pipeline.nmea import read_nmea
+    from pipeline.formats.nmea import read_nmea
 
     t0 = int(read_nmea(d / "gps.nmea").fixes["t_ns"][0])
     rows = ["time,gx,gy,gz,ax,ay,az"] + [
@@ -388,7 +388,7 @@ def _chunked(path: Path) -> tuple[list[int], list[int]]:
     from mcap.reader import make_reader
     from mcap.writer import CompressionType, Writer
 
-    from pipeline.mcapio import open_batches
+    from pipeline.mcap.mcapio import open_batches
 
     with open(path, "wb") as f:
         w = Writer(f, chunk_size=16_000, compression=CompressionType.ZSTD)
@@ -423,7 +423,7 @@ def test_recover_continues_past_a_framing_error(d, summary):
 
 def test_a_killed_exports_staging_folder_is_removed_by_the_next_export(d):
     sys.path.insert(0, str(ROOT))
-    from pipeline import atomic
+    from pipeline.mcap import atomic
 
     dead = subprocess.Popen(["true"])
     dead.wait()  # a process id that no longer runs

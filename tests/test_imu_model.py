@@ -1,10 +1,10 @@
-"""navcore.imu_model: deterministic errors, stochastic wiring, int16 quantization with carry."""
+"""navcore.imu.model: deterministic errors, stochastic wiring, int16 quantization with carry."""
 
 import numpy as np
 import pytest
 
-from navcore.imu_model import INT16_MAX, INT16_MIN, apply_deterministic, apply_imu_errors, error_matrix, quantize
-from navcore.imu_profiles import AllanCoeffs, ImuProfile, get_profile
+from navcore.imu.model import INT16_MAX, INT16_MIN, apply_deterministic, apply_imu_errors, error_matrix, quantize
+from navcore.imu.profiles import AllanCoeffs, ImuProfile, get_profile
 
 DT = 1.0 / 64.0
 LSB_RAD = 2.5e-6

@@ -15,10 +15,10 @@ import pytest
 from mcap.reader import make_reader
 
 import shared_data
-from navcore.sim import latlon_minute_units
-from pipeline.cli import main
-from pipeline.ingest import detect_format, ingest_captures
-from pipeline.simulate import simulate_capture, write_captures
+from navcore.sim.sim import latlon_minute_units
+from pipeline.cli.app import main
+from pipeline.formats.ingest import detect_format, ingest_captures
+from pipeline.sim.simulate import simulate_capture, write_captures
 from schemas.bp3010 import LAYOUT
 from schemas.registry import get_schema
 

@@ -7,12 +7,12 @@ import scipy.linalg
 import scipy.special
 import scipy.stats
 
-from navcore import kalman as kf
-from navcore import measurements as ms
-from navcore.filter_config import FilterConfig
-from navcore.rotations import dcm_from_euler, dcm_from_rotvec, quat_from_dcm
-from navcore.earth import meridian_radius
-from navcore.measurements import ned_difference
+from navcore.filters import kalman as kf
+from navcore.filters import measurements as ms
+from navcore.filters.config import FilterConfig
+from navcore.ins.rotations import dcm_from_euler, dcm_from_rotvec, quat_from_dcm
+from navcore.ins.earth import meridian_radius
+from navcore.filters.measurements import ned_difference
 
 
 def test_van_loan_double_integrator_matches_closed_form():
@@ -264,8 +264,8 @@ def test_discretize_series_matches_van_loan_for_the_filter_models(profile):
     """KF2 and EKF15 models at 0.5 s, at the orders the filters use: Phi within 1e-10 of
     the largest element of its row, Qd within 1e-6 (KF2) and 1e-4 (EKF15) of
     sqrt(Qd_ii Qd_jj) (the table in discretize_series' docstring)."""
-    from navcore.ekf15 import EKF15_SERIES_ORDER, error_model_F, noise_input_G, process_noise_psd
-    from navcore.parallel_kf import KF2_SERIES_ORDER, kf2_model
+    from navcore.filters.ekf15 import EKF15_SERIES_ORDER, error_model_F, noise_input_G, process_noise_psd
+    from navcore.filters.parallel_kf import KF2_SERIES_ORDER, kf2_model
 
     c = FilterConfig.from_profile(profile)
     C = dcm_from_euler(0.02, -0.03, 1.0)
@@ -318,7 +318,7 @@ def test_height_constraint_sigma_grows_with_distance():
 
 
 def test_config_error_sigmas_from_profile_and_scale_state_switch():
-    from navcore.imu_profiles import get_profile
+    from navcore.imu.profiles import get_profile
 
     p = get_profile("datasheet")
     c = FilterConfig.from_profile("datasheet")

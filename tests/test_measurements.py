@@ -1,12 +1,12 @@
-"""navcore.measurements: the zero angular rate update against its nonlinear model."""
+"""navcore.filters.measurements: the zero angular rate update against its nonlinear model."""
 
 import numpy as np
 import pytest
 
-from navcore.earth import OMEGA_IE_RAD_PER_S, omega_ie_n
-from navcore.kalman import LAYOUT_EKF15, LAYOUT_KF2
-from navcore.measurements import zaru_meas
-from navcore.rotations import dcm_from_euler, skew
+from navcore.ins.earth import OMEGA_IE_RAD_PER_S, omega_ie_n
+from navcore.filters.kalman import LAYOUT_EKF15, LAYOUT_KF2
+from navcore.filters.measurements import zaru_meas
+from navcore.ins.rotations import dcm_from_euler, skew
 
 LAT = np.deg2rad(48.0)
 
@@ -65,7 +65,7 @@ def test_correlated_constraint_variance_holds_the_posterior_at_the_constraint():
     """One scalar update with R = correlated_constraint_variance(p, s) leaves the posterior
     variance p R / (p + R) = s^2 exactly; repeated updates leave it there; a prior already
     below s^2 gets no update (inf)."""
-    from navcore.measurements import correlated_constraint_variance
+    from navcore.filters.measurements import correlated_constraint_variance
 
     s = 3.0
     for p in (9.0001, 10.0, 50.0, 1e4):

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from navcore.earth import meridian_radius, transverse_radius
+from navcore.ins.earth import meridian_radius, transverse_radius
 from navcore.metrics import (
     TruthTrack,
     evaluate_nav,
@@ -14,7 +14,7 @@ from navcore.metrics import (
     within_3sigma_fraction,
     wrap_angle,
 )
-from navcore.nav_types import NavSolution
+from navcore.engine.nav_types import NavSolution
 
 LAT0 = np.deg2rad(45.0)
 LON0 = np.deg2rad(5.0)

@@ -11,9 +11,9 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 import shared_data
-from navcore.units import KNOT_TO_M_PER_S
+from navcore.ins.units import KNOT_TO_M_PER_S
 from pipeline.errors import InputFormatError, InsgpsError
-from pipeline.nmea import frame_sentences, nmea_checksum, parse_nmea
+from pipeline.formats.nmea import frame_sentences, nmea_checksum, parse_nmea
 
 DATA = shared_data.path("gpsd-nmea")
 LOGS = shared_data.names("gpsd-nmea", "*.log")

@@ -1,5 +1,5 @@
 """No numba kernel of the project calls BLAS / LAPACK, and the loop replacements
-(:mod:`navcore.linalg_small`) agree with numpy.
+(:mod:`navcore.filters.linalg_small`) agree with numpy.
 
 In numba, ``@``, ``np.dot``, ``np.vdot``, ``np.inner``, ``np.matmul`` and ``np.linalg.*``
 call SciPy's BLAS / LAPACK bindings. :mod:`pipeline.runtime.numba_blas_probe` lets numba start without
@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from navcore import linalg_small as la
+from navcore.filters import linalg_small as la
 
 ROOT = Path(__file__).resolve().parents[1]
 JIT_NAMES = {"njit", "jit", "vectorize", "guvectorize", "cfunc", "generated_jit", "stencil"}
@@ -96,10 +96,10 @@ def _scan(paths, root: Path = ROOT) -> tuple[list[str], int]:
 
 
 def test_no_njit_function_calls_blas_or_lapack():
-    files = sorted((ROOT / "navcore").glob("*.py")) + sorted((ROOT / "pipeline").glob("*.py"))
+    files = sorted((ROOT / "navcore").rglob("*.py")) + sorted((ROOT / "pipeline").rglob("*.py"))
     found, n_jit = _scan(files)
     assert n_jit > 100  # the scan sees the kernels (about 150 njit functions)
-    assert not found, "BLAS / LAPACK use inside numba code (use navcore.linalg_small):\n" + "\n".join(found)
+    assert not found, "BLAS / LAPACK use inside numba code (use navcore.filters.linalg_small):\n" + "\n".join(found)
 
 
 def test_scan_catches_every_form(tmp_path):
@@ -236,7 +236,8 @@ sys.modules['scipy.linalg.cython_blas'] = None
 sys.modules['scipy.linalg.cython_lapack'] = None
 import numpy as np
 from numba import njit
-from navcore import kalman as kf, linalg_small as la
+from navcore.filters import kalman as kf
+from navcore.filters import linalg_small as la
 rng = np.random.default_rng(0)
 n, m = 6, 2
 A = rng.normal(size=(n, n)); P = A @ A.T + np.eye(n)

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from navcore.allan import allan_deviation, allan_variance_model
-from navcore.imu_profiles import PROFILES, TABLE2_ACCEL, TABLE2_GYRO, AllanCoeffs, get_profile
-from navcore.noise import allan_noise, flicker_components, gauss_markov_avar, imu_noise
+from navcore.imu.allan import allan_deviation, allan_variance_model
+from navcore.imu.profiles import PROFILES, TABLE2_ACCEL, TABLE2_GYRO, AllanCoeffs, get_profile
+from navcore.imu.noise import allan_noise, flicker_components, gauss_markov_avar, imu_noise
 
 DT_S = 1.0 / 64.0
 FLOOR = math.sqrt(2.0 * math.log(2.0) / math.pi)  # 0.664

@@ -6,7 +6,7 @@ committed).
 
 Public interface: the code imports nothing from ``navcore`` and from ``pipeline`` only the
 names documented as public (``pipeline.read_frames``, ``pipeline.read_frame``,
-``pipeline.frames.iter_frames``); every ``insgps(...)`` call names a command the CLI
+``pipeline.tables.frames.iter_frames``); every ``insgps(...)`` call names a command the CLI
 actually registers. The notebooks are listed in ``notebooks/README.md``.
 
 Run as a script to strip notebooks before committing them::
@@ -33,8 +33,9 @@ REQUIRED = (
 )
 #: pipeline names a notebook may use: module -> allowed attributes
 PUBLIC = {
-    "pipeline": {"read_frames", "read_frame", "frames"},
-    "pipeline.frames": {"read_frames", "read_frame", "iter_frames"},
+    "pipeline": {"read_frames", "read_frame", "tables"},
+    "pipeline.tables": {"frames"},
+    "pipeline.tables.frames": {"read_frames", "read_frame", "iter_frames"},
 }
 FORBIDDEN_TOP = {"navcore", "schemas", "tests"}
 
@@ -141,7 +142,7 @@ def api_problems(nb: dict, commands: set[str]) -> list[str]:
 def cli_commands() -> set[str]:
     import typer.main
 
-    from pipeline.cli import app
+    from pipeline.cli.app import app
 
     return set(typer.main.get_command(app).commands)
 
@@ -217,11 +218,11 @@ def test_output_check_catches(extra, expected):
 
 
 @pytest.mark.parametrize("source, expected", [
-    ("import navcore.sim", "import navcore.sim"),
-    ("from navcore.earth import meridian_radius", "from navcore.earth"),
-    ("from pipeline.process import process_recording", "process_recording (not public)"),
-    ("from pipeline import frames\nimport pipeline.mcapio", "pipeline.mcapio (not public)"),
-    ("pipeline.process.process_recording('x')", "pipeline.process (not public)"),
+    ("import navcore.sim.sim", "import navcore.sim.sim"),
+    ("from navcore.ins.earth import meridian_radius", "from navcore.ins.earth"),
+    ("from pipeline.processing.process import process_recording", "process_recording (not public)"),
+    ("from pipeline.tables import frames\nimport pipeline.mcap.mcapio", "pipeline.mcap.mcapio (not public)"),
+    ("pipeline.processing.process.process_recording('x')", "pipeline.processing (not public)"),
     ("from . import x", "from . import"),
     ("insgps('frobnicate', 'x')", "'frobnicate' is not a CLI command"),
     ("!insgps frobnicate x", "'frobnicate' is not a CLI command"),

@@ -29,7 +29,7 @@ _CHILD = PATCH + textwrap.dedent(
     """
     import json, sys
     import numpy as np
-    import navcore.rotations as rot
+    import navcore.ins.rotations as rot
     from numba.core import caching, codegen
     p = np.array([0.9, 0.1, -0.3, 0.2]); q = np.array([0.5, -0.5, 0.5, 0.5])
     r = rot.quat_mult(p, q)
@@ -198,7 +198,7 @@ def test_defined_names_are_numbas_set():
     from numba import njit
 
     from pipeline.runtime.numba_fast_load import defined_names
-    from navcore.rotations import quat_mult
+    from navcore.ins.rotations import quat_mult
 
     @njit
     def uses_others(p, q):
@@ -230,8 +230,8 @@ def test_object_code_names_are_the_linking_modules():
     import numpy as np
 
     from pipeline.runtime.numba_fast_load import defined_names, elf_defined_names
-    from navcore.rotations import quat_mult
-    from navcore.smoother import rts_closed_loop
+    from navcore.ins.rotations import quat_mult
+    from navcore.filters.smoother import rts_closed_loop
 
     quat_mult(np.ones(4), np.ones(4))  # in the cache from here on
     K, n = 3, 15
@@ -295,7 +295,7 @@ _NRT_CHILD = PATCH + textwrap.dedent(
     import json, sys
     from pathlib import Path
     import numpy as np
-    import navcore.rotations as rot
+    import navcore.ins.rotations as rot
     from numba import njit
     from numba.core.runtime import nrtdynmod, rtsys
     p = np.array([0.9, 0.1, -0.3, 0.2]); q = np.array([0.5, -0.5, 0.5, 0.5])
@@ -363,7 +363,7 @@ _TYPEOF_CHILD = PATCH + textwrap.dedent(
     """
     import json, sys
     import numpy as np
-    import navcore.rotations as rot
+    import navcore.ins.rotations as rot
     p = np.array([0.9, 0.1, -0.3, 0.2]); q = np.array([0.5, -0.5, 0.5, 0.5])
     rot.quat_mult(p, q)  # the first call types its arguments in Python
     out = {"ma_after_call": "numpy.ma" in sys.modules}
@@ -412,7 +412,7 @@ def test_processing_does_not_import_numpy_ma(tmp_path):
     from test_process import write_sim_recording
 
     rec = write_sim_recording(tmp_path / "in.mcap", chunk_size=64 << 10, with_foreign=False)
-    code = (PATCH + "import sys; from pipeline.process import process_recording; "
+    code = (PATCH + "import sys; from pipeline.processing.process import process_recording; "
             "process_recording(sys.argv[1], sys.argv[2], variants=sys.argv[3] or None); "
             "print('numpy.ma' in sys.modules)")
     for variants in ("", "all"):

@@ -23,7 +23,7 @@ _CHILD = textwrap.dedent(
     runtime.patch_numba()  # the hooks, as an insgps process installs them
     import numpy as np
     import numba
-    from navcore.rotations import quat_mult   # a cached kernel: loads through numba's start-up
+    from navcore.ins.rotations import quat_mult   # a cached kernel: loads through numba's start-up
     q = quat_mult(np.array([1.0, 0, 0, 0]), np.array([0.0, 1, 0, 0]))
     import numba.core.config as cfg
     print(json.dumps({

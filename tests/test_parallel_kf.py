@@ -9,15 +9,15 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from navcore import engine
-from navcore.earth import lla_to_ned
-from navcore.filter_config import FilterConfig
-from navcore.kalman import van_loan
-from navcore.measurements import ned_difference
-from navcore.nav_types import ImuData, MEAS_GPS_POS, MODE_FEEDBACK, MODE_FEEDFORWARD
-from navcore.parallel_kf import kf2_model
-from navcore.rotations import dcm_from_euler
-from navcore.sim import simulate
+from navcore.engine import engine
+from navcore.ins.earth import lla_to_ned
+from navcore.filters.config import FilterConfig
+from navcore.filters.kalman import van_loan
+from navcore.filters.measurements import ned_difference
+from navcore.engine.nav_types import ImuData, MEAS_GPS_POS, MODE_FEEDBACK, MODE_FEEDFORWARD
+from navcore.filters.parallel_kf import kf2_model
+from navcore.ins.rotations import dcm_from_euler
+from navcore.sim.sim import simulate
 from test_alignment import LAT, LON, H, static_gps, static_imu
 
 H_N = 1.0 / 64.0
@@ -170,7 +170,7 @@ def test_zero_angular_rate_update_holds_the_heading_at_rest():
     gyro bias and no GPS. The free INS drifts in heading by ``b_z t`` (the analytic drift);
     with the KF (ZUPT + ZARU at the detected rest) the drift states estimate the bias and
     hold the heading."""
-    from navcore.nav_types import MEAS_ZARU
+    from navcore.engine.nav_types import MEAS_ZARU
 
     sim = simulate("static", duration_s=300.0, seed=0)
     bg = np.array([3.0e-5, -2.0e-5, 1.0e-4])  # rad/s (b_z = 20.6 deg/h)
@@ -198,7 +198,7 @@ def test_kf2_velocity_states_stay_consistent_over_hours():
     states drift away from the INS velocity error (the GPS velocity NIS stays near its 3 dof
     and good fixes are not rejected). Shifting KF2's velocity by KF1's estimate at each reset
     made the NIS grow to ~8 and rejected 2 % of the fixes."""
-    from navcore.nav_types import GpsData, MEAS_GPS_VEL
+    from navcore.engine.nav_types import GpsData, MEAS_GPS_VEL
 
     s = simulate("long-drive", duration_s=7200.0, seed=5)
     g = s.gps_data()
@@ -218,11 +218,11 @@ def test_constrained_outage_nhc_white_equivalent():
     """combined_constrained in a 100 s outage: the NHC is applied with the white-equivalent
     sigma of its correlated violations (every NHC innovation sigma sqrt(S) >= that sigma;
     with the raw 0.1 m/s it falls below)."""
-    from navcore.engine import run_variants
-    from navcore.filter_config import FilterConfig
-    from navcore.measurements import nhc_white_equivalent_sigma
-    from navcore.nav_types import MEAS_NHC
-    from navcore.sim import simulate
+    from navcore.engine.engine import run_variants
+    from navcore.filters.config import FilterConfig
+    from navcore.filters.measurements import nhc_white_equivalent_sigma
+    from navcore.engine.nav_types import MEAS_NHC
+    from navcore.sim.sim import simulate
 
     a, b = 100.0, 200.0
     sim = simulate("long-drive", duration_s=260.0, seed=3, outages=[(a, b)])

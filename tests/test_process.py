@@ -10,9 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from navcore.nav_types import DEFAULT_VARIANT
+from navcore.engine.nav_types import DEFAULT_VARIANT
 
-from navcore.units import RAD_TO_DEG
+from navcore.ins.units import RAD_TO_DEG
 from pipeline.errors import ConfigError, MissingChannelError
 
 SIM_DURATION_S = 150.0
@@ -25,12 +25,12 @@ def write_sim_recording(path: Path, *, duration_s: float = SIM_DURATION_S, seed:
                         with_imu: bool = True, chunk_size: int | None = None,
                         imu_order: np.ndarray | None = None, imu_nan_rows=(), imu_dup_rows=()) -> Path:
     """A recording with the project's input channels, written straight from
-    :func:`navcore.sim.simulate` (independent of the ingest parsers), plus a foreign JSON
+    :func:`navcore.sim.sim.simulate` (independent of the ingest parsers), plus a foreign JSON
     channel whose publish times and sequence numbers differ from the defaults.
     ``imu_order`` writes the IMU messages in that order (log times out of order);
     ``imu_nan_rows`` get NaN increments, ``imu_dup_rows`` the log time of the sample before."""
-    from navcore.sim import simulate
-    from pipeline.mcapio import McapBulkWriter
+    from navcore.sim.sim import simulate
+    from pipeline.mcap.mcapio import McapBulkWriter
 
     sim = simulate(scenario, duration_s=duration_s, seed=seed)
     t_imu = sim.t0_ns + np.round(sim.t_s * 1e9).astype(np.int64)
@@ -76,7 +76,7 @@ def write_sim_recording(path: Path, *, duration_s: float = SIM_DURATION_S, seed:
                            "sigma_lat_m": np.full(t_gps.shape, np.nan), "sigma_lon_m": np.full(t_gps.shape, np.nan),
                            "sigma_alt_m": np.full(t_gps.shape, np.nan)})
         if with_foreign:
-            from pipeline.protocodec import messages_to_buffer
+            from pipeline.mcap.protocodec import messages_to_buffer
 
             note = w.add_channel(FOREIGN_TOPIC, schema_id=0, message_encoding="json", metadata={"origin": "test"})
             t = t_imu[::640]
@@ -121,7 +121,7 @@ def recording(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def processed(recording, tmp_path_factory):
-    from pipeline.process import process_recording
+    from pipeline.processing.process import process_recording
 
     out = tmp_path_factory.mktemp("out") / "drive.nav.mcap"
     res = process_recording(recording, out, variants="combined_constrained,ekf15")
@@ -178,11 +178,11 @@ def test_new_channels_decode_with_mcap_protobuf(processed):
 def test_state_channel_matches_engine_output(recording, processed):
     """The written state equals the engine's solution converted to degrees (engine run
     independently here on the same inputs)."""
-    from navcore.engine import run_variants
-    from navcore.filter_config import FilterConfig
-    from pipeline.frames import read_frame
-    from pipeline.mcapio import read_recording
-    from pipeline.process import engine_inputs
+    from navcore.engine.engine import run_variants
+    from navcore.filters.config import FilterConfig
+    from pipeline.tables.frames import read_frame
+    from pipeline.mcap.mcapio import read_recording
+    from pipeline.processing.process import engine_inputs
 
     _res, out = processed
     inp = engine_inputs(read_recording(recording))
@@ -195,7 +195,7 @@ def test_state_channel_matches_engine_output(recording, processed):
 
 
 def _nav_frames(path, variant):
-    from pipeline.frames import read_frames
+    from pipeline.tables.frames import read_frames
 
     topics = [f"/nav/{variant}/{s}" for s in ("state", "fix", "kf1", "kf2", "ins_error", "innovations", "mode", "events")]
     return read_frames(path, topics=topics)
@@ -205,10 +205,10 @@ def test_streamed_paper_variant_equals_one_pass(tmp_path):
     """A recording of many small chunks is processed window by window while it is copied;
     every /nav channel equals what the engine computes on the whole recording in memory
     (written through the whole-result path of the fallback)."""
-    from navcore.engine import run_variants
-    from navcore.filter_config import FilterConfig
-    from pipeline.mcapio import read_recording
-    from pipeline.process import engine_inputs, process_recording
+    from navcore.engine.engine import run_variants
+    from navcore.filters.config import FilterConfig
+    from pipeline.mcap.mcapio import read_recording
+    from pipeline.processing.process import engine_inputs, process_recording
 
     rec = write_sim_recording(tmp_path / "small_chunks.mcap", chunk_size=64 << 10, with_foreign=False)
     assert read_recording(rec).report.chunks >= 10  # many windows
@@ -234,7 +234,7 @@ def test_streamed_paper_variant_equals_one_pass(tmp_path):
     s = next(v for v in res.variants if v.name == "feedback")
     assert s.states == len(ref.nav.t_s) and s.epochs == len(ref.filt.t_s) and s.events == len(ref.events)
     # the reference ins_only at 16 Hz: the first state of each 1/16 s bin, across windows
-    from pipeline.frames import read_frame
+    from pipeline.tables.frames import read_frame
 
     st_ins = read_frame(res.output, "/nav/ins_only/state")["t_ns"].to_numpy()
     t_all = df["t_ns"].to_numpy()
@@ -250,7 +250,7 @@ def test_threads_write_the_same_file(tmp_path):
     """With more than one thread the engine runs one input chunk ahead of the writer, the
     variants side by side, and the chunks compress while the next messages are queued: the
     file must be byte for byte the one-thread file."""
-    from pipeline.process import process_recording
+    from pipeline.processing.process import process_recording
 
     rec = write_sim_recording(tmp_path / "small_chunks.mcap", chunk_size=64 << 10, with_foreign=False)
     out = {}
@@ -264,7 +264,7 @@ def test_threads_write_the_same_file(tmp_path):
 def test_imu_out_of_order_is_sorted_first(tmp_path):
     """IMU messages written out of log-time order (blocks swapped) give the same navigation
     as the ordered recording (the whole channel is sorted before processing)."""
-    from pipeline.process import process_recording
+    from pipeline.processing.process import process_recording
 
     order = np.arange(int(round(SIM_DURATION_S * 64)))
     order[1000:3000] = np.concatenate([np.arange(2000, 3000), np.arange(1000, 2000)])
@@ -272,7 +272,7 @@ def test_imu_out_of_order_is_sorted_first(tmp_path):
                           tmp_path / "a.nav.mcap", variants="feedback")
     b = process_recording(write_sim_recording(tmp_path / "shuffled.mcap", with_foreign=False, imu_order=order),
                           tmp_path / "b.nav.mcap", variants="feedback")
-    from pipeline.process import read_stream_inputs
+    from pipeline.processing.process import read_stream_inputs
 
     assert not read_stream_inputs(tmp_path / "shuffled.mcap")[2].ordered
     fa, fb = _nav_frames(a.output, "feedback"), _nav_frames(b.output, "feedback")
@@ -281,9 +281,9 @@ def test_imu_out_of_order_is_sorted_first(tmp_path):
 
 
 def test_engine_inputs_from_recording(recording):
-    from navcore.sim import simulate
-    from pipeline.mcapio import read_recording
-    from pipeline.process import engine_inputs
+    from navcore.sim.sim import simulate
+    from pipeline.mcap.mcapio import read_recording
+    from pipeline.processing.process import engine_inputs
 
     sim = simulate("long-drive", duration_s=SIM_DURATION_S, seed=SEED)
     inp = engine_inputs(read_recording(recording))
@@ -349,7 +349,7 @@ def test_input_chunks_copied_verbatim(recording, processed):
 def _rewrite(src: Path, out: Path, compression: str, extra_topic: str | None = None) -> Path:
     """``src``'s channels and messages in new chunks (queued together, so each chunk mixes
     the channels), plus ``extra_topic`` (insgps.Mode, one message per 0.5 s) mixed in."""
-    from pipeline.mcapio import McapBulkWriter, read_recording
+    from pipeline.mcap.mcapio import McapBulkWriter, read_recording
 
     rec = read_recording(src)
     with McapBulkWriter(out, compression=compression) as w:
@@ -374,7 +374,7 @@ def test_chunks_that_cannot_be_copied_are_rewritten(recording, tmp_path, case):
     """An uncompressed input chunk is compressed in the output (not copied as it is), and a
     chunk that also holds /nav/ messages of an earlier run is rewritten without them: the
     input channels' messages are the same either way."""
-    from pipeline.process import process_recording
+    from pipeline.processing.process import process_recording
 
     if case == "uncompressed":
         src = _rewrite(recording, tmp_path / "plain.mcap", "")
@@ -395,7 +395,7 @@ def test_chunks_that_cannot_be_copied_are_rewritten(recording, tmp_path, case):
 
 
 def test_reprocessing_replaces_nav_channels(processed, tmp_path):
-    from pipeline.process import process_recording
+    from pipeline.processing.process import process_recording
 
     res1, out1 = processed
     out2 = tmp_path / "again.nav.mcap"
@@ -413,7 +413,7 @@ def test_reprocessing_replaces_nav_channels(processed, tmp_path):
 
 
 def test_in_place_replaces_input_after_verification(recording, tmp_path):
-    from pipeline.process import process_recording
+    from pipeline.processing.process import process_recording
 
     p = tmp_path / "inplace.mcap"
     p.write_bytes(recording.read_bytes())
@@ -428,7 +428,7 @@ def test_in_place_replaces_input_after_verification(recording, tmp_path):
 
 
 def test_failure_leaves_no_output(tmp_path):
-    from pipeline.process import process_recording
+    from pipeline.processing.process import process_recording
 
     p = write_sim_recording(tmp_path / "noimu.mcap", duration_s=60.0, with_imu=False, with_foreign=False)
     with pytest.raises(MissingChannelError) as e:
@@ -438,7 +438,7 @@ def test_failure_leaves_no_output(tmp_path):
 
 
 def test_config_errors_name_file_and_key(tmp_path):
-    from pipeline.process import load_config
+    from pipeline.processing.process import load_config
 
     bad_key = tmp_path / "bad_key.toml"
     bad_key.write_text("[filter]\nkf_period_s = 0.5\ngps_pos_sigma = [1, 1, 1]\n")
@@ -457,8 +457,8 @@ def test_config_errors_name_file_and_key(tmp_path):
 
 
 def test_variant_resolution():
-    from navcore.nav_types import VARIANTS
-    from pipeline.process import resolve_variants
+    from navcore.engine.nav_types import VARIANTS
+    from pipeline.processing.process import resolve_variants
 
     # the default follows what the recording says of its IMU: the paper's structure for a
     # BP3010 (or nothing said), the full-state EKF for any other IMU
@@ -473,7 +473,7 @@ def test_variant_resolution():
 
 
 def test_up_to_date_follows_input_and_config(recording, processed, tmp_path):
-    from pipeline.process import up_to_date
+    from pipeline.processing.process import up_to_date
 
     _res, out = processed
     v = "combined_constrained,ekf15"
@@ -487,7 +487,7 @@ def test_up_to_date_follows_input_and_config(recording, processed, tmp_path):
 
 
 def test_cli_process_json(recording, tmp_path):
-    from pipeline.cli import main
+    from pipeline.cli.app import main
 
     out = tmp_path / "cli.nav.mcap"
     import contextlib
@@ -534,7 +534,7 @@ def test_new_channels_in_rerun_mcap_import(processed):
 
 
 def test_sanitize_imu_drops_unusable_samples_into_gaps():
-    from pipeline.process import sanitize_imu
+    from pipeline.processing.process import sanitize_imu
 
     n = 10
     t = (np.arange(n, dtype=np.int64) * 15_625_000)[[0, 1, 2, 3, 5, 4, 6, 7, 8, 9]]  # one swap
@@ -556,7 +556,7 @@ def test_sanitize_imu_drops_unusable_samples_into_gaps():
 
 
 def test_progress_reports_the_fraction_processed(recording, tmp_path):
-    from pipeline.process import process_recording
+    from pipeline.processing.process import process_recording
 
     seen = []
     process_recording(recording, tmp_path / "p.nav.mcap", on_progress=seen.append)
@@ -568,10 +568,10 @@ def test_streamed_bad_samples_become_gaps(tmp_path):
     """NaN samples and repeated timestamps inside a streamed recording (several chunks, one
     repeat on a chunk boundary region) are dropped into gaps with imu_gap events; the result
     equals the engine on the sanitized samples."""
-    from navcore.engine import run_variants
-    from navcore.filter_config import FilterConfig
-    from pipeline.mcapio import read_recording
-    from pipeline.process import engine_inputs, process_recording
+    from navcore.engine.engine import run_variants
+    from navcore.filters.config import FilterConfig
+    from pipeline.mcap.mcapio import read_recording
+    from pipeline.processing.process import engine_inputs, process_recording
 
     nan_rows, dup_rows = (3000, 3001, 7000), (5000, 8000)
     rec = write_sim_recording(tmp_path / "bad.mcap", chunk_size=64 << 10, with_foreign=False,
@@ -589,7 +589,7 @@ def test_streamed_bad_samples_become_gaps(tmp_path):
 
 
 def test_tomllib_is_imported_only_for_a_configuration(tmp_path):
-    """``pipeline.process`` parses TOML only when given a configuration file: a process
+    """``pipeline.processing.process`` parses TOML only when given a configuration file: a process
     without one does not import tomllib (5-7 ms of every start); with one, the file is
     parsed and checked as before."""
     import subprocess
@@ -597,7 +597,7 @@ def test_tomllib_is_imported_only_for_a_configuration(tmp_path):
 
     cfg = tmp_path / "c.toml"
     cfg.write_text("[filter]\nkf_period_s = 0.5\n")
-    code = ("import sys; from pipeline.process import load_config; "
+    code = ("import sys; from pipeline.processing.process import load_config; "
             "a = load_config(None); before = 'tomllib' in sys.modules; "
             "doc, text = load_config(sys.argv[1]); "
             "print(a == ({}, ''), before, 'tomllib' in sys.modules, doc == {'filter': {'kf_period_s': 0.5}})")

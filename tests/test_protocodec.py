@@ -10,7 +10,7 @@ import pytest
 from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
 from foxglove_schemas_protobuf.Log_pb2 import Log
 
-from pipeline.protocodec import (
+from pipeline.mcap.protocodec import (
     CodecError,
     FixedCodec,
     LocationFixCodec,
@@ -249,7 +249,7 @@ def test_message_codec_and_codec_for():
 def test_memcpy_from_address_gathers_from_separate_buffers():
     import numba as nb
 
-    from pipeline.protocodec import memcpy_from_address
+    from pipeline.mcap.protocodec import memcpy_from_address
 
     @nb.njit
     def gather(out, addr, lengths):

@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 
 import shared_data
-from navcore.alignment import align
-from navcore.engine import detect_platform, rest_noise
-from navcore.filter_config import FilterConfig
-from navcore.nav_types import GpsData, ImuData
-from navcore.sim import simulate
-from pipeline.ingest import GGA_QUALITY_SIGMA_M, sigma_from_quality
-from pipeline.textlogs import gps_to_utc_ns, parse_imu_csv
+from navcore.ins.alignment import align
+from navcore.engine.engine import detect_platform, rest_noise
+from navcore.filters.config import FilterConfig
+from navcore.engine.nav_types import GpsData, ImuData
+from navcore.sim.sim import simulate
+from pipeline.formats.ingest import GGA_QUALITY_SIGMA_M, sigma_from_quality
+from pipeline.formats.textlogs import gps_to_utc_ns, parse_imu_csv
 
 ROOT = Path(__file__).resolve().parents[1]
 KITS = shared_data.path("real")
@@ -62,8 +62,8 @@ def _nmea(body: str) -> bytes:
 
 
 def test_ingest_rtk_fixed_gives_centimetre_covariance(tmp_path):
-    from pipeline.frames import read_frame
-    from pipeline.ingest import ingest_captures
+    from pipeline.tables.frames import read_frame
+    from pipeline.formats.ingest import ingest_captures
 
     lines = []
     for k in range(20):
@@ -152,7 +152,7 @@ def test_rest_noise_recovers_a_white_noise_density():
 
 
 def test_generic_defaults_do_not_assume_a_bp3010():
-    from pipeline.process import base_config
+    from pipeline.processing.process import base_config
 
     bp = base_config({"insgps.sources": {"imu_format": "bp3010"}})
     gen = base_config({"insgps.sources": {"imu_format": "csv"}})
@@ -177,8 +177,8 @@ def walk_run(tmp_path_factory):
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import real_data
 
-    from pipeline.ingest import ingest_captures
-    from pipeline.process import process_recording
+    from pipeline.formats.ingest import ingest_captures
+    from pipeline.processing.process import process_recording
 
     meta = json.loads((kit / "meta.json").read_text())
     rpy, lever = real_data.kit_mounting(meta)
@@ -211,9 +211,9 @@ def test_walk_kit_heading_and_platform_from_the_data(tmp_path):
     sys.path.insert(0, str(ROOT / "benchmarks"))
     import real_data
 
-    from pipeline.frames import read_frame
-    from pipeline.ingest import ingest_captures
-    from pipeline.process import process_recording
+    from pipeline.tables.frames import read_frame
+    from pipeline.formats.ingest import ingest_captures
+    from pipeline.processing.process import process_recording
 
     meta = json.loads((kit / "meta.json").read_text())
     rpy, lever = real_data.kit_mounting(meta)
@@ -246,7 +246,7 @@ def _rtk_gps(s, sigma_m=0.02, seed=0):
 
 @pytest.mark.parametrize("late_s", [0.25, -0.1])
 def test_imu_time_offset_recovered(late_s):
-    from navcore.engine import StreamRun
+    from navcore.engine.engine import StreamRun
 
     s = simulate("paper-drive", duration_s=300.0, seed=2)
     imu = s.imu_data()
@@ -261,7 +261,7 @@ def test_imu_time_offset_recovered(late_s):
 
 def test_no_time_offset_from_noise():
     """SPS-grade fixes (2 m) do not determine the offset: none is applied."""
-    from navcore.engine import StreamRun
+    from navcore.engine.engine import StreamRun
 
     s = simulate("paper-drive", duration_s=300.0, seed=2)
     run = StreamRun(["ekf15"], s.imu_data(), s.gps_data(), FilterConfig.generic_mems(platform="car"))
@@ -270,7 +270,7 @@ def test_no_time_offset_from_noise():
 
 
 def test_gnss_velocity_lag_recovered():
-    from navcore.engine import gnss_velocity_lag
+    from navcore.engine.engine import gnss_velocity_lag
 
     s = simulate("figure-eight", duration_s=300.0, seed=1)
     g = _rtk_gps(s, sigma_m=0.01)
@@ -287,8 +287,8 @@ def test_gnss_velocity_lag_recovered():
 def test_car_mounting_residual_recovered(yaw_deg, pitch_deg):
     """An IMU turned in the car by a yaw and pitch nobody told the pipeline: the vehicle
     frame of the non-holonomic constraint comes out of the data."""
-    from navcore.engine import StreamRun
-    from navcore.rotations import dcm_from_euler
+    from navcore.engine.engine import StreamRun
+    from navcore.ins.rotations import dcm_from_euler
 
     s = simulate("paper-drive", duration_s=400.0, seed=2)
     imu = s.imu_data()
@@ -310,8 +310,8 @@ def test_no_cascade_of_rejections_on_a_consumer_mems_drive():
     """The paper's drive with a consumer-grade IMU at the limits (1 deg/s, 0.3 m/s^2 turn-on
     biases, 1 % scale factors; ``consumer`` profile) and engine vibration: the generic
     defaults keep every fix; the BP3010's Table II noise model loses the GPS in cascades."""
-    from navcore.engine import _run_buffered, prepare
-    from navcore.nav_types import MEAS_GPS_POS, MEAS_GPS_VEL
+    from navcore.engine.engine import _run_buffered, prepare
+    from navcore.engine.nav_types import MEAS_GPS_POS, MEAS_GPS_VEL
 
     s = simulate("paper-drive", seed=3, imu_profile="consumer")
 
@@ -332,9 +332,9 @@ def test_no_cascade_of_rejections_on_a_consumer_mems_drive():
 
 
 def test_process_platform_and_heading_options(tmp_path):
-    from pipeline.cli import main
-    from pipeline.frames import read_frame
-    from pipeline.process import read_provenance
+    from pipeline.cli.app import main
+    from pipeline.tables.frames import read_frame
+    from pipeline.processing.process import read_provenance
     from test_process import write_sim_recording
 
     rec = write_sim_recording(tmp_path / "in.mcap", duration_s=120.0, seed=1, with_foreign=False)
@@ -353,8 +353,8 @@ def test_process_platform_and_heading_options(tmp_path):
 def test_gnss_reacquired_at_the_first_fix_after_an_outage():
     """An IMU far worse than its noise model (Table II noise on a consumer unit): after the
     paper drive's 100 s outage the first fixes are taken, not rejected until three in a row."""
-    from navcore.engine import _run_buffered, prepare
-    from navcore.nav_types import MEAS_GPS_POS
+    from navcore.engine.engine import _run_buffered, prepare
+    from navcore.engine.nav_types import MEAS_GPS_POS
 
     s = simulate("paper-drive", seed=3, imu_profile="consumer")
     r = _run_buffered("ekf15", prepare(s.imu_data(), s.gps_data(), FilterConfig.from_profile("table2")))
@@ -374,7 +374,7 @@ def test_nav_pvt_sigmas_from_hacc_vacc_and_carrier_solution(tmp_path):
     credible)."""
     from pyubx2 import UBXMessage
 
-    from pipeline.ingest import load_gps
+    from pipeline.formats.ingest import load_gps
 
     msgs = []
     for k, (carr, hacc, vacc) in enumerate([(2, 14, 20), (1, 14, 20), (0, 2500, 4000), (2, 50, 80)]):

@@ -14,7 +14,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from test_process import write_sim_recording  # noqa: E402  (shared recording builder)
 
-from pipeline.cli import main  # noqa: E402
+from pipeline.cli.app import main  # noqa: E402
 
 DURATION_S = 240.0
 SEED = 5
@@ -25,10 +25,10 @@ SERIES_HZ = 16.0
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    from navcore.sim import simulate
-    from pipeline.process import process_recording
-    from pipeline.simulate import truth_frame
-    from pipeline.truth import truth_writer
+    from navcore.sim.sim import simulate
+    from pipeline.processing.process import process_recording
+    from pipeline.sim.simulate import truth_frame
+    from pipeline.processing.truth import truth_writer
 
     root = tmp_path_factory.mktemp("rr")
     rec = write_sim_recording(root / "run.mcap", duration_s=DURATION_S, seed=SEED, scenario=SCENARIO,

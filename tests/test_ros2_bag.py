@@ -32,8 +32,8 @@ def config(tmp_path_factory) -> Path:
     """Every key of the processing configuration (the table2 profile): the BP3010 path and
     the ROS path then run the same filters (missing keys would take the defaults of the
     recording's IMU: table2 for a BP3010, the generic MEMS model for any other)."""
-    from navcore.filter_config import FilterConfig
-    from pipeline.calibrate import dump_config
+    from navcore.filters.config import FilterConfig
+    from pipeline.imu.calibrate import dump_config
 
     p = tmp_path_factory.mktemp("cfg") / "table2.toml"
     p.write_text(dump_config(FilterConfig.from_profile("table2").to_dict()))
@@ -43,9 +43,9 @@ def config(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def drive(tmp_path_factory, config):
     """(BP3010 recording, its bag folder, the BP3010 recording processed)."""
-    from pipeline.ingest import ingest_captures
-    from pipeline.process import process_recording
-    from pipeline.simulate import simulate_capture, write_captures
+    from pipeline.formats.ingest import ingest_captures
+    from pipeline.processing.process import process_recording
+    from pipeline.sim.simulate import simulate_capture, write_captures
 
     d = tmp_path_factory.mktemp("ros2")
     files = write_captures(simulate_capture("long-drive", duration_s=SIM_DURATION_S, seed=SEED), d / "cap")
@@ -58,7 +58,7 @@ def drive(tmp_path_factory, config):
 
 
 def _frame(path, topic):
-    from pipeline.frames import read_frame
+    from pipeline.tables.frames import read_frame
 
     return read_frame(path, topic)
 
@@ -75,7 +75,7 @@ def _rosbag_messages(path: Path):
 
 
 def test_ingest_ros2_gives_the_bp3010_channels(drive, tmp_path, capsys):
-    from pipeline.cli import main
+    from pipeline.cli.app import main
 
     rec, bag, _ = drive
     out = tmp_path / "run.mcap"
@@ -100,7 +100,7 @@ def test_ingest_ros2_gives_the_bp3010_channels(drive, tmp_path, capsys):
     assert r["imu_covariance"]["linear_acceleration"]["set"] is False
     assert r["repairs"] == []
     assert r["gps_status"] == {"0": r["time"]["gps"]["messages"]} and r["gps_service"] == {"1": r["time"]["gps"]["messages"]}
-    from pipeline.mcapio import read_recording
+    from pipeline.mcap.mcapio import read_recording
 
     md = read_recording(out).channel("/imu/raw").metadata
     assert md["frame_id"] == "imu_link"
@@ -108,7 +108,7 @@ def test_ingest_ros2_gives_the_bp3010_channels(drive, tmp_path, capsys):
 
 
 def test_process_bag_same_navigation_as_bp3010_and_bag_copied(drive, config, tmp_path):
-    from pipeline.process import process_recording
+    from pipeline.processing.process import process_recording
 
     rec, bag, ref_out = drive
     out = tmp_path / "bag.nav.mcap"
@@ -123,7 +123,7 @@ def test_process_bag_same_navigation_as_bp3010_and_bag_copied(drive, config, tmp
         np.testing.assert_allclose(b[col].to_numpy(), a[col].to_numpy(), rtol=0, atol=atol, err_msg=col)
     # the bag's messages are in the output unchanged (bytes, log times), read by rosbags
     src, got = _rosbag_messages(bag), {}
-    from pipeline.mcapio import read_recording
+    from pipeline.mcap.mcapio import read_recording
 
     o = read_recording(out)
     for topic, msgs in src.items():
@@ -137,7 +137,7 @@ def test_output_encoding_ros2_reads_back_with_rosbags_and_mcap_ros2(drive, confi
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
-    from pipeline.cli import main
+    from pipeline.cli.app import main
 
     _, bag, ref_out = drive
     lone = tmp_path / "drive.mcap"  # the bag's .mcap alone, without metadata.yaml
@@ -155,7 +155,7 @@ def test_output_encoding_ros2_reads_back_with_rosbags_and_mcap_ros2(drive, confi
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import get_types_from_msg
 
-    from pipeline.ros2cdr import MSGDEFS
+    from pipeline.ros2.cdr import MSGDEFS
 
     decoded: dict[str, list] = {}
     with AnyReader([out]) as r:
@@ -170,10 +170,10 @@ def test_output_encoding_ros2_reads_back_with_rosbags_and_mcap_ros2(drive, confi
     assert len(odo) == state.height
     assert odo[0][1].header.frame_id == "map" and odo[0][1].child_frame_id == "base_link"
     # pose: ENU of the state's position at the first fix; orientation: the state's yaw
-    from navcore.earth import lla_to_ned
-    from navcore.units import DEG_TO_RAD
+    from navcore.ins.earth import lla_to_ned
+    from navcore.ins.units import DEG_TO_RAD
 
-    from pipeline.mcapio import read_recording
+    from pipeline.mcap.mcapio import read_recording
 
     md = read_recording(out, topics=[f"/nav/{VARIANT}/odometry"]).channel(f"/nav/{VARIANT}/odometry").metadata
     assert md["frame_id"] == "map"
@@ -229,7 +229,7 @@ def _fix_raw(n, t0=10**18, step=100_000_000):
 
 
 def _error_line(args, capsys) -> str:
-    from pipeline.cli import main
+    from pipeline.cli.app import main
 
     assert main(args) != 0
     err = capsys.readouterr().err.strip()
@@ -251,7 +251,7 @@ def test_several_imu_topics_need_a_choice(tmp_path, capsys):
                                      ("/gnss/fix", "sensor_msgs/msg/NavSatFix", _fix_raw(2))])
     err = _error_line(["ingest", "--ros2", str(bag), "-o", str(tmp_path / "o.mcap")], capsys)
     assert "several sensor_msgs/msg/Imu topics (/imu/a, /imu/b): choose one with --imu-topic" in err
-    from pipeline.ros2bag import convert_bag
+    from pipeline.ros2.bag import convert_bag
 
     rep = convert_bag(bag, tmp_path / "o.mcap", imu_topic="/imu/b")
     assert rep["ros2"]["imu_topic"] == "/imu/b" and rep["messages"]["/imu/raw"] == 40
@@ -278,7 +278,7 @@ def test_wrong_types(tmp_path, capsys):
 
 
 def test_non_monotonic_stamps_are_sorted_and_reported(tmp_path):
-    from pipeline.ros2bag import convert_bag
+    from pipeline.ros2.bag import convert_bag
 
     order = list(range(200))
     order[50], order[51] = order[51], order[50]
@@ -294,7 +294,7 @@ def test_non_monotonic_stamps_are_sorted_and_reported(tmp_path):
 
 
 def test_truncated_bag_is_read_to_the_cut_and_reported(drive, tmp_path):
-    from pipeline.ros2bag import convert_bag
+    from pipeline.ros2.bag import convert_bag
 
     _, bag, _ = drive
     whole = next(bag.glob("*.mcap"))
@@ -336,7 +336,7 @@ def test_folder_without_metadata_and_non_mcap_storage(tmp_path, capsys):
 
 
 def test_stamps_never_set_use_the_log_time(tmp_path):
-    from pipeline.ros2bag import convert_bag
+    from pipeline.ros2.bag import convert_bag
 
     ts = typestore()
     imu = [(10**18 + i * 5_000_000, bytes(ts.serialize_cdr(imu_msg(ts, 0, (0, 0, 0), (0, 0, 9.8)), "sensor_msgs/msg/Imu")))
@@ -351,7 +351,7 @@ def test_stamps_never_set_use_the_log_time(tmp_path):
 
 
 def test_errors_are_insgps_errors_with_the_bag(tmp_path):
-    from pipeline.ros2bag import convert_bag
+    from pipeline.ros2.bag import convert_bag
 
     bag = _bag_with(tmp_path / "b", [("/imu", "sensor_msgs/msg/Imu", _imu_raw(10))])
     with pytest.raises(MissingChannelError) as e:
@@ -363,8 +363,8 @@ def test_errors_are_insgps_errors_with_the_bag(tmp_path):
 def test_imu_covariance_reported_when_set(tmp_path):
     """A covariance that changes: the report says so and gives each element's median over
     the messages; orientation not provided (-1) is said too."""
-    from pipeline.mcapio import read_recording
-    from pipeline.ros2bag import convert_bag
+    from pipeline.mcap.mcapio import read_recording
+    from pipeline.ros2.bag import convert_bag
 
     ts = typestore()
     small, big = np.diag([1e-6, 2e-6, 3e-6]).reshape(9), np.diag([4e-6, 5e-6, 6e-6]).reshape(9)
@@ -391,7 +391,7 @@ def test_ros2_results_beside_protobuf_channels(drive, config, tmp_path):
     from mcap_ros2.decoder import DecoderFactory as Ros2Factory
     from mcap_protobuf.decoder import DecoderFactory as ProtoFactory
 
-    from pipeline.process import process_recording
+    from pipeline.processing.process import process_recording
 
     rec, _, _ = drive
     out = tmp_path / "mixed.mcap"

@@ -1,4 +1,4 @@
-"""pipeline.ros2cdr against an independent CDR implementation (rosbags' serializer and
+"""pipeline.ros2.cdr against an independent CDR implementation (rosbags' serializer and
 deserializer): every field of every supported type, both byte orders, strings of every
 length mod 8 (the alignment after them), messages at odd offsets; the encoder's output read
 back by rosbags; damaged messages named."""
@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.protocodec import messages_to_buffer
-from pipeline.ros2cdr import LAYOUTS, MSGDEFS, CdrError, decode, decode_spans, encode, stamp_ns
+from pipeline.mcap.protocodec import messages_to_buffer
+from pipeline.ros2.cdr import LAYOUTS, MSGDEFS, CdrError, decode, decode_spans, encode, stamp_ns
 from ros2_bags import fix_msg, imu_msg, twist_msg, typestore
 
 FRAME_IDS = ["", "a", "ab", "abc", "imu_link", "x" * 7, "y" * 8, "z" * 13]
@@ -187,8 +187,8 @@ def test_odometry_frames():
     """The map is ENU and the body FLU (REP-103): a level vehicle facing north has its body x
     along the map's y (a +90 deg turn about up); facing east, the identity. The quaternion's
     matrix is C_enu_ned C_nb C_frd_flu for any attitude."""
-    from navcore.rotations import dcm_from_quat, quat_from_euler
-    from pipeline.ros2out import _dcm_batch, q_map_body
+    from navcore.ins.rotations import dcm_from_quat, quat_from_euler
+    from pipeline.ros2.out import _dcm_batch, q_map_body
 
     q = q_map_body(np.array([[1.0, 0.0, 0.0, 0.0]]))[0]
     np.testing.assert_allclose(np.abs(q), [np.sqrt(0.5), 0.0, 0.0, np.sqrt(0.5)], atol=1e-15)

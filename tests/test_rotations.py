@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from navcore import rotations as R
+from navcore.ins import rotations as R
 
 ATOL_RAD = 1e-12
 rng = np.random.default_rng(7)

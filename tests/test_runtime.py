@@ -1,4 +1,4 @@
-"""pipeline.runtime: who tunes the process (the console script, not :func:`pipeline.cli.main`
+"""pipeline.runtime: who tunes the process (the console script, not :func:`pipeline.cli.app.main`
 called from Python), and the gate of the numba patches: only the numba and llvmlite versions
 they were tested on (those of ``uv.lock``) get them; any other version runs plain numba."""
 
@@ -77,7 +77,7 @@ meta_before = list(sys.meta_path)
 from pipeline import runtime
 applied = runtime.patch_numba()
 import numpy as np
-import navcore.rotations as rot
+import navcore.ins.rotations as rot
 q = rot.quat_mult(np.array([0.9, 0.1, -0.3, 0.2]), np.array([0.5, -0.5, 0.5, 0.5]))
 from numba.core import caching, codegen
 from numba.core.typing import typeof
@@ -139,7 +139,7 @@ def report():
                       "blas": os.environ.get("OPENBLAS_NUM_THREADS")}))
 atexit.register(report)
 sys.argv = ["insgps"] + sys.argv[2:]
-import pipeline.cli as cli
+import pipeline.cli.app as cli
 if sys.argv[1:2] == ["main"]:
     del sys.argv[1]
     rc = cli.main()
@@ -166,7 +166,7 @@ def test_console_script_tunes_its_process():
 
 
 def test_main_called_from_python_does_not():
-    r = _console("main", "--help")  # pipeline.cli.main, as a test or a notebook calls it
+    r = _console("main", "--help")  # pipeline.cli.app.main, as a test or a notebook calls it
     assert r == {"hooks": [], "blas": None}
 
 
@@ -175,14 +175,14 @@ import json, os, sys
 from multiprocessing import Pipe
 what = sys.argv[1]
 if what == "server":
-    import pipeline.batch_preload  # the fork server's preload (INSGPS_BATCH_VARIANTS is set)
+    import pipeline.batch.preload  # the fork server's preload (INSGPS_BATCH_VARIANTS is set)
 elif what == "worker":
-    from pipeline import batch
+    from pipeline.batch import runner as batch
     ours, theirs = Pipe()
     ours.send(None)  # stop at once
     batch._worker_main(theirs, os.getpid())  # what a spawned worker runs
 elif what == "dask-task":
-    from pipeline import batch
+    from pipeline.batch import runner as batch
     d = batch._process_one_tuned(sys.argv[2], sys.argv[2] + ".nav.mcap")  # a missing input: fails
     assert d["status"] == "failed", d
 from numba.core import caching

@@ -1,20 +1,20 @@
-"""Sensor faults inside valid recordings, through the engine (``navcore.engine.run_variants``).
+"""Sensor faults inside valid recordings, through the engine (``navcore.engine.engine.run_variants``).
 
-A simulated drive (:func:`pipeline.simulate.simulate_capture`, known truth, fixed seed) is
+A simulated drive (:func:`pipeline.sim.simulate.simulate_capture`, known truth, fixed seed) is
 damaged the way real loggers and receivers damage data: GPS outliers of 100 m, a GPS step
 of 30 m, dropped IMU samples, an IMU clock jumping forward or back, duplicate timestamps,
 NaN/Inf samples, GPS outages from 10 s to 1 h. For every filter variant: no NaN in the
 navigation output, every reported 1-sigma finite and positive, and each fault on the event
-timeline (:class:`navcore.nav_types.Event`).
+timeline (:class:`navcore.engine.nav_types.Event`).
 
 Bounds stated here (and where they come from)
 ---------------------------------------------
 * a single 100 m outlier is rejected by the chi-square gate: 100 % of them, each with a
   ``fix_rejected`` event at the outlier's time;
 * after a 30 m step (or the end of an outage) the paper's filters accept GPS again within
-  :data:`navcore.parallel_kf.GATE_RECOVERY_FIXES` fixes (1 Hz GPS: 3 s), with a
+  :data:`navcore.filters.parallel_kf.GATE_RECOVERY_FIXES` fixes (1 Hz GPS: 3 s), with a
   ``filter_reset`` event; so does the EKF (its gate uses the marginal GPS sigma, see
-  :func:`navcore.kalman.correct_gated_split`), and it rejects single 50 m outliers too.
+  :func:`navcore.filters.kalman.correct_gated_split`), and it rejects single 50 m outliers too.
 
 Known limit (not asserted): ``ekf15``/``smoother`` have no gate recovery; when the INS
 error after an IMU gap exceeds the gate they can reject GPS for a long time (30 s of IMU
@@ -29,8 +29,8 @@ import math
 import numpy as np
 import pytest
 
-from navcore.earth import meridian_radius, transverse_radius
-from navcore.nav_types import MEAS_GPS_POS, VariantResult
+from navcore.ins.earth import meridian_radius, transverse_radius
+from navcore.engine.nav_types import MEAS_GPS_POS, VariantResult
 
 SEED = 5
 DURATION_S = 600.0
@@ -44,15 +44,15 @@ STEP_T_S = 300.0
 
 @pytest.fixture(scope="module")
 def drive():
-    from navcore.filter_config import FilterConfig
-    from pipeline.simulate import simulate_capture
+    from navcore.filters.config import FilterConfig
+    from pipeline.sim.simulate import simulate_capture
 
     sim = simulate_capture("long-drive", duration_s=DURATION_S, seed=SEED, outages=[])
     return sim, sim.imu_data(), sim.gps_data(), FilterConfig.from_dict({})
 
 
 def run(drive, imu=None, gps=None, variants=ALL_VARIANTS) -> dict[str, VariantResult]:
-    from navcore.engine import run_variants
+    from navcore.engine.engine import run_variants
 
     sim, imu0, gps0, cfg = drive
     return run_variants(list(variants), imu0 if imu is None else imu, gps0 if gps is None else gps, cfg)
@@ -156,7 +156,7 @@ def test_single_50m_outliers_rejected_by_the_ekf(drive, size_m):
 
 
 def test_30m_step_accepted_again_within_bound(drive):
-    from navcore.parallel_kf import GATE_RECOVERY_FIXES
+    from navcore.filters.parallel_kf import GATE_RECOVERY_FIXES
 
     sim, imu, gps, cfg = drive
     st = int(np.searchsorted(gps.t_s, STEP_T_S))
@@ -245,7 +245,7 @@ def test_invalid_imu_samples_are_refused_or_flagged(drive, fault):
 
 @pytest.mark.parametrize("length_s", [10.0, 60.0, 400.0])
 def test_gps_outages_are_events_and_recover(drive, length_s):
-    from navcore.parallel_kf import GATE_RECOVERY_FIXES
+    from navcore.filters.parallel_kf import GATE_RECOVERY_FIXES
 
     sim, imu, gps, cfg = drive
     a = 150.0
@@ -275,9 +275,9 @@ def test_one_hour_outage_long_drive():
     """A 1 h GPS outage inside a 65 min drive: the filters stay finite and consistent in
     form (sigmas grow, events at both ends) and take GPS back; the paper's filters within
     GATE_RECOVERY_FIXES fixes."""
-    from navcore.filter_config import FilterConfig
-    from navcore.parallel_kf import GATE_RECOVERY_FIXES
-    from pipeline.simulate import simulate_capture
+    from navcore.filters.config import FilterConfig
+    from navcore.filters.parallel_kf import GATE_RECOVERY_FIXES
+    from pipeline.sim.simulate import simulate_capture
 
     a, b = 150.0, 150.0 + 3600.0
     sim = simulate_capture("long-drive", duration_s=3900.0, seed=11, outages=[(a, b)])

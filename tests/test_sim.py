@@ -1,4 +1,4 @@
-"""navcore.sim: exact increments (checked by mechanization and by closed forms), truth
+"""navcore.sim.sim: exact increments (checked by mechanization and by closed forms), truth
 consistency, scenarios, schedules, GPS statistics and representability, determinism."""
 
 import math
@@ -6,9 +6,12 @@ import math
 import numpy as np
 import pytest
 
-from navcore import earth, rotations, sim, strapdown
-from navcore.imu_profiles import get_profile
-from navcore.units import DEG_TO_RAD
+from navcore.ins import earth
+from navcore.ins import rotations
+from navcore.sim import sim
+from navcore.ins import strapdown
+from navcore.imu.profiles import get_profile
+from navcore.ins.units import DEG_TO_RAD
 
 ATOL_M_12MIN = 1.0  # the must-show figure: ideal increments -> truth within 1 m after 12 min
 
@@ -207,7 +210,7 @@ def test_quantized_measurements_are_counts_times_lsb_and_carry_the_profile_bias(
     np.testing.assert_array_equal(res.dtheta_meas, res.counts_gyro * lsb_g)
     np.testing.assert_array_equal(res.dv_meas, res.counts_accel * lsb_a)
     p = get_profile("table2")
-    from navcore.imu_model import error_matrix
+    from navcore.imu.model import error_matrix
 
     err = (res.dtheta_meas - res.dtheta_true @ error_matrix(p.gyro_scale_ppm, p.gyro_misalignment_rad).T)
     np.testing.assert_allclose(err.mean(axis=0) / res.dt, p.gyro_bias_rad_per_s, atol=3e-5)

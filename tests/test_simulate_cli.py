@@ -1,4 +1,4 @@
-"""``insgps simulate`` and pipeline.simulate: the raw captures decode back to the simulation
+"""``insgps simulate`` and pipeline.sim.simulate: the raw captures decode back to the simulation
 (frames with numpy on LAYOUT.dtype, NMEA with pynmea2), same seed -> same bytes."""
 
 import csv
@@ -12,9 +12,9 @@ import polars as pl
 import pynmea2
 import pytest
 
-from navcore.units import DEG_TO_RAD, KNOT_TO_M_PER_S
-from pipeline import simulate as psim
-from pipeline.cli import main
+from navcore.ins.units import DEG_TO_RAD, KNOT_TO_M_PER_S
+from pipeline.sim import simulate as psim
+from pipeline.cli.app import main
 from schemas.bp3010 import LAYOUT
 
 ARGS = ["--scenario", "straight", "--duration", "90", "--seed", "4", "--outage", "20:30"]
@@ -75,7 +75,7 @@ def test_sidecar_time_of_first_frame(run):
 
 
 def test_bp3010_parser_reads_the_capture(run):
-    from pipeline.bp3010 import read_bp3010
+    from pipeline.formats.bp3010 import read_bp3010
 
     out, res = run
     d = read_bp3010(out / "imu.bp3010")
@@ -190,7 +190,7 @@ def test_bad_input_is_one_line_error_and_nonzero_exit(tmp_path, capsys, argv, ne
 def test_outage_none_disables_the_default(tmp_path):
     res = psim.simulate_capture("long-drive", duration_s=200.0, outages=[])
     assert res.outages == () and np.all(res.gps_fix_quality == 1)
-    from pipeline.cmd_simulate import parse_outages
+    from pipeline.cli.cmd_simulate import parse_outages
 
     assert parse_outages(["none"]) == [] and parse_outages(None) is None
     assert parse_outages(["1:2", "3.5:4"]) == [(1.0, 2.0), (3.5, 4.0)]

@@ -1,16 +1,16 @@
-"""navcore.smoother: closed-loop RTS against an independent open-loop RTS, and the smoother
+"""navcore.filters.smoother: closed-loop RTS against an independent open-loop RTS, and the smoother
 beating the filter in a GPS outage."""
 
 import numpy as np
 import pytest
 
-from navcore.ekf15 import EPOCH_HEADING_RESET, run_ekf15_full
-from navcore.filter_config import FilterConfig
-from navcore.kalman import correct, predict
+from navcore.filters.ekf15 import EPOCH_HEADING_RESET, run_ekf15_full
+from navcore.filters.config import FilterConfig
+from navcore.filters.kalman import correct, predict
 from navcore.metrics import TruthTrack, evaluate_nav
-from navcore.nav_types import Mounting
-from navcore.sim import simulate
-from navcore.smoother import rts_closed_loop, smooth_run
+from navcore.engine.nav_types import Mounting
+from navcore.sim.sim import simulate
+from navcore.filters.smoother import rts_closed_loop, smooth_run
 
 
 def test_closed_loop_rts_equals_open_loop_rts_on_linear_model():
@@ -133,8 +133,8 @@ def test_smoother_over_the_gps_error_states(outage_run_gps_states):
     100 s outage, its covariance never exceeds the filter's (the GPS error states
     included), and the smoothed GPS error follows the simulator's (GPS minus truth) within
     3 sigma (with the fixes' white part) at >= 95 % of the fixes and explains part of it."""
-    from navcore.measurements import ned_difference
-    from navcore.smoother import smoothed_gps_error
+    from navcore.filters.measurements import ned_difference
+    from navcore.filters.smoother import smoothed_gps_error
 
     sim, run = outage_run_gps_states
     assert run.gps_error_index == 15 and run.x_plus.shape[1] == 18

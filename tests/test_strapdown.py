@@ -9,9 +9,9 @@ smooth motions), independently of the code under test.
 import numpy as np
 import pytest
 
-from navcore import earth as E
-from navcore import rotations as R
-from navcore import strapdown as S
+from navcore.ins import earth as E
+from navcore.ins import rotations as R
+from navcore.ins import strapdown as S
 
 DT_S = 1.0 / 64.0
 GL_X, GL_W = np.polynomial.legendre.leggauss(8)

@@ -1,6 +1,6 @@
 """StreamRun: window-by-window processing gives exactly the whole-recording result.
 
-The paper kernel carries its whole state between windows (navcore.parallel_kf.initial_state /
+The paper kernel carries its whole state between windows (navcore.filters.parallel_kf.initial_state /
 run_window) and the rest detector carries its last window, so any split of the samples must
 give bit-identical navigation states, filter epochs, innovations and events. A state that is
 not carried (a forgotten accumulator, the gap detector's previous time, the held feed-forward
@@ -12,9 +12,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from navcore import engine
-from navcore.filter_config import FilterConfig
-from navcore.sim import simulate
+from navcore.engine import engine
+from navcore.filters.config import FilterConfig
+from navcore.sim.sim import simulate
 
 CONFIG = FilterConfig.from_profile("table2")
 PAPER = ("ins_only", "feedback", "feedforward", "combined", "combined_constrained")

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from pipeline.errors import ConfigError, InputFormatError
-from pipeline.textlogs import (
+from pipeline.formats.textlogs import (
     gps_to_utc_ns,
     leap_seconds_at_utc,
     parse_imu_csv,

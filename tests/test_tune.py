@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from navcore.filter_config import FilterConfig
-from navcore.nav_types import GpsData
+from navcore.filters.config import FilterConfig
+from navcore.engine.nav_types import GpsData
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -25,7 +25,7 @@ def _gps(n=300):
 
 
 def test_cv_windows_move_and_are_apart():
-    from pipeline.tune import CV_GAP_S, CV_WINDOW_S, cv_windows
+    from pipeline.imu.tune import CV_GAP_S, CV_WINDOW_S, cv_windows
 
     w = cv_windows(_gps())
     assert len(w) >= 3
@@ -36,7 +36,7 @@ def test_cv_windows_move_and_are_apart():
 
 
 def test_cross_validation_never_gives_the_filter_a_withheld_fix(monkeypatch):
-    import pipeline.tune as tune
+    import pipeline.imu.tune as tune
 
     g = _gps()
     windows = [(50.0, 70.0), (150.0, 170.0)]
@@ -55,7 +55,7 @@ def test_cross_validation_never_gives_the_filter_a_withheld_fix(monkeypatch):
         seen.append(np.asarray(gps.t_s).copy())
         return _Res()
 
-    monkeypatch.setattr("navcore.engine.run_prepared_with", fake_run)
+    monkeypatch.setattr("navcore.engine.engine.run_prepared_with", fake_run)
 
     class _Prep:
         config = FilterConfig.generic_mems()
@@ -73,8 +73,8 @@ def test_cross_validation_never_gives_the_filter_a_withheld_fix(monkeypatch):
 
 
 def test_innovation_log_likelihood():
-    from navcore.nav_types import MEAS_GPS_POS, MEAS_ZUPT, Innovations
-    from pipeline.tune import innovation_log_likelihood
+    from navcore.engine.nav_types import MEAS_GPS_POS, MEAS_ZUPT, Innovations
+    from pipeline.imu.tune import innovation_log_likelihood
 
     inn = Innovations(t_s=np.array([1.0, 2.0, 3.0]), kind=np.array([MEAS_GPS_POS, MEAS_GPS_POS, MEAS_ZUPT], np.int8),
                       z=np.zeros((3, 3)), sigma=np.array([[1.0, 2.0, 0.5], [1.0, 1.0, 1.0], [9.0, 9.0, 9.0]]),
@@ -93,8 +93,8 @@ def sim_recording(tmp_path_factory):
 
 
 def test_tune_command_writes_a_config_that_round_trips(sim_recording, tmp_path, capsys):
-    from pipeline.cli import main
-    from pipeline.process import load_config, process_recording, read_provenance
+    from pipeline.cli.app import main
+    from pipeline.processing.process import load_config, process_recording, read_provenance
 
     cfg = tmp_path / "imu.toml"
     assert main(["tune", str(sim_recording), "-o", str(cfg), "--json"]) == 0
@@ -120,7 +120,7 @@ def test_tune_command_writes_a_config_that_round_trips(sim_recording, tmp_path, 
 
 
 def test_tune_budget_and_refuses_its_input_as_output(sim_recording, tmp_path, capsys):
-    from pipeline.cli import main
+    from pipeline.cli.app import main
 
     assert main(["tune", str(sim_recording), "--budget-s", "0", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)

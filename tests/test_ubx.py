@@ -11,7 +11,7 @@ from hypothesis import given, settings, strategies as st
 
 import shared_data
 from pipeline.errors import InputFormatError, InsgpsError
-from pipeline.ubx import parse_ubx, scan_ubx
+from pipeline.formats.ubx import parse_ubx, scan_ubx
 
 ESF = shared_data.path("gpsd-ublox-esf")
 PYUBX2 = shared_data.path("pyubx2")

@@ -3,8 +3,8 @@ glibc's allocator, the BLAS threads and Python's garbage collector.
 
 Everything here changes the whole process (third-party packages, the C library, the
 interpreter), so only insgps's own processes apply it: the ``insgps`` console script
-(:func:`pipeline.cli.run`), the batch fork server (:mod:`pipeline.batch_preload`) and its
-workers (:func:`pipeline.batch._worker_main`, and the tasks of a dask ``LocalCluster`` that
+(:func:`pipeline.cli.app.run`), the batch fork server (:mod:`pipeline.batch.preload`) and its
+workers (:func:`pipeline.batch.runner._worker_main`, and the tasks of a dask ``LocalCluster`` that
 ``insgps batch`` starts), and the benchmarks that time them. Importing ``navcore`` or
 ``pipeline`` (a notebook, a user's program, the tests' own process) changes nothing: numba,
 llvmlite, ``sys.meta_path``, the allocator, the collector and the environment stay as they

@@ -27,8 +27,8 @@ every 16 input chunks for the same peak; that handed the heap's free pages back 
 kernel, to be faulted in again at once: 20,000 page faults and 0.05 s of system time per
 hour of data.)
 
-Only the ``insgps`` command (:func:`pipeline.cli.run`), the batch fork server
-(:mod:`pipeline.batch_preload`), its workers and the benchmarks that time them call it
+Only the ``insgps`` command (:func:`pipeline.cli.app.run`), the batch fork server
+(:mod:`pipeline.batch.preload`), its workers and the benchmarks that time them call it
 (:func:`pipeline.runtime.apply`); importing
 ``pipeline`` as a library never changes the process's allocator. It does nothing when the
 C library is not glibc, when ``INSGPS_MALLOC_TUNING=0``, or when the user has chosen either

@@ -15,7 +15,7 @@ vs 3.23 s, did not change beyond the spread of the machine.
 :func:`limit_threads` sets ``OPENBLAS_NUM_THREADS=1`` in the environment: it takes effect
 when numpy is imported afterwards in this process, and in every process started from it
 (the batch fork server and its workers, spawned workers). Only the ``insgps`` command
-(:func:`pipeline.cli.run`), the batch fork server (:mod:`pipeline.batch_preload`), a spawned
+(:func:`pipeline.cli.app.run`), the batch fork server (:mod:`pipeline.batch.preload`), a spawned
 worker and the benchmarks that time them call it (:func:`pipeline.runtime.apply`); importing
 ``pipeline`` as a library never changes it. A
 thread count the user has chosen (``OPENBLAS_NUM_THREADS``, ``GOTO_NUM_THREADS`` or

@@ -6,7 +6,7 @@ the process. The collector is generational; every object that survives a young c
 looked at again by the older ones, and a full collection visits every object: 55-150 ms
 each on this project's machines once numba is imported (51,000 objects tracked after
 ``import numba``, 60,000 with the processing modules; the time per object moves with the
-machine's load). The fork server's boot of ``insgps batch`` (``pipeline.batch_preload``:
+machine's load). The fork server's boot of ``insgps batch`` (``pipeline.batch.preload``:
 imports and the warm-up) ran 143 young, 13 middle and 2 full collections, 0.23 s of its
 1.18 s, and then one more full collection before forking. What they found to free: 534
 objects for the imports, 516 more for the first file's kernel loading, and none for every
@@ -21,15 +21,15 @@ collections then do not write to the objects they share with the server either, 
 would copy those pages into each of them.
 
 :func:`paused_collection` turns it off for a block and back on after it, freezing nothing
-(the process may go on: a notebook or a test calling :func:`pipeline.cli.main`). The
+(the process may go on: a notebook or a test calling :func:`pipeline.cli.app.main`). The
 ``insgps process`` and ``insgps ingest`` commands run in such a block, from the command
-line's parsing to their end (:data:`pipeline.cli.NO_COLLECTION`): with the collector off,
+line's parsing to their end (:data:`pipeline.cli.app.NO_COLLECTION`): with the collector off,
 what it would have freed is 1,146 objects for ``process`` of one hour of data (8,317 with
 ``--rrd``: Rerun's logging) and 1,319 for ``ingest`` of one hour of BP3010 + NMEA; the peak
 memory of ``process --rrd`` of one hour was 543 MB against 539-542 MB with the collector on.
 
-Only the batch fork server (:mod:`pipeline.batch_preload`, which pauses first and freezes
-before it forks), its workers (:func:`pipeline.batch._worker_main`, which resume at once) and
+Only the batch fork server (:mod:`pipeline.batch.preload`, which pauses first and freezes
+before it forks), its workers (:func:`pipeline.batch.runner._worker_main`, which resume at once) and
 those two commands of the ``insgps`` command line use it; importing ``pipeline`` as a library never changes the collector.
 ``INSGPS_GC_PAUSE=0`` leaves the collector alone.
 """

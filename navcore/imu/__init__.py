@@ -1,0 +1,1 @@
+"""IMU error models: profiles, noise synthesis, Allan variance, deterministic calibration, measurement model."""

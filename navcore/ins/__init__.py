@@ -1,0 +1,1 @@
+"""Inertial navigation: WGS84 earth model, rotations, strapdown mechanization, alignment, units."""

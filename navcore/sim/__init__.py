@@ -1,0 +1,1 @@
+"""The simulator: reference trajectories, exact IMU increments, GPS fixes and truth."""

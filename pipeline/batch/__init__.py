@@ -1,0 +1,1 @@
+"""Many recordings at once: the worker pool, its fork server and the modules the server preloads."""

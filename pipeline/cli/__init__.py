@@ -1,0 +1,1 @@
+"""The ``insgps`` command line: the app (:mod:`pipeline.cli.app`) and one small module per command."""

@@ -1,0 +1,85 @@
+"""``insgps tune run.mcap``: the noise model identified from the recording itself."""
+
+from __future__ import annotations
+
+import json
+from typing import Optional
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    app.command("tune")(tune)
+
+
+def tune(
+    recording: str = typer.Argument(..., help="Ingested recording (.mcap with /imu/raw and /gps/fix)."),
+    output: Optional[str] = typer.Option(None, "--output", "-o", help="Write the tuned configuration (TOML) here."),
+    config: Optional[str] = typer.Option(None, "--config", help="Starting configuration (TOML; default: the recording's defaults)."),
+    budget_s: Optional[float] = typer.Option(None, "--budget-s", help="Stop searching after this many seconds (the best so far is kept)."),
+    rrd: Optional[str] = typer.Option(None, "--rrd", help="Write the innovations and NIS before/after as a Rerun recording."),
+    as_json: bool = typer.Option(False, "--json", help="Print a machine-readable summary."),
+) -> None:
+    """Identify the IMU noise, bias instability and GNSS sigma scale from the recording:
+    static Allan floor, innovation likelihood, cross-validation with GNSS withheld in windows."""
+    from pathlib import Path
+
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TaskProgressColumn, TextColumn, TimeElapsedColumn
+
+    from pipeline.mcap.atomic import atomic_output
+    from pipeline.errors import ConfigError
+    from pipeline.imu.tune import config_toml, tune_recording
+
+    if output is not None and Path(output).resolve() == Path(recording).resolve():
+        raise ConfigError("the configuration would overwrite the recording", path=output)
+    err = Console(stderr=True)
+    with Progress(TextColumn("{task.description}"), BarColumn(), TaskProgressColumn(), TimeElapsedColumn(),
+                  console=err, transient=True, disable=not err.is_terminal) as bar:
+        task = bar.add_task(recording, total=1.0)
+
+        def progress(stage: str, frac: float) -> None:
+            bar.update(task, description=f"{recording}: {stage}", completed=frac)
+
+        res = tune_recording(recording, config_path=config, budget_s=budget_s, progress=progress)
+    text = config_toml(res)
+    if output is not None:
+        with atomic_output(output) as f:
+            f.write(text.encode())
+    if rrd is not None:
+        from pipeline.view.tune_view import write_tune_rrd
+
+        write_tune_rrd(recording, res, rrd, config_path=config)
+    if as_json:
+        d = res.to_dict()
+        d["output"] = output
+        print(json.dumps(d, indent=2, default=float))
+        return
+    out = Console()
+    from rich.table import Table
+
+    t = Table(title=f"{recording}: tuned in {res.seconds:.1f} s ({res.runs} filter runs)")
+    for col in ("term", "scale", "1-sigma factor", "source"):
+        t.add_column(col)
+    from pipeline.imu.tune import _KEYS
+
+    for p, key in _KEYS.items():
+        s = res.sigmas.get(p)
+        t.add_row(key, f"{res.scales[p]:.3g}", "-" if s is None else f"x/{s:.2f}", res.sources.get(key, ""))
+    out.print(t)
+    b, a = res.before, res.after
+    tb = Table(title=f"held-out drift, ekf15 ({len(res.windows)} windows of GNSS withheld)")
+    for col in ("", "RMS of max H (m)", "3-sigma containment", "log-likelihood"):
+        tb.add_column(col)
+    for name, d in (("before", b), ("after", a)):
+        tb.add_row(name, f"{d.get('cv_rms_max_h_m', float('nan')):.3f}", f"{d.get('containment', float('nan')):.3f}",
+                   f"{d.get('log_likelihood', float('nan')):.1f}")
+    out.print(tb)
+    est = res.estimated
+    out.print(f"platform {est.get('platform')}, IMU time offset {1e3 * (est.get('imu_time_offset_s') or 0.0):+.1f} ms, "
+              f"GNSS velocity lag {1e3 * (est.get('gps_velocity_lag_s') or 0.0):.0f} ms"
+              + (" (budget reached: the best so far)" if est.get("timed_out") else ""))
+    if output is not None:
+        out.print(f"wrote {output}: insgps process {recording} --config {output}")
+    else:
+        out.print(text)

@@ -1,0 +1,1 @@
+"""IMU characterization from recordings: Allan variance, deterministic calibration, noise tuning."""

@@ -1,0 +1,441 @@
+"""``insgps tune``: the noise model identified from the recording itself.
+
+Three stages, each a source a tuned value can come from (written beside it in the config):
+
+1. **Static Allan** (``static Allan``): the longest stretch the rest detector calls quiet gives
+   the floor: the overlapping Allan deviation of each axis (:mod:`navcore.imu.allan`), its
+   white-noise term ``Q`` (and the bias instability ``B`` where the stretch resolves it).
+   Vibration and motion in a moving vehicle raise the noise above this floor.
+2. **Likelihood** (``likelihood``): the full-state EKF is run over the recording with the
+   gyro and accelerometer white noise and the GNSS sigmas scaled; the scales that maximize
+   the GNSS innovations' log-likelihood ``-1/2 sum (y^T S^-1 y + log det S)`` (coordinate
+   search in log2 space, golden sections) are the estimates (Mehra, "Approaches to adaptive
+   filtering", IEEE TAC 1972: the maximum-likelihood identification of the noise covariances
+   from the innovations). The curvature of the log-likelihood at the optimum gives each
+   scale's uncertainty; a scale whose likelihood is flat (sigma above a factor of two) is
+   reported as not resolved by the data and left at its prior.
+3. **Cross-validation** (``cross-validation``): GNSS is withheld in windows while moving, as a
+   user's outages would; the bias-instability scales (which the innovations with GNSS
+   barely see) that minimize the RMS of the maximum horizontal error inside the windows
+   against the withheld fixes, with the withheld fixes inside the filter's 3-sigma at least
+   :data:`MIN_CONTAINMENT` of the time, are chosen. The held-out drift before and after is
+   reported. The withheld fixes never reach the filter (:func:`withhold`).
+
+The IMU-to-GNSS time offset, a car's residual mounting and the GNSS velocity latency are the
+processing's own estimates (``navcore.engine.engine``); the tune reports them.
+
+Default processing: ``insgps process`` without a configuration does not tune (a tune runs
+the filter some 50-80 times: ~20 s for 10 minutes of 100 Hz data); it takes the generic
+consumer-MEMS defaults with the white noise measured at rest. ``insgps tune run.mcap -o
+imu.toml`` once per IMU, then ``insgps process --config imu.toml`` on its recordings.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+#: Cross-validation windows: length (s), gap after each (s), at most this many.
+CV_WINDOW_S = 20.0
+CV_GAP_S = 40.0
+CV_MAX_WINDOWS = 8
+#: Smallest fraction of withheld fixes inside the 3-sigma horizontal ellipse (per axis) for a
+#: candidate to count as consistent.
+MIN_CONTAINMENT = 0.9
+#: Search range of the scales (log2) and the golden-section tolerance (log2). The GNSS sigma
+#: scale is searched over a narrower range: with 1 Hz fixes the likelihood trades it against
+#: the IMU noise, and a receiver's own sigmas are right within a few times.
+LOG2_RANGE = (-3.0, 3.0)
+LOG2_RANGE_GNSS = (-2.0, 2.0)
+LOG2_TOL = 0.15
+#: A scale whose 1-sigma exceeds this factor is not resolved by the data.
+MAX_RESOLVED_FACTOR = 2.0
+
+LIKELIHOOD_PARAMS = ("gyro_white", "accel_white", "gnss_sigma")
+CV_PARAMS = ("gyro_bias", "accel_bias")
+CV_FACTORS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
+
+_KEYS = {
+    "gyro_white": "gyro_white_noise_rad_per_sqrt_s",
+    "accel_white": "accel_white_noise_m_per_s_per_sqrt_s",
+    "gyro_bias": "gyro_bias_instability_rad_per_s",
+    "accel_bias": "accel_bias_instability_m_per_s2",
+    "gnss_sigma": "gps_sigma_scale",
+}
+
+
+@dataclass
+class TuneResult:
+    """What :func:`tune_recording` found.
+
+    scales : {param: factor on the starting configuration}; sigmas : {param: 1-sigma of the
+    factor as a factor (e.g. 1.3 = +-30 %), None where not resolved}; sources : {config key:
+    where its value came from}; config : the tuned values ``{section: {key: value}}``;
+    before / after : held-out figures (``cv_rms_max_h_m``, ``containment``, ``nis_mean``);
+    windows : the cross-validation windows (s from the recording's start); estimated : the
+    time offset, mounting and velocity latency of the processing; runs, seconds.
+    """
+
+    scales: dict[str, float]
+    sigmas: dict[str, float | None]
+    sources: dict[str, str]
+    config: dict[str, dict]
+    before: dict[str, float]
+    after: dict[str, float]
+    windows: list[tuple[float, float]]
+    static: dict = field(default_factory=dict)
+    estimated: dict = field(default_factory=dict)
+    runs: int = 0
+    seconds: float = 0.0
+
+    def to_dict(self) -> dict:
+        return {"scales": self.scales, "sigmas": self.sigmas, "sources": self.sources, "config": self.config,
+                "before": self.before, "after": self.after, "windows": [list(w) for w in self.windows],
+                "static": self.static, "estimated": self.estimated, "runs": self.runs, "seconds": self.seconds}
+
+
+# ------------------------------------------------------------------------------- pieces
+def cv_windows(gps, length_s: float = CV_WINDOW_S, gap_s: float = CV_GAP_S, max_windows: int = CV_MAX_WINDOWS):
+    """Windows ``(start, end)`` (s) of ``length_s`` with fixes all through them, starting at a
+    moving fix (GNSS speed above 1 m/s from the fixes' velocity or position differences), at
+    least ``gap_s`` apart and 30 s after the first fix; at most ``max_windows``, spread over
+    the recording."""
+    t = np.asarray(gps.t_s, dtype=np.float64)
+    if t.size < 10:
+        return []
+    v = np.asarray(gps.vel_n, dtype=np.float64)
+    sp = np.hypot(v[:, 0], v[:, 1])
+    pd = np.zeros(t.size)
+    dn = np.diff(np.asarray(gps.lat_rad)) * 6.371e6
+    de = np.diff(np.asarray(gps.lon_rad)) * 6.371e6 * np.cos(np.asarray(gps.lat_rad)[1:])
+    pd[1:] = np.hypot(dn, de) / np.maximum(np.diff(t), 1e-3)
+    sp = np.where(np.isfinite(sp), sp, pd)
+    step = float(np.median(np.diff(t)))
+    out = []
+    t_next = t[0] + 30.0
+    for i in range(t.size):
+        if t[i] < t_next or sp[i] < 1.0:
+            continue
+        j = int(np.searchsorted(t, t[i] + length_s))
+        if j >= t.size or np.any(np.diff(t[i:j + 1]) > 1.5 * step):
+            continue
+        out.append((float(t[i]), float(t[i] + length_s)))
+        t_next = t[i] + length_s + gap_s
+    if len(out) > max_windows:
+        keep = np.linspace(0, len(out) - 1, max_windows).round().astype(int)
+        out = [out[k] for k in keep]
+    return out
+
+
+def withhold(gps, windows):
+    """``(gps without the fixes strictly inside the windows, mask of the withheld fixes)``."""
+    from navcore.engine.nav_types import GpsData
+
+    t = np.asarray(gps.t_s, dtype=np.float64)
+    mask = np.zeros(t.size, dtype=bool)
+    for a, b in windows:
+        mask |= (t > a) & (t < b)
+    k = ~mask
+    g = GpsData(t_s=t[k], lat_rad=np.asarray(gps.lat_rad)[k], lon_rad=np.asarray(gps.lon_rad)[k],
+                height_m=np.asarray(gps.height_m)[k], vel_n=np.asarray(gps.vel_n)[k],
+                sigma_pos_ned_m=np.asarray(gps.sigma_pos_ned_m)[k],
+                sigma_vel_ned_m_per_s=np.asarray(gps.sigma_vel_ned_m_per_s)[k])
+    return g, mask
+
+
+def innovation_log_likelihood(innovations) -> tuple[float, int]:
+    """``(sum over the GNSS position and velocity innovations of -1/2 (NIS + log det S), count)``
+    with ``log det S`` from the innovations' per-axis sigmas (the diagonal of S)."""
+    from navcore.engine.nav_types import MEAS_GPS_POS, MEAS_GPS_VEL
+
+    k = np.asarray(innovations.kind)
+    m = (k == MEAS_GPS_POS) | (k == MEAS_GPS_VEL)
+    nis = np.asarray(innovations.nis, dtype=np.float64)[m]
+    s = np.asarray(innovations.sigma, dtype=np.float64).reshape(-1, 3)[m]
+    logdet = np.nansum(2.0 * np.log(np.where(s > 0, s, np.nan)), axis=1)
+    ok = np.isfinite(nis) & np.isfinite(logdet)
+    return float(-0.5 * np.sum(nis[ok] + logdet[ok])), int(ok.sum())
+
+
+def _golden(f, lo, hi, tol):
+    """Minimum of ``f`` on ``[lo, hi]`` by golden sections; ``(x, f(x), evaluations)``."""
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    a, b = lo, hi
+    c, d = b - g * (b - a), a + g * (b - a)
+    fc, fd = f(c), f(d)
+    cache = {c: fc, d: fd}
+    while b - a > tol:
+        if fc < fd:
+            b, d, fd = d, c, fc
+            c = b - g * (b - a)
+            fc = cache.setdefault(c, f(c))
+        else:
+            a, c, fc = c, d, fd
+            d = a + g * (b - a)
+            fd = cache.setdefault(d, f(d))
+    x = (a + b) / 2.0
+    fx = cache.setdefault(x, f(x))
+    best = min(cache, key=cache.get)
+    return best, cache[best], cache
+
+
+# ------------------------------------------------------------------------------- the tune
+class _Runner:
+    """Runs the full-state EKF on the prepared recording with scaled noise terms."""
+
+    def __init__(self, prep, deadline: float | None, say: Callable[[str], None]):
+        self.prep = prep
+        self.base = prep.config
+        self.gps = prep.gps
+        self.deadline = deadline
+        self.say = say
+        self.runs = 0
+
+    def config(self, scales: dict[str, float]):
+        c = self.base
+        kw = {}
+        for p in ("gyro_white", "accel_white", "gyro_bias", "accel_bias"):
+            if scales.get(p, 1.0) != 1.0:
+                kw[_KEYS[p]] = np.asarray(getattr(c, _KEYS[p])) * scales[p]
+        if scales.get("gnss_sigma", 1.0) != 1.0:
+            kw["gps_sigma_scale"] = c.gps_sigma_scale * scales["gnss_sigma"]
+        return c.replace(**kw) if kw else c
+
+    def run(self, scales: dict[str, float], gps=None):
+        from navcore.engine.engine import run_prepared_with
+
+        if self.deadline is not None and time.monotonic() > self.deadline:
+            raise TimeoutError
+        self.runs += 1
+        return run_prepared_with("ekf15", self.prep, config=self.config(scales), gps=self.gps if gps is None else gps)
+
+    def likelihood(self, scales) -> float:
+        try:
+            r = self.run(scales)
+        except (ValueError, ZeroDivisionError):
+            return -np.inf
+        return innovation_log_likelihood(r.innovations)[0]
+
+    def held_out(self, scales, windows) -> dict:
+        g, mask = withhold(self.gps, windows)
+        try:
+            r = self.run(scales, gps=g)
+        except (ValueError, ZeroDivisionError):
+            return {"cv_rms_max_h_m": float("inf"), "containment": 0.0}
+        nav = r.nav
+        t_all = np.asarray(self.gps.t_s)[mask]
+        t = np.asarray(nav.t_s)
+        lat = np.interp(t_all, t, nav.lat_rad)
+        lon = np.interp(t_all, t, nav.lon_rad)
+        en = (lat - np.asarray(self.gps.lat_rad)[mask]) * 6.371e6
+        ee = (lon - np.asarray(self.gps.lon_rad)[mask]) * 6.371e6 * np.cos(lat)
+        sp = np.asarray(nav.sigma_pos_ned_m)
+        sn = np.interp(t_all, t, sp[:, 0])
+        se = np.interp(t_all, t, sp[:, 1])
+        fix_sig = np.asarray(self.gps.sigma_pos_ned_m)[mask][:, :2]
+        fix_sig = np.where(np.isfinite(fix_sig), fix_sig, self.base.gps_pos_sigma_m[:2]) * self.base.gps_sigma_scale
+        inside = (np.abs(en) <= 3.0 * np.hypot(sn, fix_sig[:, 0])) & (np.abs(ee) <= 3.0 * np.hypot(se, fix_sig[:, 1]))
+        eh = np.hypot(en, ee)
+        mx = [float(eh[(t_all > a) & (t_all < b)].max()) for a, b in windows if np.any((t_all > a) & (t_all < b))]
+        return {"cv_rms_max_h_m": float(np.sqrt(np.mean(np.square(mx)))) if mx else float("nan"),
+                "containment": float(inside.mean()) if inside.size else float("nan")}
+
+
+def _cv_objective(h: dict) -> float:
+    v = h["cv_rms_max_h_m"]
+    if not np.isfinite(v):
+        return float("inf")
+    c = h["containment"]
+    return v * (1.0 + 4.0 * max(0.0, MIN_CONTAINMENT - c)) if np.isfinite(c) else v
+
+
+def static_allan(prep) -> dict:
+    """White noise (and bias instability where resolved) per axis from the longest rest
+    stretch of the prepared recording (Allan deviation, :mod:`navcore.imu.allan`); {} when the
+    recording has no stretch of at least 20 s."""
+    from navcore.imu.allan import AllanInputError, allan_deviation, fit_allan_terms
+
+    rest = np.asarray(prep.rest_flag, dtype=bool)
+    if rest.size == 0 or not rest.any():
+        return {}
+    d = np.diff(np.concatenate([[0], rest.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+    j = int(np.argmax(ends - starts))
+    i0, i1 = int(starts[j]), int(ends[j])
+    dt = float(np.median(np.asarray(prep.imu.dt_s)[i0:i1]))
+    if (i1 - i0) * dt < 20.0:
+        return {}
+    out = {"stretch_s": [float(prep.imu.t_s[i0] - dt), float(prep.imu.t_s[i1 - 1])]}
+    for sensor, arr in (("gyro", prep.imu.dtheta_b), ("accel", prep.imu.dv_b)):
+        q, b = [], []
+        for axis in range(3):
+            x = np.asarray(arr)[i0:i1, axis]
+            try:
+                fit = fit_allan_terms(allan_deviation(x - x.mean(), dt))
+                q.append(fit.coeffs.Q if fit.coeffs.Q is not None else float("nan"))
+                b.append(fit.coeffs.B if fit.coeffs.B is not None else float("nan"))
+            except AllanInputError:
+                q.append(float("nan"))
+                b.append(float("nan"))
+        out[f"{sensor}_white"] = q
+        out[f"{sensor}_bias"] = b
+    return out
+
+
+def tune_recording(path: str | Path, *, config_path: str | Path | None = None, budget_s: float | None = None,
+                   progress: Callable[[str, float], None] | None = None, windows=None) -> TuneResult:
+    """Tune the noise model of a recording (module docstring).
+
+    Parameters
+    ----------
+    path : recording (ingested MCAP).
+    config_path : a starting configuration (default: the recording's defaults).
+    budget_s : stop searching after this many seconds (the best so far is kept).
+    progress : ``progress(stage, fraction)``.
+    windows : cross-validation windows (s from the start), default :func:`cv_windows`.
+    """
+    from navcore.engine.engine import prepare
+
+    from pipeline.errors import RecordingError
+    from pipeline.processing.process import _filter_config, load_config, read_engine_inputs
+
+    t_start = time.monotonic()
+    doc, _text = load_config(config_path)
+    inputs, recording = read_engine_inputs(path, doc)
+    config = _filter_config(doc, config_path, recording.metadata)
+    try:
+        prep = prepare(inputs.imu, inputs.gps, config, inputs.mounting)
+    except ValueError as e:
+        raise RecordingError(f"cannot tune: {e}", path=path) from e
+    left = None if budget_s is None else max(float(budget_s) - (time.monotonic() - t_start), 0.0)
+    res = tune_prepared(prep, budget_s=left, progress=progress, windows=windows)
+    res.seconds = time.monotonic() - t_start
+    return res
+
+
+def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[str, float], None] | None = None,
+                  windows=None) -> TuneResult:
+    """:func:`tune_recording` on inputs already prepared (:func:`navcore.engine.engine.prepare`)."""
+    t_start = time.monotonic()
+    say = progress or (lambda stage, frac: None)
+    deadline = None if budget_s is None else t_start + float(budget_s)
+    runner = _Runner(prep, None, say)  # the budget bounds the search, not the before/after runs
+    scales = {p: 1.0 for p in LIKELIHOOD_PARAMS + CV_PARAMS}
+    sigmas: dict[str, float | None] = {p: None for p in scales}
+    static = static_allan(prep)
+    windows = cv_windows(prep.gps) if windows is None else list(windows)
+    say("cross-validation (before)", 0.0)
+    before = runner.held_out(scales, windows) if windows else {}
+    before["log_likelihood"] = runner.likelihood(scales)
+    timed_out = False
+    at_edge: dict[str, bool] = {}
+    gnss_estimate = None
+    runner.deadline = deadline
+    try:
+        # stage 2: likelihood, coordinate search in log2 space, two sweeps
+        n_steps = 2 * len(LIKELIHOOD_PARAMS)
+        step = 0
+        for _sweep in range(2):
+            for p in LIKELIHOOD_PARAMS:
+                say(f"likelihood: {p}", step / (n_steps + len(CV_PARAMS)))
+                step += 1
+
+                def neg(l2, p=p):
+                    s = dict(scales)
+                    s[p] = scales[p] * 2.0**l2
+                    return -runner.likelihood(s)
+
+                rng = LOG2_RANGE_GNSS if p == "gnss_sigma" else LOG2_RANGE
+                l2, _f, cache = _golden(neg, *rng, LOG2_TOL)
+                if abs(l2) > 1e-9:
+                    scales[p] *= 2.0**l2
+                at_edge[p] = min(l2 - rng[0], rng[1] - l2) < 2 * LOG2_TOL
+                # curvature of -L at the optimum (log2 units): a parabola through the nearest points
+                xs = np.array(sorted(cache))
+                if xs.size >= 3:
+                    k = int(np.argmin([cache[x] for x in xs]))
+                    k = min(max(k, 1), xs.size - 2)
+                    x3, y3 = xs[k - 1:k + 2], np.array([cache[x] for x in xs[k - 1:k + 2]])
+                    a = np.polyfit(x3, y3, 2)[0]
+                    sigmas[p] = float(2.0 ** (1.0 / math.sqrt(2.0 * a))) if a > 0 else None
+        # the GNSS sigmas are never scaled below the receiver's own (or the fix quality's):
+        # at 1 Hz the likelihood trades them against the IMU noise, and sigmas below the
+        # fixes' real scatter turn clean fixes into rejections; the estimate is reported
+        gnss_estimate = scales["gnss_sigma"]
+        scales["gnss_sigma"] = max(1.0, scales["gnss_sigma"])
+        for p in LIKELIHOOD_PARAMS:
+            if (sigmas[p] is not None and sigmas[p] > MAX_RESOLVED_FACTOR) or at_edge.get(p):
+                # flat, or the optimum at the edge of the range: not resolved; the prior stays
+                sigmas[p] = None
+                if at_edge.get(p):
+                    scales[p] = 1.0
+        # stage 3: cross-validation of the bias terms on the held-out windows
+        if windows:
+            for i, p in enumerate(CV_PARAMS):
+                say(f"cross-validation: {p}", (n_steps + i) / (n_steps + len(CV_PARAMS)))
+                best, best_s = _cv_objective(runner.held_out(scales, windows)), scales[p]
+                for f in CV_FACTORS:
+                    if f == 1.0:
+                        continue
+                    s = dict(scales)
+                    s[p] = best_s * f if False else scales[p] * f
+                    obj = _cv_objective(runner.held_out(s, windows))
+                    if obj < 0.98 * best:
+                        best, best_s = obj, s[p]
+                scales[p] = best_s
+    except TimeoutError:
+        timed_out = True
+    runner.deadline = None
+    if gnss_estimate is None:
+        scales["gnss_sigma"] = max(1.0, scales["gnss_sigma"])
+    say("cross-validation (after)", 1.0)
+    after = runner.held_out(scales, windows) if windows else {}
+    after["log_likelihood"] = runner.likelihood(scales)
+    tuned = runner.config(scales)
+    sources = {}
+    for p in LIKELIHOOD_PARAMS:
+        sources[_KEYS[p]] = "likelihood" if sigmas[p] is not None else "default (not resolved by the likelihood)"
+    if gnss_estimate is not None and gnss_estimate < 1.0:
+        sources[_KEYS["gnss_sigma"]] = (f"default: the likelihood's {gnss_estimate:.3g} is below the receiver's own "
+                                        "sigmas, which are kept")
+    for p in CV_PARAMS:
+        sources[_KEYS[p]] = "cross-validation" if windows else "default (no window to withhold GNSS in)"
+    if static:
+        for p in ("gyro_white", "accel_white"):
+            sources[_KEYS[p]] += "; static Allan floor " + ", ".join(
+                f"{x:.3g}" for x in static[p])
+    cfg = {"noise": {_KEYS[p]: np.asarray(getattr(tuned, _KEYS[p])).tolist() for p in
+                     ("gyro_white", "accel_white", "gyro_bias", "accel_bias")},
+           "filter": {"gps_sigma_scale": float(tuned.gps_sigma_scale)}}
+    cfg["noise"]["noise_from_rest"] = False  # the white noise is explicit now
+    cfg["noise"]["bias_correlation_time_s"] = float(tuned.bias_correlation_time_s)
+    al = prep.alignment
+    estimated = {"platform": al.get("platform"), "imu_time_offset_s": al.get("imu_time_offset_s"),
+                 "imu_time_offset": al.get("imu_time_offset"), "mounting_residual": al.get("mounting_residual"),
+                 "gps_velocity_lag_s": al.get("gps_velocity_lag_s"), "timed_out": timed_out}
+    return TuneResult(scales=scales, sigmas=sigmas, sources=sources, config=cfg, before=before, after=after,
+                      windows=[(float(a), float(b)) for a, b in windows], static=static, estimated=estimated,
+                      runs=runner.runs, seconds=time.monotonic() - t_start)
+
+
+def config_toml(res: TuneResult) -> str:
+    """The tuned configuration as TOML, each value with a comment saying where it came from."""
+    lines = ["# insgps tune: noise model identified from the recording", ""]
+    for section, body in res.config.items():
+        lines.append(f"[{section}]")
+        for key, v in body.items():
+            val = ("[" + ", ".join(f"{x:.6g}" for x in v) + "]") if isinstance(v, list) else (
+                ("true" if v else "false") if isinstance(v, bool) else f"{v:.6g}")
+            src = res.sources.get(key)
+            if key == "noise_from_rest":
+                src = "the white noise is given explicitly"
+            if key == "bias_correlation_time_s":
+                src = "default"
+            lines.append(f"{key} = {val}" + (f"  # {src}" if src else ""))
+        lines.append("")
+    return "\n".join(lines)

@@ -1,0 +1,1 @@
+"""One processing run: configuration, inputs read from a recording, the engine run, outputs written back; truth and evaluation."""

@@ -1,0 +1,1 @@
+"""Simulated recordings written as raw captures, and the demo of the whole chain."""

@@ -1,0 +1,1 @@
+"""Recordings as tables: polars DataFrames and Parquet export."""

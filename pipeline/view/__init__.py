@@ -1,0 +1,1 @@
+"""Rerun: the recording views and the screen layout."""
