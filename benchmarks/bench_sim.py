@@ -23,7 +23,7 @@ RUNS = 5
 
 _FIRST_CALL = (
     "from pipeline import runtime; runtime.apply(); "  # tuned as an insgps process is
-    "import time; t = time.perf_counter(); from navcore import sim; "
+    "import time; t = time.perf_counter(); from navcore.sim import sim; "
     "sim.simulate('straight', duration_s=60.0); print(time.perf_counter() - t)"
 )
 

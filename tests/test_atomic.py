@@ -320,7 +320,7 @@ def test_background_flushes_drop_only_what_they_made_durable(tmp_path, monkeypat
 
 
 def test_drop_written_is_off_by_default_and_can_be_refused(monkeypatch, restore_drop):
-    code = ("import json\nfrom pipeline import atomic\nout = {'default': atomic._drop_written}\n"
+    code = ("import json\nfrom pipeline.mcap import atomic\nout = {'default': atomic._drop_written}\n"
             "out['prev'] = atomic.drop_written()\nout['now'] = atomic._drop_written\n"
             "out['prev2'] = atomic.drop_written(False)\nout['off'] = atomic._drop_written\nprint(json.dumps(out))")
     env = {k: v for k, v in os.environ.items() if k != atomic.DROP_ENV}
