@@ -8,7 +8,7 @@ Part 1, "process output" (the write path of ``insgps process``): one run of
 ``$TMPDIR/insgps-perf``; built here when missing) is recorded call by call at the writer's
 public API (channel registrations, ``write`` of columns, ``write_messages``,
 ``copy_messages`` of the input's batches, ``flush``, metadata). The same call sequence is
-then replayed into the writer of git revision ``--baseline`` (``pipeline/mcap/mcapio.py`` and
+then replayed into the writer of git revision ``--baseline`` (``pipeline/mcap/writer.py`` and
 ``pipeline/mcap/protocodec.py`` of that commit, loaded side by side) and into the current one,
 alternately, ``--repeat`` times each: medians, MB/s of output file and of message records,
 and whether the two files are byte-identical. Also timed: copying the input's chunks
@@ -41,7 +41,8 @@ from pipeline import runtime  # noqa: E402
 
 runtime.apply()  # tuned as an insgps process is (pipeline.runtime), before numpy and numba
 
-from pipeline.mcap.mcapio import McapBulkWriter, read_recording  # noqa: E402
+from pipeline.mcap.writer import McapBulkWriter  # noqa: E402
+from pipeline.mcap.reader import read_recording
 from pipeline.mcap.protocodec import FixedCodec, LocationFixCodec  # noqa: E402
 from schemas.registry import get_schema  # noqa: E402
 
@@ -106,33 +107,60 @@ WRITER_CALLS = ("register_schema", "add_channel", "copy_channel_record", "copy_c
 
 
 def load_revision(rev: str):
-    """``pipeline.mcap.mcapio`` (and the ``pipeline.mcap.protocodec`` it uses) of git revision ``rev``,
-    imported beside the current modules as ``pipeline._rev_mcapio``."""
+    """The MCAP writer and reader of git revision ``rev`` (with the ``protocodec`` they use),
+    imported beside the current modules under ``pipeline._rev_*`` names: a namespace with
+    ``McapBulkWriter`` and ``open_batches``. Revisions before the ``pipeline/mcap/`` layout had
+    them in one module, ``pipeline/mcapio.py``."""
     import importlib.util
     import subprocess
+    import types
 
+    def show(path: str) -> str | None:
+        p = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:{path}"], capture_output=True, text=True)
+        return p.stdout if p.returncode == 0 else None
+
+    if show("pipeline/mcapio.py") is not None:
+        layout = [("protocodec", "pipeline/protocodec.py"), ("mcapio", "pipeline/mcapio.py")]
+    else:
+        layout = [(n, f"pipeline/mcap/{n}.py") for n in ("protocodec", "records", "kernels", "writer", "reader")]
     tmp = Path(tempfile.mkdtemp(prefix="bench_mcapio_rev_"))
-    mod = None
-    for name in ("protocodec", "mcapio"):
-        src = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:pipeline/{name}.py"],
-                             capture_output=True, text=True, check=True).stdout
+    mods = {}
+    for name, path in layout:
+        src = show(path)
+        if src is None:
+            raise RuntimeError(f"{path} not in revision {rev}")
         src = src.replace(".protocodec", "._rev_protocodec")
-        path = tmp / f"_rev_{name}.py"
-        path.write_text(src)
-        spec = importlib.util.spec_from_file_location(f"pipeline._rev_{name}", path)
+        for other, _ in layout:
+            src = src.replace(f"pipeline.mcap.{other} ", f"pipeline._rev_{other} ")
+        file = tmp / f"_rev_{name}.py"
+        file.write_text(src)
+        spec = importlib.util.spec_from_file_location(f"pipeline._rev_{name}", file)
         mod = importlib.util.module_from_spec(spec)
         sys.modules[spec.name] = mod
         spec.loader.exec_module(mod)
-    return mod
+        mods[name] = mod
+    if "mcapio" in mods:
+        return mods["mcapio"]
+    return types.SimpleNamespace(McapBulkWriter=mods["writer"].McapBulkWriter, open_batches=mods["reader"].open_batches)
+
+
+def current():
+    """The current writer and reader, as the namespace :func:`load_revision` gives."""
+    import types
+
+    from pipeline.mcap.reader import open_batches
+    from pipeline.mcap.writer import McapBulkWriter
+
+    return types.SimpleNamespace(McapBulkWriter=McapBulkWriter, open_batches=open_batches)
 
 
 def record_process_calls(recording: Path, out: Path, variants: str):
     """Run ``process_recording`` once and record every call it makes on its writer."""
-    import pipeline.mcap.mcapio as mcapio
+    import pipeline.mcap.writer as writer_module
     from pipeline.processing.process import process_recording
 
     calls: list = []
-    base = mcapio.McapBulkWriter
+    base = writer_module.McapBulkWriter
 
     class Recorder(base):
         _depth = 0
@@ -157,11 +185,11 @@ def record_process_calls(recording: Path, out: Path, variants: str):
 
     for name in WRITER_CALLS:
         setattr(Recorder, name, wrap(name))
-    mcapio.McapBulkWriter = Recorder
+    writer_module.McapBulkWriter = Recorder
     try:
         process_recording(recording, out, variants=None if variants == "default" else variants)
     finally:
-        mcapio.McapBulkWriter = base
+        writer_module.McapBulkWriter = base
     if sum(c[0] == "__init__" for c in calls) != 1:
         raise RuntimeError("expected one writer per processing run")
     return calls
@@ -246,7 +274,7 @@ def record_bytes(path: Path) -> int:
 def process_part(args) -> None:
     import lz4.frame
 
-    from pipeline.mcap import mcapio
+    mcapio = current()
 
     rec = benchmark_recording(args.workdir)
     tmp = Path(tempfile.mkdtemp(prefix="bench_mcapio_proc_"))

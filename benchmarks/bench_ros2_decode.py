@@ -89,9 +89,9 @@ def write_bag(path: Path, duration_s: float) -> tuple[int, int]:
 
 def ours(bag: Path) -> dict:
     """Every field of every message of the bag, decoded chunk by chunk in bulk
-    (:func:`pipeline.ros2.cdr.decode` on the batches of :func:`pipeline.mcap.mcapio.open_batches`),
+    (:func:`pipeline.ros2.cdr.decode` on the batches of :func:`pipeline.mcap.reader.open_batches`),
     concatenated per topic."""
-    from pipeline.mcap.mcapio import open_batches
+    from pipeline.mcap.reader import open_batches
     from pipeline.ros2.bag import bag_files
     from pipeline.ros2.cdr import decode, stamp_ns
 

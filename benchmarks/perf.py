@@ -6,7 +6,7 @@ Targets (issue "an hour of recording in under a second"):
   read and write included: < 1.0 s; all variants < 2.5 s; breakdown read / mechanization /
   filters / write.
 * the floor: read and rewrite the same messages with the fastest reader/writer installed
-  (this project's ``pipeline.mcap.mcapio``); ``process`` / floor.
+  (this project's ``pipeline.mcap.writer``); ``process`` / floor.
 * ``ingest`` of a 1 h BP3010 capture + NMEA: < 1.0 s.
 * linear cost: time per hour at 10 min, 1 h and 6 h; the marginal cost per hour of the two
   steps (10 min -> 1 h, 1 h -> 6 h) within 25 % of each other, judged on warm runs (a first
@@ -86,7 +86,7 @@ def build_recording(path: Path, duration_s: float, seed: int = 0) -> None:
 
     from navcore.sim.sim import simulate
     from navcore.ins.units import RAD_TO_DEG
-    from pipeline.mcap.mcapio import McapBulkWriter
+    from pipeline.mcap.writer import McapBulkWriter
 
     sim = simulate("long-drive", duration_s=duration_s, seed=seed)
     t_imu = sim.t0_ns + np.round(sim.t_s * 1e9).astype(np.int64)
@@ -214,7 +214,7 @@ def child_main(argv: list[str]) -> int:
         # and the modules process_recording imports on its first call (lazily, to keep the
         # CLI's start fast): numba's import is counted with the imports, its set-up and
         # cache loading with the first call
-        import navcore.engine.engine, navcore.filters.ekf15, navcore.filters.smoother, pipeline.mcap.mcapio, pipeline.mcap.protocodec  # noqa: E401,F401
+        import navcore.engine.engine, navcore.filters.ekf15, navcore.filters.smoother, pipeline.mcap.writer, pipeline.mcap.reader, pipeline.mcap.protocodec  # noqa: E401,F401
 
         import_s = time.perf_counter() - t
         v = None if variants == "default" else variants
@@ -257,7 +257,8 @@ def child_main(argv: list[str]) -> int:
         print(json.dumps(res))
         return 0
     if what == "floor":
-        from pipeline.mcap.mcapio import McapBulkWriter, read_recording
+        from pipeline.mcap.writer import McapBulkWriter
+        from pipeline.mcap.reader import read_recording
 
         rec, out, compression = argv[1], argv[2], argv[3]
         runs = []
@@ -285,7 +286,7 @@ def child_main(argv: list[str]) -> int:
         # the modules ingest imports on its first call (it imports them lazily, to keep the
         # CLI's start fast), imported here so that "first" counts as process's does: the
         # call in a fresh process, numba's set-up and cache loading included, imports apart
-        import pipeline.formats.bp3010, pipeline.mcap.mcapio, pipeline.formats.nmea, pipeline.formats.textlogs, pipeline.formats.ubx  # noqa: E401,F401
+        import pipeline.formats.bp3010, pipeline.mcap.writer, pipeline.mcap.reader, pipeline.formats.nmea, pipeline.formats.textlogs, pipeline.formats.ubx  # noqa: E401,F401
 
         lazy_import_s = time.perf_counter() - t - import_s
         walls = []

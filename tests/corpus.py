@@ -460,7 +460,7 @@ def write_sim_recording(path: Path, sim, *, imu_keep=None, imu_t_ns=None, gps_la
     times; ``gps_lat`` (M,) rad replaces the fixes' latitudes.
     """
     from navcore.ins.units import RAD_TO_DEG
-    from pipeline.mcap.mcapio import McapBulkWriter
+    from pipeline.mcap.writer import McapBulkWriter
 
     t_imu = sim.t0_ns + np.round(sim.t_s * 1e9).astype(np.int64)
     d, v = sim.dtheta_meas, sim.dv_meas

@@ -61,7 +61,7 @@ def twist_msg(ts, t_ns, v_enu, cov, frame_id="gnss"):
 
 def recording_arrays(path) -> dict:
     """The decoded input channels of a recording of this project."""
-    from pipeline.mcap.mcapio import read_recording
+    from pipeline.mcap.reader import read_recording
     from pipeline.mcap.protocodec import codec_for_schema
 
     rec = read_recording(path)

@@ -78,7 +78,7 @@ def check_failure(case: Case, rc: int, cap, out: Path, files: dict) -> None:
 
 
 def read_topics(out: Path) -> dict[str, int]:
-    from pipeline.mcap.mcapio import read_recording
+    from pipeline.mcap.reader import read_recording
 
     rec = read_recording(out)  # CRCs validated
     assert rec.report.complete

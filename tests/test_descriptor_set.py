@@ -185,7 +185,7 @@ def test_a_whole_run_never_imports_the_protobuf_runtime(tmp_path):
         "import json, sys\n"
         "from pipeline.batch.preload import write_warm_recording\n"
         "from pipeline.processing.process import process_recording\n"
-        "from pipeline.mcap.mcapio import read_recording\n"
+        "from pipeline.mcap.reader import read_recording\n"
         "from pipeline.tables.frames import frame_of\n"
         f"rec = write_warm_recording({str(tmp_path / 'in.mcap')!r})\n"
         f"out = {str(tmp_path / 'out.nav.mcap')!r}\n"

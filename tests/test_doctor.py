@@ -14,7 +14,9 @@ from mcap.reader import make_reader
 from pipeline.cli.app import main
 from pipeline.mcap.doctor import diagnose, recover
 from pipeline.errors import InsgpsError
-from pipeline.mcap.mcapio import OP_CHUNK, McapBulkWriter, iter_batches, read_recording
+from pipeline.mcap.records import OP_CHUNK
+from pipeline.mcap.writer import McapBulkWriter
+from pipeline.mcap.reader import iter_batches, read_recording
 
 IMU_FIELDS = ("dtheta_x_rad", "dtheta_y_rad", "dtheta_z_rad", "dv_x_m_per_s", "dv_y_m_per_s", "dv_z_m_per_s", "dt_s")
 

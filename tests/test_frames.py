@@ -12,7 +12,8 @@ from foxglove_schemas_protobuf.Log_pb2 import Log
 
 from pipeline.errors import MissingChannelError
 from pipeline.tables.frames import frame_of, iter_frames, read_frame, read_frames
-from pipeline.mcap.mcapio import McapBulkWriter, read_recording
+from pipeline.mcap.writer import McapBulkWriter
+from pipeline.mcap.reader import read_recording
 from schemas.registry import get_schema
 
 T0 = 1_700_000_000_000_000_000

@@ -9,7 +9,7 @@ with a traceback if a native (numba) loop never returns to Python.
 Inputs: unstructured bytes, and valid streams with mutations (bit flips, inserted, deleted
 and repeated bytes): simulated BP3010 frames, the real NMEA and UBX captures of
 ``../shared/data`` (third-party logs, read in place), and an MCAP recording written by
-:class:`pipeline.mcap.mcapio.McapBulkWriter`. For BP3010 the mutated stream is also audited
+:class:`pipeline.mcap.writer.McapBulkWriter`. For BP3010 the mutated stream is also audited
 against the clean frames: each single-byte fault costs at most one frame, the loss shows in
 the report's counters, and no decoded frame differs from its clean original.
 """
@@ -336,7 +336,7 @@ def test_format_detection_any_bytes(blob, role):
 # ----------------------------------------------------------------------------- MCAP reader
 @pytest.fixture(scope="module")
 def mcap_bytes() -> bytes:
-    from pipeline.mcap.mcapio import McapBulkWriter
+    from pipeline.mcap.writer import McapBulkWriter
 
     d = Path(tempfile.mkdtemp(prefix="insgps-fuzz-"))
     p = d / "small.mcap"
@@ -360,7 +360,7 @@ def scratch() -> Path:
 
 
 def read_mcap(data: bytes, scratch: Path, salvage: bool):
-    from pipeline.mcap.mcapio import read_recording
+    from pipeline.mcap.reader import read_recording
 
     p = scratch / "case.mcap"
     p.write_bytes(data)
@@ -380,7 +380,7 @@ def test_mcap_reader_mutated_recording(mcap_bytes, scratch, ops, salvage):
     """Damage never reads back as wrong data: with CRC validation a damaged recording is
     refused (or salvaged with an incomplete report); what is returned is a prefix-exact
     subset of the clean messages."""
-    from pipeline.mcap.mcapio import read_recording
+    from pipeline.mcap.reader import read_recording
 
     p = scratch / "clean.mcap"
     if not p.exists():

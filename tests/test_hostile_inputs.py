@@ -143,7 +143,9 @@ def one_chunk_mcap(path: Path, compression: str, declared: int, comp: bytes) -> 
 def renamed_topics(src: Path, dst: Path, rename: dict[str, str]) -> Path:
     """A copy of the recording ``src`` with some topics renamed (names from a hostile source)."""
     sys.path.insert(0, str(ROOT))
-    from pipeline.mcap.mcapio import ChannelRecord, McapBulkWriter, open_batches
+    from pipeline.mcap.records import ChannelRecord
+    from pipeline.mcap.writer import McapBulkWriter
+    from pipeline.mcap.reader import open_batches
 
     ids: dict[int, int] = {}
     with McapBulkWriter(dst) as w:
@@ -388,7 +390,7 @@ def _chunked(path: Path) -> tuple[list[int], list[int]]:
     from mcap.reader import make_reader
     from mcap.writer import CompressionType, Writer
 
-    from pipeline.mcap.mcapio import open_batches
+    from pipeline.mcap.reader import open_batches
 
     with open(path, "wb") as f:
         w = Writer(f, chunk_size=16_000, compression=CompressionType.ZSTD)

@@ -16,7 +16,8 @@ from mcap.stream_reader import StreamReader
 from mcap_protobuf.decoder import DecoderFactory
 
 from pipeline.errors import RecordingError
-from pipeline.mcap.mcapio import ChannelMessages, McapBulkWriter, ReadReport, iter_batches, read_recording
+from pipeline.mcap.reader import ChannelMessages, ReadReport, iter_batches, read_recording
+from pipeline.mcap.writer import McapBulkWriter
 
 T0 = 1_700_000_000_000_000_000
 IMU_FIELDS = ("dtheta_x_rad", "dtheta_y_rad", "dtheta_z_rad", "dv_x_m_per_s", "dv_y_m_per_s", "dv_z_m_per_s")
@@ -467,7 +468,7 @@ def test_message_indexes_of_interleaved_channels_with_explicit_ids(tmp_path, com
 def _copy_by_chunks(src, out, between=None):
     """Copy ``src`` chunk by chunk (channels under their ids, then its metadata);
     ``between(writer, batch)`` runs after each chunk."""
-    from pipeline.mcap.mcapio import open_batches
+    from pipeline.mcap.reader import open_batches
 
     stream = open_batches(src, raw_chunks=True)
     with McapBulkWriter(out) as w:
@@ -486,7 +487,7 @@ def _copy_by_chunks(src, out, between=None):
 
 def test_copy_chunk_reproduces_our_file_byte_for_byte(sample, tmp_path):
     # the sample: three channels, the metadata record, then the chunks (written at close)
-    from pipeline.mcap.mcapio import open_batches
+    from pipeline.mcap.reader import open_batches
 
     head = read_recording(sample["path"], topics=[])
     out = tmp_path / "copy.mcap"
@@ -529,7 +530,7 @@ def test_copy_chunk_after_flushed_chunks_keeps_the_queue(sample, tmp_path, threa
     """``after_queued=False``: queued messages stay queued (their chunks come with the next
     flush); a chunk copied while flushed chunks still compress on the threads goes after
     them. One file whatever the threads."""
-    from pipeline.mcap.mcapio import open_batches
+    from pipeline.mcap.reader import open_batches
 
     def write(out, threads):
         stream = open_batches(sample["path"], raw_chunks=True)
@@ -567,7 +568,7 @@ def test_copy_chunk_after_flushed_chunks_keeps_the_queue(sample, tmp_path, threa
 def test_copy_chunk_refuses_what_it_cannot_copy(sample, tmp_path):
     from mcap.writer import Writer
 
-    from pipeline.mcap.mcapio import open_batches
+    from pipeline.mcap.reader import open_batches
 
     ref = tmp_path / "ref.mcap"
     with open(ref, "wb") as f:  # mcap's Writer puts Schema / Channel records inside its chunks
@@ -681,7 +682,7 @@ def test_abort_with_writes_queued_leaves_nothing(sample, tmp_path):
 def test_a_pass_hashes_the_whole_file(sample, tmp_path):
     import hashlib
 
-    from pipeline.mcap.mcapio import open_batches
+    from pipeline.mcap.reader import open_batches
 
     data = Path(sample["path"]).read_bytes()
     cases = {"intact": data, "trailing bytes": data + b"\0" * 12345}
@@ -711,8 +712,8 @@ def _batches_flat(stream):
 def test_chunk_cache_second_pass_decompresses_nothing(sample, tmp_path, monkeypatch):
     import shutil
 
-    from pipeline.mcap import mcapio
-    from pipeline.mcap.mcapio import ChunkCache, open_batches, summary_chunk_bytes
+    from pipeline.mcap import reader as mcapio
+    from pipeline.mcap.reader import ChunkCache, open_batches, summary_chunk_bytes
 
     p = tmp_path / "c.mcap"
     shutil.copy(sample["path"], p)
@@ -761,8 +762,8 @@ def test_chunk_cache_dropped_when_the_file_changes(sample, tmp_path, monkeypatch
     import os
     import shutil
 
-    from pipeline.mcap import mcapio
-    from pipeline.mcap.mcapio import ChunkCache, open_batches
+    from pipeline.mcap import reader as mcapio
+    from pipeline.mcap.reader import ChunkCache, open_batches
 
     p = tmp_path / "c.mcap"
     shutil.copy(sample["path"], p)
@@ -791,7 +792,7 @@ def test_lz4_chunks_are_frames_of_independent_blocks(sample, tmp_path):
     # (BD byte bits 4-6 = 4) and the chunk decompresses to its records
     import lz4.frame
 
-    from pipeline.mcap.mcapio import open_batches
+    from pipeline.mcap.reader import open_batches
 
     out = tmp_path / "lz4.mcap"
     with McapBulkWriter(out, compression="lz4", lz4_level=-4) as w:

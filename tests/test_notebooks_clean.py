@@ -221,7 +221,7 @@ def test_output_check_catches(extra, expected):
     ("import navcore.sim.sim", "import navcore.sim.sim"),
     ("from navcore.ins.earth import meridian_radius", "from navcore.ins.earth"),
     ("from pipeline.processing.process import process_recording", "process_recording (not public)"),
-    ("from pipeline.tables import frames\nimport pipeline.mcap.mcapio", "pipeline.mcap.mcapio (not public)"),
+    ("from pipeline.tables import frames\nimport pipeline.mcap.writer", "pipeline.mcap.writer (not public)"),
     ("pipeline.processing.process.process_recording('x')", "pipeline.processing (not public)"),
     ("from . import x", "from . import"),
     ("insgps('frobnicate', 'x')", "'frobnicate' is not a CLI command"),

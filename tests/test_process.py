@@ -30,7 +30,7 @@ def write_sim_recording(path: Path, *, duration_s: float = SIM_DURATION_S, seed:
     ``imu_order`` writes the IMU messages in that order (log times out of order);
     ``imu_nan_rows`` get NaN increments, ``imu_dup_rows`` the log time of the sample before."""
     from navcore.sim.sim import simulate
-    from pipeline.mcap.mcapio import McapBulkWriter
+    from pipeline.mcap.writer import McapBulkWriter
 
     sim = simulate(scenario, duration_s=duration_s, seed=seed)
     t_imu = sim.t0_ns + np.round(sim.t_s * 1e9).astype(np.int64)
@@ -181,7 +181,7 @@ def test_state_channel_matches_engine_output(recording, processed):
     from navcore.engine.engine import run_variants
     from navcore.filters.config import FilterConfig
     from pipeline.tables.frames import read_frame
-    from pipeline.mcap.mcapio import read_recording
+    from pipeline.mcap.reader import read_recording
     from pipeline.processing.process import engine_inputs
 
     _res, out = processed
@@ -207,7 +207,7 @@ def test_streamed_paper_variant_equals_one_pass(tmp_path):
     (written through the whole-result path of the fallback)."""
     from navcore.engine.engine import run_variants
     from navcore.filters.config import FilterConfig
-    from pipeline.mcap.mcapio import read_recording
+    from pipeline.mcap.reader import read_recording
     from pipeline.processing.process import engine_inputs, process_recording
 
     rec = write_sim_recording(tmp_path / "small_chunks.mcap", chunk_size=64 << 10, with_foreign=False)
@@ -282,7 +282,7 @@ def test_imu_out_of_order_is_sorted_first(tmp_path):
 
 def test_engine_inputs_from_recording(recording):
     from navcore.sim.sim import simulate
-    from pipeline.mcap.mcapio import read_recording
+    from pipeline.mcap.reader import read_recording
     from pipeline.processing.process import engine_inputs
 
     sim = simulate("long-drive", duration_s=SIM_DURATION_S, seed=SEED)
@@ -349,7 +349,8 @@ def test_input_chunks_copied_verbatim(recording, processed):
 def _rewrite(src: Path, out: Path, compression: str, extra_topic: str | None = None) -> Path:
     """``src``'s channels and messages in new chunks (queued together, so each chunk mixes
     the channels), plus ``extra_topic`` (insgps.Mode, one message per 0.5 s) mixed in."""
-    from pipeline.mcap.mcapio import McapBulkWriter, read_recording
+    from pipeline.mcap.writer import McapBulkWriter
+    from pipeline.mcap.reader import read_recording
 
     rec = read_recording(src)
     with McapBulkWriter(out, compression=compression) as w:
@@ -570,7 +571,7 @@ def test_streamed_bad_samples_become_gaps(tmp_path):
     equals the engine on the sanitized samples."""
     from navcore.engine.engine import run_variants
     from navcore.filters.config import FilterConfig
-    from pipeline.mcap.mcapio import read_recording
+    from pipeline.mcap.reader import read_recording
     from pipeline.processing.process import engine_inputs, process_recording
 
     nan_rows, dup_rows = (3000, 3001, 7000), (5000, 8000)

@@ -100,7 +100,7 @@ def test_ingest_ros2_gives_the_bp3010_channels(drive, tmp_path, capsys):
     assert r["imu_covariance"]["linear_acceleration"]["set"] is False
     assert r["repairs"] == []
     assert r["gps_status"] == {"0": r["time"]["gps"]["messages"]} and r["gps_service"] == {"1": r["time"]["gps"]["messages"]}
-    from pipeline.mcap.mcapio import read_recording
+    from pipeline.mcap.reader import read_recording
 
     md = read_recording(out).channel("/imu/raw").metadata
     assert md["frame_id"] == "imu_link"
@@ -123,7 +123,7 @@ def test_process_bag_same_navigation_as_bp3010_and_bag_copied(drive, config, tmp
         np.testing.assert_allclose(b[col].to_numpy(), a[col].to_numpy(), rtol=0, atol=atol, err_msg=col)
     # the bag's messages are in the output unchanged (bytes, log times), read by rosbags
     src, got = _rosbag_messages(bag), {}
-    from pipeline.mcap.mcapio import read_recording
+    from pipeline.mcap.reader import read_recording
 
     o = read_recording(out)
     for topic, msgs in src.items():
@@ -173,7 +173,7 @@ def test_output_encoding_ros2_reads_back_with_rosbags_and_mcap_ros2(drive, confi
     from navcore.ins.earth import lla_to_ned
     from navcore.ins.units import DEG_TO_RAD
 
-    from pipeline.mcap.mcapio import read_recording
+    from pipeline.mcap.reader import read_recording
 
     md = read_recording(out, topics=[f"/nav/{VARIANT}/odometry"]).channel(f"/nav/{VARIANT}/odometry").metadata
     assert md["frame_id"] == "map"
@@ -363,7 +363,7 @@ def test_errors_are_insgps_errors_with_the_bag(tmp_path):
 def test_imu_covariance_reported_when_set(tmp_path):
     """A covariance that changes: the report says so and gives each element's median over
     the messages; orientation not provided (-1) is said too."""
-    from pipeline.mcap.mcapio import read_recording
+    from pipeline.mcap.reader import read_recording
     from pipeline.ros2.bag import convert_bag
 
     ts = typestore()

@@ -56,7 +56,7 @@ def write_warm_recording(path, duration_s: float = WARM_DURATION_S, rate_hz: int
     import numpy as np
 
     from navcore.ins.units import RAD_TO_DEG
-    from pipeline.mcap.mcapio import McapBulkWriter
+    from pipeline.mcap.writer import McapBulkWriter
 
     g = 9.80665
     dt = 1.0 / rate_hz

@@ -3,7 +3,7 @@
 ``ingest_captures(imu, gps, output, ...)`` reads an IMU capture (BP3010 serial bytes, u-blox
 UBX with ESF-RAW/ESF-MEAS, KF-GINS IMU text, generic IMU CSV) and one or more GPS logs
 (NMEA 0183, UBX NAV-PVT, KF-GINS GNSS text), each format detected from content unless given,
-and writes (:class:`pipeline.mcap.mcapio.McapBulkWriter`: zstd chunks, CRCs, atomic rename):
+and writes (:class:`pipeline.mcap.writer.McapBulkWriter`: zstd chunks, CRCs, atomic rename):
 
 ``/imu/raw`` (``insgps.ImuIncrements``)
     Increments as measured, body axes of the IMU (no mounting rotation applied): ``dtheta``
@@ -468,12 +468,12 @@ def write_recording(output, imu_s: ImuStream, g: GpsStream, report: dict, source
 
     ``imu_metadata`` / ``gps_metadata`` are added to the channel metadata of ``/imu/raw`` and
     ``/gps/fix`` (default frame ids ``imu`` and ``gps``); ``extra_metadata`` records go after
-    the project's own. ``copy_from`` (a sequence of :class:`pipeline.mcap.mcapio.BatchStream`, read
+    the project's own. ``copy_from`` (a sequence of :class:`pipeline.mcap.reader.BatchStream`, read
     in turn) copies every message of those streams unchanged (data, log time, publish time,
     sequence) onto channels of the same topic, schema and metadata, interleaved by log time
     with the recording's own messages (bounded memory).
     """
-    from pipeline.mcap import mcapio
+    from pipeline.mcap.writer import McapBulkWriter
     from pipeline.formats.bp3010 import format_utc_ns
 
     t_imu = imu_s.t_ns
@@ -498,7 +498,7 @@ def write_recording(output, imu_s: ImuStream, g: GpsStream, report: dict, source
     imu_md = {"frame_id": "imu", **(imu_metadata or {})}
     fix_md = {"frame_id": "gps", **(gps_metadata or {})}
     # chunks compressed on two threads where there are two CPUs (the file is the same)
-    with mcapio.McapBulkWriter(output, threads=2 if _cpus() > 1 else 1) as w:
+    with McapBulkWriter(output, threads=2 if _cpus() > 1 else 1) as w:
         ch_imu = w.add_channel("/imu/raw", "insgps.ImuIncrements", metadata=imu_md)
         ch_fix = w.add_channel("/gps/fix", "foxglove.LocationFix", metadata=fix_md)
         ch_vel = w.add_channel("/gps/velocity", "insgps.GpsVelocity")

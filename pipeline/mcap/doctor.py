@@ -88,7 +88,7 @@ class Diagnosis:
 
 def _scan(path: Path, on_batch=None):
     """Salvaging scan; calls ``on_batch(batch)`` per chunk; returns (scanner, health)."""
-    from pipeline.mcap.mcapio import _Scanner
+    from pipeline.mcap.reader import _Scanner
 
     if not path.exists():
         raise RecordingError("no such file", path=path)
@@ -167,7 +167,7 @@ def recover(path: str | Path, out: str | Path) -> Recovery:
     """Write everything readable of ``path`` to a new recording ``out`` (atomically)."""
     from pipeline.mcap.atomic import _output_error
     from pipeline.errors import InsgpsError
-    from pipeline.mcap.mcapio import McapBulkWriter
+    from pipeline.mcap.writer import McapBulkWriter
     from pipeline.paths import check_outputs, regular_input
 
     path, out = Path(path), Path(out)

@@ -63,7 +63,7 @@ if sys.byteorder != "little":  # the unaligned loads/stores below are native-end
 
 
 # --------------------------------------------------------------------------------------------
-# Byte helpers for numba kernels (also used by pipeline.mcap.mcapio): unaligned native (= little-
+# Byte helpers for numba kernels (also used by pipeline.mcap.writer): unaligned native (= little-
 # endian) loads and stores and memcpy on uint8 arrays, emitted as LLVM instructions so that
 # the calling kernels stay cacheable. Offsets are byte offsets; no bounds checks.
 

@@ -44,7 +44,7 @@ queued beside them, and chunks are written every :data:`FLUSH_BYTES`; so the mem
 is the engine's arrays plus a few chunks, whatever the duration. Output chunks are lz4
 (:data:`OUTPUT_COMPRESSION`).
 
-The output appears only when complete (:class:`pipeline.mcap.mcapio.McapBulkWriter` writes a
+The output appears only when complete (:class:`pipeline.mcap.writer.McapBulkWriter` writes a
 temporary file and renames it). ``in_place=True`` writes beside the input, re-reads the new
 file with CRC checks, verifies every copied channel byte for byte (SHA-256 of its log times,
 publish times, sequences, lengths and data, computed while copying) and every channel's
@@ -441,7 +441,7 @@ def sanitize_imu(t_ns, dtheta, dv, dt):
 
 
 def engine_inputs(recording, doc: dict | None = None, *, imu: tuple[int, ImuData] | None = None) -> EngineInputs:
-    """Build ImuData / GpsData / Mounting from a :class:`pipeline.mcap.mcapio.Recording`.
+    """Build ImuData / GpsData / Mounting from a :class:`pipeline.mcap.reader.Recording`.
 
     * ``/imu/raw`` (``insgps.ImuIncrements``): increments and ``dt_s``; ``t0_ns`` = first log
       time; messages are taken in log-time order.
@@ -606,7 +606,7 @@ class _ImuColumns:
 def read_engine_inputs(path: str | Path, doc: dict | None = None):
     """Stream a recording once and build the engine inputs without holding its messages.
 
-    The IMU channel is decoded chunk by chunk (:func:`pipeline.mcap.mcapio.iter_batches`) straight
+    The IMU channel is decoded chunk by chunk (:func:`pipeline.mcap.reader.iter_batches`) straight
     into the arrays of :class:`navcore.engine.nav_types.ImuData` (64 bytes per sample, no message
     bytes kept); the GPS channels (small) are gathered and decoded as in
     :func:`engine_inputs`, which gives the same result as ``engine_inputs(read_recording(path),
@@ -623,7 +623,7 @@ def read_engine_inputs(path: str | Path, doc: dict | None = None):
     ------
     MissingChannelError, RecordingError
     """
-    from pipeline.mcap.mcapio import ChannelMessages, Recording, open_batches, summary_message_counts
+    from pipeline.mcap.reader import ChannelMessages, Recording, open_batches, summary_message_counts
 
     path = Path(path)
     stream = open_batches(path, topics=(IMU_TOPIC, *_GPS_TOPICS))
@@ -719,7 +719,7 @@ def read_stream_inputs(path: str | Path, doc: dict | None = None, head_s: float 
     """
     from navcore.engine.engine import ALIGN_HEAD_S
 
-    from pipeline.mcap.mcapio import ChannelMessages, ChunkCache, Recording, open_batches
+    from pipeline.mcap.reader import ChannelMessages, ChunkCache, Recording, open_batches
 
     path = Path(path)
     head_ns = int(round((ALIGN_HEAD_S[-1] if head_s is None else head_s) * 1e9))
@@ -856,7 +856,7 @@ class _SideRun:
     def _work(self, names, head, gps, config, mounting, t0_ns, recording, path, imu_cid, workers) -> dict:
         from navcore.engine.engine import StreamRun
 
-        from pipeline.mcap.mcapio import open_batches
+        from pipeline.mcap.reader import open_batches
 
         run = StreamRun(names, head, gps, config, mounting, workers=workers)
         try:
@@ -1418,7 +1418,8 @@ def write_output(
     when every channel it copies is CDR too (a ROS 2 bag's). ``read_only_topics`` are read (the
     IMU still feeds the engine) but not copied into the output.
     """
-    from pipeline.mcap.mcapio import McapBulkWriter, open_batches
+    from pipeline.mcap.writer import McapBulkWriter
+    from pipeline.mcap.reader import open_batches
 
     if encoding not in OUTPUT_ENCODINGS:
         raise ConfigError(f"--output-encoding {encoding!r}: expected one of {', '.join(OUTPUT_ENCODINGS)}")
@@ -1593,7 +1594,7 @@ class _Digests:
 def channel_digests(path: str | Path, topics: Sequence[str] | None = None) -> tuple[dict[str, str], dict[str, int]]:
     """Stream a recording (CRCs checked) and return ``(digest per topic, count per topic)``
     for ``topics`` (all when None); a topic without messages has no digest."""
-    from pipeline.mcap.mcapio import open_batches
+    from pipeline.mcap.reader import open_batches
 
     stream = open_batches(path, topics=topics)
     h = _Digests(stream.channels)
@@ -1638,7 +1639,7 @@ def verify_output(path: str | Path, source, counts: dict[str, int],
     RecordingError
         Naming the first topic that differs.
     """
-    from pipeline.mcap.mcapio import read_recording
+    from pipeline.mcap.reader import read_recording
 
     out = read_recording(path)
     by_topic = {c.topic: c.id for c in out.channels.values()}

@@ -70,7 +70,7 @@ def truth_state_columns(truth: TruthTrack) -> dict[str, np.ndarray]:
 
 
 def write_truth(writer, t_ns: np.ndarray, truth: TruthTrack, source: str = "") -> dict[str, int]:
-    """Add ``/truth/state`` to an open :class:`pipeline.mcap.mcapio.McapBulkWriter`.
+    """Add ``/truth/state`` to an open :class:`pipeline.mcap.writer.McapBulkWriter`.
 
     Returns ``{"/truth/state": N}``.
     """

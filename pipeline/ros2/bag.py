@@ -243,7 +243,7 @@ def scan_bag(path, *, want: Sequence[str] | None = None) -> BagContents:
         A message of a decoded topic is not its type's CDR (file, byte offset of the chunk,
         topic and message number).
     """
-    from pipeline.mcap.mcapio import open_batches
+    from pipeline.mcap.reader import open_batches
 
     files = bag_files(path)
     topics: dict[str, TopicInfo] = {}
@@ -596,7 +596,7 @@ def convert_bag(path, output, *, imu_topic: str | None = None, gps_topic: str | 
     topics, the chosen ones, the time offsets and the repairs).
     """
     from pipeline.formats.ingest import _parse_vector, write_recording
-    from pipeline.mcap.mcapio import open_batches
+    from pipeline.mcap.reader import open_batches
 
     say = progress or (lambda s: None)
     rot = _parse_vector(imu_rotation_deg, "imu-rotation")

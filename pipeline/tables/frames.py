@@ -10,9 +10,9 @@ Public API
     The same frame in pieces of about ``batch_rows`` rows, read chunk by chunk (bounded memory
     on long files).
 ``frame_of(recording, topic_or_id) -> pl.DataFrame``
-    A frame from a :class:`pipeline.mcap.mcapio.Recording` already in memory.
+    A frame from a :class:`pipeline.mcap.reader.Recording` already in memory.
 ``messages_frame(schema, channel, messages) -> pl.DataFrame``
-    A frame from the records and arrays of :mod:`pipeline.mcap.mcapio`.
+    A frame from the records and arrays of :mod:`pipeline.mcap.writer`.
 
 Columns
 -------
@@ -44,7 +44,8 @@ import numpy as np
 import polars as pl
 
 from pipeline.errors import MissingChannelError, RecordingError
-from pipeline.mcap.mcapio import ChannelMessages, ChannelRecord, Recording, SchemaRecord, iter_batches, read_recording
+from pipeline.mcap.reader import ChannelMessages, Recording, iter_batches, read_recording
+from pipeline.mcap.records import ChannelRecord, SchemaRecord
 
 LOCATION_FIX_COLUMNS = {
     "latitude": "latitude_deg",
@@ -151,7 +152,7 @@ def messages_frame(schema: SchemaRecord | None, channel: ChannelRecord, messages
 
 
 def frame_of(recording: Recording, topic_or_id: str | int) -> pl.DataFrame:
-    """The DataFrame of one channel of a recording read with :func:`pipeline.mcap.mcapio.read_recording`."""
+    """The DataFrame of one channel of a recording read with :func:`pipeline.mcap.reader.read_recording`."""
     ch = recording.channel(topic_or_id)
     try:
         return messages_frame(recording.schemas.get(ch.schema_id), ch, recording.messages_by_channel.get(ch.id, ChannelMessages.empty()))
