@@ -235,7 +235,8 @@ def child_main(argv: list[str]) -> int:
         # mechanization alone (ins_only) and mechanization + filters (default variant)
         from navcore.engine import engine
         from navcore.filters.config import FilterConfig
-        from pipeline.processing.process import default_variant, read_engine_inputs
+        from pipeline.processing.config import default_variant
+        from pipeline.processing.inputs import read_engine_inputs
 
         inp, recording = read_engine_inputs(argv[1])
         DEFAULT_VARIANT = default_variant(recording.metadata)  # the recording's (a BP3010: the paper's)

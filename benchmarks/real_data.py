@@ -184,7 +184,8 @@ def _estimated(nav: Path, variant: str) -> dict:
 
 def _default_variant(recording: Path) -> str:
     """The variant ``insgps process`` runs on this recording without ``--variants``."""
-    from pipeline.processing.process import default_variant, read_metadata_record
+    from pipeline.processing.config import default_variant
+    from pipeline.processing.process import read_metadata_record
 
     return default_variant({"insgps.sources": read_metadata_record(recording, "insgps.sources") or {}})
 

@@ -210,7 +210,7 @@ def test_cli_allan_json_config_plot(tmp_path, capsys):
     import json
     import tomllib
 
-    from pipeline.processing.process import load_config
+    from pipeline.processing.config import load_config
 
     cap = tmp_path / "static.bp3010"
     lsb = _write_capture(cap, 64 * 1800, np.random.default_rng(21))

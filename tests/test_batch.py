@@ -175,7 +175,8 @@ def _topic_counts(path) -> dict[str, int]:
 def test_batch_output_is_process_output(local_run, folder, tmp_path):
     # a batch writes what `insgps process` writes for the same variants: the same channels
     # with the same message counts (ins_only, the heading reference, at its reference rate)
-    from pipeline.processing.process import REFERENCE_RATE_HZ, process_recording
+    from pipeline.processing.channels import REFERENCE_RATE_HZ
+    from pipeline.processing.process import process_recording
 
     _rc, _d, _err, pool_out = local_run
     res = process_recording(folder / "run1.mcap", tmp_path / "run1.nav.mcap", variants=VARIANTS)

@@ -182,7 +182,7 @@ def test_state_channel_matches_engine_output(recording, processed):
     from navcore.filters.config import FilterConfig
     from pipeline.tables.frames import read_frame
     from pipeline.mcap.reader import read_recording
-    from pipeline.processing.process import engine_inputs
+    from pipeline.processing.inputs import engine_inputs
 
     _res, out = processed
     inp = engine_inputs(read_recording(recording))
@@ -208,7 +208,8 @@ def test_streamed_paper_variant_equals_one_pass(tmp_path):
     from navcore.engine.engine import run_variants
     from navcore.filters.config import FilterConfig
     from pipeline.mcap.reader import read_recording
-    from pipeline.processing.process import engine_inputs, process_recording
+    from pipeline.processing.inputs import engine_inputs
+    from pipeline.processing.process import process_recording
 
     rec = write_sim_recording(tmp_path / "small_chunks.mcap", chunk_size=64 << 10, with_foreign=False)
     assert read_recording(rec).report.chunks >= 10  # many windows
@@ -272,7 +273,7 @@ def test_imu_out_of_order_is_sorted_first(tmp_path):
                           tmp_path / "a.nav.mcap", variants="feedback")
     b = process_recording(write_sim_recording(tmp_path / "shuffled.mcap", with_foreign=False, imu_order=order),
                           tmp_path / "b.nav.mcap", variants="feedback")
-    from pipeline.processing.process import read_stream_inputs
+    from pipeline.processing.inputs import read_stream_inputs
 
     assert not read_stream_inputs(tmp_path / "shuffled.mcap")[2].ordered
     fa, fb = _nav_frames(a.output, "feedback"), _nav_frames(b.output, "feedback")
@@ -283,7 +284,7 @@ def test_imu_out_of_order_is_sorted_first(tmp_path):
 def test_engine_inputs_from_recording(recording):
     from navcore.sim.sim import simulate
     from pipeline.mcap.reader import read_recording
-    from pipeline.processing.process import engine_inputs
+    from pipeline.processing.inputs import engine_inputs
 
     sim = simulate("long-drive", duration_s=SIM_DURATION_S, seed=SEED)
     inp = engine_inputs(read_recording(recording))
@@ -439,7 +440,7 @@ def test_failure_leaves_no_output(tmp_path):
 
 
 def test_config_errors_name_file_and_key(tmp_path):
-    from pipeline.processing.process import load_config
+    from pipeline.processing.config import load_config
 
     bad_key = tmp_path / "bad_key.toml"
     bad_key.write_text("[filter]\nkf_period_s = 0.5\ngps_pos_sigma = [1, 1, 1]\n")
@@ -459,7 +460,7 @@ def test_config_errors_name_file_and_key(tmp_path):
 
 def test_variant_resolution():
     from navcore.engine.nav_types import VARIANTS
-    from pipeline.processing.process import resolve_variants
+    from pipeline.processing.config import resolve_variants
 
     # the default follows what the recording says of its IMU: the paper's structure for a
     # BP3010 (or nothing said), the full-state EKF for any other IMU
@@ -535,7 +536,7 @@ def test_new_channels_in_rerun_mcap_import(processed):
 
 
 def test_sanitize_imu_drops_unusable_samples_into_gaps():
-    from pipeline.processing.process import sanitize_imu
+    from pipeline.processing.inputs import sanitize_imu
 
     n = 10
     t = (np.arange(n, dtype=np.int64) * 15_625_000)[[0, 1, 2, 3, 5, 4, 6, 7, 8, 9]]  # one swap
@@ -572,7 +573,8 @@ def test_streamed_bad_samples_become_gaps(tmp_path):
     from navcore.engine.engine import run_variants
     from navcore.filters.config import FilterConfig
     from pipeline.mcap.reader import read_recording
-    from pipeline.processing.process import engine_inputs, process_recording
+    from pipeline.processing.inputs import engine_inputs
+    from pipeline.processing.process import process_recording
 
     nan_rows, dup_rows = (3000, 3001, 7000), (5000, 8000)
     rec = write_sim_recording(tmp_path / "bad.mcap", chunk_size=64 << 10, with_foreign=False,
@@ -598,7 +600,7 @@ def test_tomllib_is_imported_only_for_a_configuration(tmp_path):
 
     cfg = tmp_path / "c.toml"
     cfg.write_text("[filter]\nkf_period_s = 0.5\n")
-    code = ("import sys; from pipeline.processing.process import load_config; "
+    code = ("import sys; from pipeline.processing.config import load_config; "
             "a = load_config(None); before = 'tomllib' in sys.modules; "
             "doc, text = load_config(sys.argv[1]); "
             "print(a == ({}, ''), before, 'tomllib' in sys.modules, doc == {'filter': {'kf_period_s': 0.5}})")

@@ -152,7 +152,7 @@ def test_rest_noise_recovers_a_white_noise_density():
 
 
 def test_generic_defaults_do_not_assume_a_bp3010():
-    from pipeline.processing.process import base_config
+    from pipeline.processing.config import base_config
 
     bp = base_config({"insgps.sources": {"imu_format": "bp3010"}})
     gen = base_config({"insgps.sources": {"imu_format": "csv"}})

@@ -94,7 +94,8 @@ def sim_recording(tmp_path_factory):
 
 def test_tune_command_writes_a_config_that_round_trips(sim_recording, tmp_path, capsys):
     from pipeline.cli.app import main
-    from pipeline.processing.process import load_config, process_recording, read_provenance
+    from pipeline.processing.config import load_config
+    from pipeline.processing.process import process_recording, read_provenance
 
     cfg = tmp_path / "imu.toml"
     assert main(["tune", str(sim_recording), "-o", str(cfg), "--json"]) == 0

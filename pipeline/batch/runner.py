@@ -92,7 +92,7 @@ class BatchItem:
     status : 'processed', 'skipped' (output up to date) or 'failed'.
     reason : why it failed or was skipped (None when processed).
     seconds : wall time spent on this file in its worker, s.
-    summary : :meth:`pipeline.processing.process.ProcessResult.to_dict` of a processed file.
+    summary : :meth:`pipeline.processing.results.ProcessResult.to_dict` of a processed file.
     worker : process id of the worker that handled it (0 if none did, e.g. it died first).
     started : when the worker started on it, s since the epoch (``time.time()``; 0 if none).
     cpu_s : processor time (user + system) of the worker on this file, s.
@@ -323,12 +323,12 @@ def run_batch(
 
 def _run(inputs: list[Path], ctx, *, jobs, outdir, variants, config_path, engine,
          scheduler, force, rrd, on_item, on_start) -> dict[int, dict]:
-    from pipeline.processing import process
+    from pipeline.processing import config
 
     # validate once, in the parent: fail fast with one clear message
-    process.resolve_variants(variants)  # raises on an unknown name
+    config.resolve_variants(variants)  # raises on an unknown name
     if config_path is not None:
-        process.load_config(config_path)
+        config.load_config(config_path)
     pairs = [(i, output_name(i, outdir)) for i in inputs]
     _check_outputs_unique(pairs, config_path, rrd)
     if outdir is not None:

@@ -302,7 +302,8 @@ def tune_recording(path: str | Path, *, config_path: str | Path | None = None, b
     from navcore.engine.engine import prepare
 
     from pipeline.errors import RecordingError
-    from pipeline.processing.process import _filter_config, load_config, read_engine_inputs
+    from pipeline.processing.config import _filter_config, load_config
+    from pipeline.processing.inputs import read_engine_inputs
 
     t_start = time.monotonic()
     doc, _text = load_config(config_path)

@@ -31,14 +31,15 @@ import os
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Iterator, Sequence
+from typing import TYPE_CHECKING, Iterable, Iterator, Sequence
+
 import numpy as np
-from pipeline.errors import ConfigError, RecordingError
 try:  # ISA-L's CRC-32 (carry-less multiply): zlib.crc32's checksum at ~3x its speed
     from isal.isal_zlib import crc32 as _crc32
 except ImportError:  # pragma: no cover - isal is a dependency; zlib gives the same values
     from zlib import crc32 as _crc32
 
+from pipeline.errors import ConfigError, RecordingError
 from pipeline.mcap.kernels import _gather, _scan_messages
 from pipeline.mcap.records import (
     MAGIC,
@@ -58,11 +59,10 @@ from pipeline.mcap.records import (
     _parse_metadata,
     _parse_schema,
 )
-from typing import TYPE_CHECKING
+
 
 if TYPE_CHECKING:
     from pipeline.mcap.records import ChannelRecord, SchemaRecord
-
 
 
 

@@ -43,7 +43,6 @@ DEFAULT_ZSTD_LEVEL = 1
 
 
 
-
 def _str(s: str) -> bytes:
     b = s.encode("utf-8")
     return struct.pack("<I", len(b)) + b

@@ -55,14 +55,15 @@ import functools
 import struct
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
+
 import numpy as np
-from pipeline.errors import InsgpsError, OutputError
 try:  # ISA-L's CRC-32 (carry-less multiply): zlib.crc32's checksum at ~3x its speed
     from isal.isal_zlib import crc32 as _crc32
 except ImportError:  # pragma: no cover - isal is a dependency; zlib gives the same values
     from zlib import crc32 as _crc32
 
+from pipeline.errors import InsgpsError, OutputError
 from pipeline.mcap.kernels import _build_records, _message_index_records, _message_sources, _record_layout
 from pipeline.mcap.records import (
     ChannelRecord,
@@ -89,11 +90,10 @@ from pipeline.mcap.records import (
     _schema_record,
     _str,
 )
-from typing import TYPE_CHECKING
+
 
 if TYPE_CHECKING:
     from pipeline.mcap.reader import ChannelMessages, RawChunk, RecordBatch, Recording
-
 
 
 

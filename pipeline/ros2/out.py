@@ -6,7 +6,7 @@ The sibling of the protobuf channels of :mod:`pipeline.processing.process`: per 
 topic                          type (ros2msg schema, CDR)         rate
 =============================  =================================  ============================
 ``/nav/v/odometry``            ``nav_msgs/msg/Odometry``          the rows of ``/nav/v/state``
-``/nav/v/fix``                 ``sensor_msgs/msg/NavSatFix``      :data:`~pipeline.processing.process.FIX_RATE_HZ`
+``/nav/v/fix``                 ``sensor_msgs/msg/NavSatFix``      :data:`~pipeline.processing.channels.FIX_RATE_HZ`
 ``/nav/v/ins_error``           ``insgps_msgs/msg/InsError``       filter epochs
 =============================  =================================  ============================
 

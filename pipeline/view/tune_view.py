@@ -18,7 +18,8 @@ def write_tune_rrd(recording: str | Path, res, rrd_path: str | Path, *, config_p
     from navcore.engine.nav_types import MEAS_GPS_POS
 
     from pipeline.mcap.atomic import atomic_path
-    from pipeline.processing.process import _filter_config, load_config, read_engine_inputs
+    from pipeline.processing.config import _filter_config, load_config
+    from pipeline.processing.inputs import read_engine_inputs
     from pipeline.imu.tune import _Runner
 
     doc, _ = load_config(config_path)
