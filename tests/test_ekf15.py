@@ -5,7 +5,8 @@ import pytest
 from scipy.stats import chi2
 
 from navcore.ins.earth import gravity_n, omega_ie_n
-from navcore.filters.ekf15 import error_model_F, run_ekf15_full
+from navcore.filters.ekf15_model import error_model_F
+from navcore.filters.ekf15 import run_ekf15_full
 from navcore.filters.config import FilterConfig
 from navcore.metrics import TruthTrack, evaluate_nav, interpolate_truth, nees_diag, position_error_ned
 from navcore.engine.nav_types import GpsData, ImuData, Mounting
@@ -226,7 +227,7 @@ def test_zaru_holds_heading_at_rest():
     with ZUPT only the vertical gyro bias is unobservable and the yaw drifts by ``b_z t``
     (the analytic drift of the unaided heading); the zero angular rate update estimates the
     bias and holds the heading."""
-    from navcore.filters.ekf15 import IG
+    from navcore.filters.ekf15_model import IG
     from navcore.engine.nav_types import MEAS_ZUPT
 
     sim = _static_case(300.0)
@@ -258,7 +259,7 @@ def test_no_zupt_while_the_ins_moves():
     """A rest detector fooled by a cruise (at_rest everywhere) inside a GPS outage: the EKF
     offers no ZUPT while the INS velocity says the vehicle moves, and does at the initial
     rest; the cruise keeps its speed."""
-    from navcore.filters.ekf15 import EPOCH_ZUPT
+    from navcore.filters.ekf15_model import EPOCH_ZUPT
     from navcore.engine.nav_types import MEAS_ZUPT
 
     sim = simulate("straight", duration_s=120.0, seed=2)
@@ -293,7 +294,7 @@ def test_no_zupt_when_the_velocity_sigma_is_large():
     1.5 sigma. With a rest detector fooled by the cruise and no GPS, the EKF takes no ZUPT
     while the INS shows the cruise speed, keeps the speed, and takes ZUPTs at the final
     stop (INS speed below navcore.filters.measurements.ZUPT_INS_SPEED_M_PER_S)."""
-    from navcore.filters.ekf15 import EPOCH_ZUPT, ZUPT_MOTION_PROBABILITY
+    from navcore.filters.ekf15_model import EPOCH_ZUPT, ZUPT_MOTION_PROBABILITY
     from navcore.filters.measurements import ZUPT_INS_SPEED_M_PER_S
 
     sim = simulate("straight", duration_s=140.0, seed=2)  # cruise 15 m/s 25-115 s, stop 130 s
@@ -330,7 +331,7 @@ def test_sensor_error_noise_analytic():
     """Scale / misalignment noise: a yaw rate w about body z with C_nb = I gives attitude
     PSDs diag(sm^2 w^2, sm^2 w^2, ss^2 w^2) T; a forward specific force a gives velocity
     PSDs diag(ss^2 a^2, sm^2 a^2, sm^2 a^2) T; rotated by C_nb, C Q C^T; zero at rest."""
-    from navcore.filters.ekf15 import sensor_error_noise
+    from navcore.filters.ekf15_model import sensor_error_noise
 
     ss_g, sm_g, ss_a, sm_a, T = 5e-3, 3e-3, 4e-3, 2e-3, 10.0
     sig = np.array([ss_g, sm_g, ss_a, sm_a])
@@ -352,7 +353,7 @@ def test_no_zupt_when_the_ins_velocity_drifted_to_zero():
     INS speed and the NIS both say rest; the test cannot tell rest from a cruise at
     heading_speed_threshold_m_per_s with that sigma, so no ZUPT is taken. With the cruise
     threshold out of the way (1e6 m/s) the same run does take ZUPTs."""
-    from navcore.filters.ekf15 import EPOCH_ZUPT
+    from navcore.filters.ekf15_model import EPOCH_ZUPT
 
     sim = simulate("straight", duration_s=140.0, seed=2)
     i0 = int(np.searchsorted(sim.t_s, 40.0))
@@ -398,7 +399,7 @@ def test_gps_error_states_track_a_slowly_varying_gps_offset():
     of the offset follows it within 3 sigma and the position stays within 3 sigma of the
     truth; treating the fixes as white and independent instead pulls the position onto the
     offset, far outside its (small) sigma."""
-    from navcore.filters.ekf15 import GPS_ERR_N
+    from navcore.filters.ekf15_model import GPS_ERR_N
 
     sim = _static_case(300.0)
     n = sim.n_samples

@@ -264,7 +264,8 @@ def test_discretize_series_matches_van_loan_for_the_filter_models(profile):
     """KF2 and EKF15 models at 0.5 s, at the orders the filters use: Phi within 1e-10 of
     the largest element of its row, Qd within 1e-6 (KF2) and 1e-4 (EKF15) of
     sqrt(Qd_ii Qd_jj) (the table in discretize_series' docstring)."""
-    from navcore.filters.ekf15 import EKF15_SERIES_ORDER, error_model_F, noise_input_G, process_noise_psd
+    from navcore.filters.ekf15_model import EKF15_SERIES_ORDER, error_model_F, noise_input_G
+    from navcore.filters.ekf15 import process_noise_psd
     from navcore.filters.parallel_kf import KF2_SERIES_ORDER, kf2_model
 
     c = FilterConfig.from_profile(profile)

@@ -4,7 +4,8 @@ beating the filter in a GPS outage."""
 import numpy as np
 import pytest
 
-from navcore.filters.ekf15 import EPOCH_HEADING_RESET, run_ekf15_full
+from navcore.filters.ekf15_model import EPOCH_HEADING_RESET
+from navcore.filters.ekf15 import run_ekf15_full
 from navcore.filters.config import FilterConfig
 from navcore.filters.kalman import correct, predict
 from navcore.metrics import TruthTrack, evaluate_nav

@@ -98,7 +98,7 @@ class FilterConfig:
         1-sigma of each off-diagonal misalignment element left after calibration (rad).
         With the scale-factor sigmas they set the full-state EKF's noise of the
         rate- and acceleration-proportional sensor errors it has no states for
-        (:func:`navcore.filters.ekf15.sensor_error_noise`); 0 leaves them out.
+        (:func:`navcore.filters.ekf15_model.sensor_error_noise`); 0 leaves them out.
     kf_period_s : float
         Filter epoch interval (the paper: 0.5 s).
     gps_pos_sigma_m : (3,) ; gps_vel_sigma_m_per_s : (3,)
@@ -114,7 +114,7 @@ class FilterConfig:
     maneuver_correlation_time_s : float
         Duration over which a scale-factor or misalignment error acts coherently (a turn, a
         braking: ~10 s); the EKF turns these errors into white noise of PSD
-        ``sigma^2 |rate|^2 T`` with this ``T`` (:func:`navcore.filters.ekf15.sensor_error_noise`).
+        ``sigma^2 |rate|^2 T`` with this ``T`` (:func:`navcore.filters.ekf15_model.sensor_error_noise`).
         0 leaves them out.
     zaru_sigma_rad_per_s : float
         1-sigma of the mean angular rate over one filter interval at rest beyond the white

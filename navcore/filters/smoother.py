@@ -26,7 +26,7 @@ written for these errors gives, with ``s_k`` the smoothed error relative to ``N+
     P^s_K = P+_K,   P^s_k = P+_k + A_k (P^s_{k+1} - P-_{k+1}) A_k^T,
 
 and the smoothed state at epoch ``k`` is ``N+_k`` corrected by ``s_k``
-(:func:`navcore.filters.ekf15.apply_correction`, the same function as the filter's reset).
+(:func:`navcore.filters.ekf15_model.apply_correction`, the same function as the filter's reset).
 Between epochs the nominal is propagated from ``N+_k``; its error goes from ``s_k`` at
 ``t_k`` to ``x+_{k+1} + s_{k+1}`` at ``t_{k+1}^-`` and is interpolated linearly in time
 (the interval is 0.5 s: the error dynamics are far slower). Sigmas: the square roots of
@@ -58,18 +58,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from navcore.filters.ekf15 import (
-    EPOCH_HEADING_RESET,
-    IA,
-    IP,
-    IV,
-    Ekf15Run,
-    apply_correction_into,
-    euler_sigma,
-    filter_log_from_run,
-    run_ekf15_full,
-    uses_gps_error_states,
-)
+from navcore.filters.ekf15_model import EPOCH_HEADING_RESET, IA, IP, IV, apply_correction_into, euler_sigma
+from navcore.filters.ekf15 import Ekf15Run, filter_log_from_run, run_ekf15_full, uses_gps_error_states
 from navcore.filters.linalg_small import cholesky, mat_mul_into, mat_vec, solve_rows
 from navcore.engine.nav_types import GpsData, ImuData, Mounting, NavSolution, VariantResult
 from navcore.ins.rotations import euler_from_quat, euler_from_quat_batch
