@@ -35,7 +35,7 @@ from navcore.engine.engine import run_variants  # noqa: E402
 from navcore.filters.config import FilterConfig  # noqa: E402
 from navcore.metrics import TruthTrack, interpolate_truth, position_error_ned  # noqa: E402
 from navcore.engine.nav_types import VARIANTS  # noqa: E402
-from navcore.sim.sim import simulate  # noqa: E402
+from navcore.sim.simulate import simulate  # noqa: E402
 from pipeline.processing.evaluate import metrics_for_results  # noqa: E402
 
 ALIGN_S = 60.0

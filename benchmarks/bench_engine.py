@@ -17,7 +17,7 @@ import numpy as np  # noqa: E402
 
 from navcore.engine import engine  # noqa: E402
 from navcore.filters.config import FilterConfig  # noqa: E402
-from navcore.sim.sim import simulate  # noqa: E402
+from navcore.sim.simulate import simulate  # noqa: E402
 
 
 def main() -> None:

@@ -86,7 +86,7 @@ def phase_paper_vs_full() -> dict:
     from navcore.ins import earth
     from navcore.ins import rotations
     from navcore.ins import strapdown
-    from navcore.sim.sim import simulate
+    from navcore.sim.simulate import simulate
 
     sim = simulate("paper-drive", seed=0)
     dt = np.full(sim.t_s.shape[0], sim.dt)

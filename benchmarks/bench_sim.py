@@ -1,4 +1,4 @@
-"""Benchmark of the simulator (navcore.sim.sim) and of writing the captures (pipeline.sim.simulate).
+"""Benchmark of the simulator (navcore.sim.simulate) and of writing the captures (pipeline.sim.simulate).
 
 Prints the compile cost (first call in a fresh process with an empty numba cache, then in a
 second process reusing the cache), the median of 5 runs of ``simulate("paper-drive")``, the
@@ -23,8 +23,8 @@ RUNS = 5
 
 _FIRST_CALL = (
     "from pipeline import runtime; runtime.apply(); "  # tuned as an insgps process is
-    "import time; t = time.perf_counter(); from navcore.sim import sim; "
-    "sim.simulate('straight', duration_s=60.0); print(time.perf_counter() - t)"
+    "import time; t = time.perf_counter(); from navcore.sim.simulate import simulate; "
+    "simulate('straight', duration_s=60.0); print(time.perf_counter() - t)"
 )
 
 
@@ -51,15 +51,15 @@ def main() -> None:
     from pipeline import runtime
 
     runtime.apply()  # tuned as an insgps process is (pipeline.runtime), before numpy and numba
-    from navcore.sim import sim
+    from navcore.sim.simulate import simulate
     from pipeline.sim.simulate import simulate_capture, write_captures
 
     with tempfile.TemporaryDirectory() as cache:
         cold = _first_call_s(cache)
         warm = _first_call_s(cache)
-    sim.simulate("straight", duration_s=60.0)
-    paper = _median(lambda: sim.simulate("paper-drive"))
-    hour = _median(lambda: sim.simulate("static", duration_s=3600.0), runs=3)
+    simulate("straight", duration_s=60.0)
+    paper = _median(lambda: simulate("paper-drive"))
+    hour = _median(lambda: simulate("static", duration_s=3600.0), runs=3)
     res = simulate_capture("paper-drive")
     with tempfile.TemporaryDirectory() as d:
         write = _median(lambda: write_captures(res, d))

@@ -45,7 +45,8 @@ runtime.apply()  # tuned as an insgps process is (pipeline.runtime), before nump
 from navcore.engine.engine import run_variants  # noqa: E402
 from navcore.filters.config import FilterConfig  # noqa: E402
 from navcore.metrics import wrap_angle  # noqa: E402
-from navcore.sim.sim import RATE_TABLE_RATES_DEG_PER_S, simulate  # noqa: E402
+from navcore.sim.constants import RATE_TABLE_RATES_DEG_PER_S  # noqa: E402
+from navcore.sim.simulate import simulate
 
 VARS = ("ins_only", "feedback", "combined_constrained", "ekf15")
 

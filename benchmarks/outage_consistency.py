@@ -35,7 +35,7 @@ runtime.apply()  # tuned as an insgps process is (pipeline.runtime), before nump
 from navcore.engine.engine import run_variants  # noqa: E402
 from navcore.filters.config import FilterConfig  # noqa: E402
 from navcore.metrics import TruthTrack, interpolate_truth, position_error_ned  # noqa: E402
-from navcore.sim.sim import simulate  # noqa: E402
+from navcore.sim.simulate import simulate  # noqa: E402
 
 START_S = 150.0
 AFTER_S = 150.0

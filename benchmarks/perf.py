@@ -16,7 +16,7 @@ Targets (issue "an hour of recording in under a second"):
 * ``batch`` of 8 one-hour files: ``--jobs 2`` >= 1.7x faster than ``--jobs 1``.
 * ``insgps --help`` start-up < 0.5 s.
 
-Inputs are simulated long drives (``navcore.sim.sim.simulate("long-drive")``) written as
+Inputs are simulated long drives (``navcore.sim.simulate.simulate("long-drive")``) written as
 recordings with the project's input channels (``/imu/raw``, ``/gps/fix``, ``/gps/velocity``,
 ``/gps/quality``), built once and cached in ``--workdir`` (the 24 h simulation takes a few
 minutes); the ingest case writes the simulator's BP3010 + NMEA captures.
@@ -84,7 +84,7 @@ def build_recording(path: Path, duration_s: float, seed: int = 0) -> None:
     as ``insgps ingest`` writes, built straight from the simulator)."""
     import numpy as np
 
-    from navcore.sim.sim import simulate
+    from navcore.sim.simulate import simulate
     from navcore.ins.units import RAD_TO_DEG
     from pipeline.mcap.writer import McapBulkWriter
 

@@ -454,7 +454,7 @@ def write_case(case: Case, directory: Path) -> dict[str, Path]:
 
 def write_sim_recording(path: Path, sim, *, imu_keep=None, imu_t_ns=None, gps_lat=None) -> Path:
     """A recording with the project's input channels written straight from a
-    :class:`navcore.sim.sim.SimResult` (no ingest parser involved).
+    :class:`navcore.sim.simulate.SimResult` (no ingest parser involved).
 
     ``imu_keep`` (N,) bool keeps a subset of IMU samples; ``imu_t_ns`` replaces their log
     times; ``gps_lat`` (M,) rad replaces the fixes' latitudes.

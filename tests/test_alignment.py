@@ -9,7 +9,7 @@ from navcore.ins.earth import normal_gravity, omega_ie_n
 from navcore.filters.config import FilterConfig
 from navcore.engine.nav_types import GpsData, ImuData
 from navcore.ins.rotations import dcm_from_euler
-from navcore.sim.sim import simulate
+from navcore.sim.simulate import simulate
 
 LAT, LON, H = 0.8, 0.1, 200.0
 DT = 1.0 / 64.0

@@ -11,7 +11,7 @@ from navcore.filters.config import FilterConfig
 from navcore.metrics import TruthTrack, evaluate_nav, interpolate_truth, nees_diag, position_error_ned
 from navcore.engine.nav_types import GpsData, ImuData, Mounting
 from navcore.ins.rotations import dcm_from_euler, skew
-from navcore.sim.sim import simulate
+from navcore.sim.simulate import simulate
 
 LAT = np.deg2rad(45.0)
 atol_rad = 1e-12

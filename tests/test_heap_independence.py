@@ -25,7 +25,7 @@ import hashlib
 import numpy as np
 from navcore.engine import engine
 from navcore.filters.config import FilterConfig
-from navcore.sim.sim import simulate
+from navcore.sim.simulate import simulate
 
 drive = simulate("long-drive", seed=1, duration_s=1200)
 imu, gps = drive.imu_data(), drive.gps_data()

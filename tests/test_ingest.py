@@ -15,7 +15,7 @@ import pytest
 from mcap.reader import make_reader
 
 import shared_data
-from navcore.sim.sim import latlon_minute_units
+from navcore.sim.gps import latlon_minute_units
 from pipeline.cli.app import main
 from pipeline.formats.ingest import detect_format, ingest_captures
 from pipeline.sim.simulate import simulate_capture, write_captures

@@ -35,7 +35,7 @@ if mode in ("library", "runtime"):
     out["meta_path_same_after_packages"] = sys.meta_path == meta_before
     out["env_same_after_packages"] = dict(os.environ) == env_before
     # the modules a user's code goes on to import, and a kernel loaded from numba's cache
-    import navcore.engine.engine, navcore.ins.rotations, navcore.sim.sim, pipeline.tables.frames, pipeline.processing.process
+    import navcore.engine.engine, navcore.ins.rotations, navcore.sim.simulate, pipeline.tables.frames, pipeline.processing.process
     import numpy as np
     navcore.ins.rotations.quat_mult(np.array([1.0, 0, 0, 0]), np.array([0.0, 1, 0, 0]))
 import numpy as np

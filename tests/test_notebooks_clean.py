@@ -218,7 +218,7 @@ def test_output_check_catches(extra, expected):
 
 
 @pytest.mark.parametrize("source, expected", [
-    ("import navcore.sim.sim", "import navcore.sim.sim"),
+    ("import navcore.sim.simulate", "import navcore.sim.simulate"),
     ("from navcore.ins.earth import meridian_radius", "from navcore.ins.earth"),
     ("from pipeline.processing.process import process_recording", "process_recording (not public)"),
     ("from pipeline.tables import frames\nimport pipeline.mcap.writer", "pipeline.mcap.writer (not public)"),

@@ -17,7 +17,7 @@ from navcore.filters.measurements import ned_difference
 from navcore.engine.nav_types import ImuData, MEAS_GPS_POS, MODE_FEEDBACK, MODE_FEEDFORWARD
 from navcore.filters.parallel_kf import kf2_model
 from navcore.ins.rotations import dcm_from_euler
-from navcore.sim.sim import simulate
+from navcore.sim.simulate import simulate
 from test_alignment import LAT, LON, H, static_gps, static_imu
 
 H_N = 1.0 / 64.0
@@ -222,7 +222,7 @@ def test_constrained_outage_nhc_white_equivalent():
     from navcore.filters.config import FilterConfig
     from navcore.filters.measurements import nhc_white_equivalent_sigma
     from navcore.engine.nav_types import MEAS_NHC
-    from navcore.sim.sim import simulate
+    from navcore.sim.simulate import simulate
 
     a, b = 100.0, 200.0
     sim = simulate("long-drive", duration_s=260.0, seed=3, outages=[(a, b)])

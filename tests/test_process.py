@@ -25,11 +25,11 @@ def write_sim_recording(path: Path, *, duration_s: float = SIM_DURATION_S, seed:
                         with_imu: bool = True, chunk_size: int | None = None,
                         imu_order: np.ndarray | None = None, imu_nan_rows=(), imu_dup_rows=()) -> Path:
     """A recording with the project's input channels, written straight from
-    :func:`navcore.sim.sim.simulate` (independent of the ingest parsers), plus a foreign JSON
+    :func:`navcore.sim.simulate.simulate` (independent of the ingest parsers), plus a foreign JSON
     channel whose publish times and sequence numbers differ from the defaults.
     ``imu_order`` writes the IMU messages in that order (log times out of order);
     ``imu_nan_rows`` get NaN increments, ``imu_dup_rows`` the log time of the sample before."""
-    from navcore.sim.sim import simulate
+    from navcore.sim.simulate import simulate
     from pipeline.mcap.writer import McapBulkWriter
 
     sim = simulate(scenario, duration_s=duration_s, seed=seed)
@@ -282,7 +282,7 @@ def test_imu_out_of_order_is_sorted_first(tmp_path):
 
 
 def test_engine_inputs_from_recording(recording):
-    from navcore.sim.sim import simulate
+    from navcore.sim.simulate import simulate
     from pipeline.mcap.reader import read_recording
     from pipeline.processing.inputs import engine_inputs
 

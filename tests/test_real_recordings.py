@@ -17,7 +17,7 @@ from navcore.ins.alignment import align
 from navcore.engine.engine import detect_platform, rest_noise
 from navcore.filters.config import FilterConfig
 from navcore.engine.nav_types import GpsData, ImuData
-from navcore.sim.sim import simulate
+from navcore.sim.simulate import simulate
 from pipeline.formats.ingest import GGA_QUALITY_SIGMA_M, sigma_from_quality
 from pipeline.formats.textlogs import gps_to_utc_ns, parse_imu_csv
 

@@ -25,7 +25,7 @@ SERIES_HZ = 16.0
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    from navcore.sim.sim import simulate
+    from navcore.sim.simulate import simulate
     from pipeline.processing.process import process_recording
     from pipeline.sim.simulate import truth_frame
     from pipeline.processing.truth import truth_writer

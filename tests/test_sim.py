@@ -1,4 +1,4 @@
-"""navcore.sim.sim: exact increments (checked by mechanization and by closed forms), truth
+"""navcore.sim.simulate: exact increments (checked by mechanization and by closed forms), truth
 consistency, scenarios, schedules, GPS statistics and representability, determinism."""
 
 import math
@@ -8,7 +8,25 @@ import pytest
 
 from navcore.ins import earth
 from navcore.ins import rotations
-from navcore.sim import sim
+from navcore.sim.constants import (
+    DEFAULT_T0_NS,
+    GEOID_SEPARATION_M,
+    GPS_POS_CORRELATION_S,
+    GPS_POS_GM_SIGMA_NED_M,
+    GPS_POS_SIGMA_NED_M,
+    GPS_POS_WHITE_SIGMA_NED_M,
+    MULTI_POSITION_ORIENTATIONS_DEG,
+    RATE_TABLE_RATES_DEG_PER_S,
+    SCENARIOS,
+    START_HEIGHT_M,
+    START_LAT_RAD,
+    START_LON_RAD,
+    VIBRATION_ACCEL_M_PER_S2,
+    _LEVEL,
+    _RATE,
+)
+from navcore.sim.simulate import simulate
+from navcore.sim.trajectory import _eval_channel
 from navcore.ins import strapdown
 from navcore.imu.profiles import get_profile
 from navcore.ins.units import DEG_TO_RAD
@@ -18,7 +36,7 @@ ATOL_M_12MIN = 1.0  # the must-show figure: ideal increments -> truth within 1 m
 
 @pytest.fixture(scope="module")
 def paper():
-    return sim.simulate("paper-drive", seed=0, outages=None)
+    return simulate("paper-drive", seed=0, outages=None)
 
 
 def _ned(lat, lon, h, ref):
@@ -89,8 +107,8 @@ def test_land_vehicle_has_no_lateral_or_vertical_body_velocity(paper):
 
 
 def test_static_ideal_increments_are_earth_rate_and_gravity():
-    res = sim.simulate("static", duration_s=120.0, seed=1)
-    lat, h = sim.START_LAT_RAD, sim.START_HEIGHT_M
+    res = simulate("static", duration_s=120.0, seed=1)
+    lat, h = START_LAT_RAD, START_HEIGHT_M
     dt = res.dt
     w = earth.OMEGA_IE_RAD_PER_S * np.array([math.cos(lat), 0.0, -math.sin(lat)]) * dt
     np.testing.assert_allclose(res.dtheta_true, np.tile(w, (res.n_samples, 1)), rtol=0, atol=1e-18)
@@ -104,19 +122,19 @@ def test_static_ideal_increments_are_earth_rate_and_gravity():
 
 
 def test_rate_table_increments_and_schedule():
-    n_rates = len(sim.RATE_TABLE_RATES_DEG_PER_S)
+    n_rates = len(RATE_TABLE_RATES_DEG_PER_S)
     D = 3 * 40.0 + 3 * n_rates * 12.0
-    res = sim.simulate("rate-table", duration_s=D, seed=0)
+    res = simulate("rate-table", duration_s=D, seed=0)
     assert res.duration_s == pytest.approx(D, abs=res.dt)
     # per axis: 30 s at rest after remounting (rate 0), then the rate sequence
     assert len(res.schedule) == 3 * (n_rates + 1)
     assert [e["axis"] for e in res.schedule] == ["z"] * (n_rates + 1) + ["x"] * (n_rates + 1) + ["y"] * (n_rates + 1)
     rates = [e["rate_rad_per_s"] for e in res.schedule[: n_rates + 1]]
-    np.testing.assert_allclose(rates, np.r_[0.0, sim.RATE_TABLE_RATES_DEG_PER_S] * DEG_TO_RAD)
+    np.testing.assert_allclose(rates, np.r_[0.0, RATE_TABLE_RATES_DEG_PER_S] * DEG_TO_RAD)
     axis_index = {"x": 0, "y": 1, "z": 2}
     C = rotations.dcm_from_quat_batch(res.truth_q_nb)
-    g = earth.normal_gravity(sim.START_LAT_RAD, sim.START_HEIGHT_M)
-    w_ie_n = earth.omega_ie_n(sim.START_LAT_RAD)
+    g = earth.normal_gravity(START_LAT_RAD, START_HEIGHT_M)
+    w_ie_n = earth.omega_ie_n(START_LAT_RAD)
     for e in res.schedule:
         k0 = int(round(e["t_start_s"] / res.dt))
         k1 = int(round(e["t_end_s"] / res.dt))
@@ -142,11 +160,11 @@ def test_rate_table_increments_and_schedule():
 
 
 def test_multi_position_specific_force_points_each_axis_up_and_down():
-    res = sim.simulate("multi-position", duration_s=6 * 25.0, seed=0)
-    assert len(res.schedule) == len(sim.MULTI_POSITION_ORIENTATIONS_DEG)
-    g = earth.normal_gravity(sim.START_LAT_RAD, sim.START_HEIGHT_M)
+    res = simulate("multi-position", duration_s=6 * 25.0, seed=0)
+    assert len(res.schedule) == len(MULTI_POSITION_ORIENTATIONS_DEG)
+    g = earth.normal_gravity(START_LAT_RAD, START_HEIGHT_M)
     seen = set()
-    for e, (r, p, y) in zip(res.schedule, sim.MULTI_POSITION_ORIENTATIONS_DEG):
+    for e, (r, p, y) in zip(res.schedule, MULTI_POSITION_ORIENTATIONS_DEG):
         assert (e["roll_rad"], e["pitch_rad"], e["yaw_rad"]) == (r * DEG_TO_RAD, p * DEG_TO_RAD, y * DEG_TO_RAD)
         k0 = int(round(e["t_start_s"] / res.dt))
         k1 = int(round(e["t_end_s"] / res.dt))
@@ -159,10 +177,10 @@ def test_multi_position_specific_force_points_each_axis_up_and_down():
     assert seen == {(0, 1), (0, -1), (1, 1), (1, -1), (2, 1), (2, -1)}
 
 
-@pytest.mark.parametrize("scenario", [s for s in sim.SCENARIOS if s != "paper-drive"])
+@pytest.mark.parametrize("scenario", [s for s in SCENARIOS if s != "paper-drive"])
 def test_every_scenario_runs_with_requested_duration_and_ends_at_rest(scenario):
     D = {"rate-table": 3 * 40.0 + 12 * 11.0, "multi-position": 6 * 21.0, "long-drive": 400.0}.get(scenario, 90.0)
-    res = sim.simulate(scenario, duration_s=D, seed=3)
+    res = simulate(scenario, duration_s=D, seed=3)
     assert res.duration_s == pytest.approx(D, abs=1e-9)
     assert res.scenario == scenario
     assert np.all(np.isfinite(res.dtheta_meas)) and np.all(np.isfinite(res.dv_meas))
@@ -180,23 +198,23 @@ def test_every_scenario_runs_with_requested_duration_and_ends_at_rest(scenario):
 
 def test_unknown_inputs_are_rejected():
     with pytest.raises(ValueError, match="valid scenarios"):
-        sim.simulate("moon-walk")
+        simulate("moon-walk")
     with pytest.raises(ValueError, match="valid profiles"):
-        sim.simulate("static", duration_s=10.0, imu_profile="nope")
+        simulate("static", duration_s=10.0, imu_profile="nope")
     with pytest.raises(ValueError):
-        sim.simulate("static", duration_s=10.0, rate_hz=50)
+        simulate("static", duration_s=10.0, rate_hz=50)
     with pytest.raises(ValueError):
-        sim.simulate("static", duration_s=10.0, t0_ns=sim.DEFAULT_T0_NS + 1)
+        simulate("static", duration_s=10.0, t0_ns=DEFAULT_T0_NS + 1)
     with pytest.raises(ValueError):
-        sim.simulate("static", duration_s=10.0, outages=[(5.0, 2.0)])
+        simulate("static", duration_s=10.0, outages=[(5.0, 2.0)])
 
 
 def test_same_seed_identical_other_seed_different():
-    a = sim.simulate("straight", duration_s=60.0, seed=11, gyro_lsb_rad=np.full(3, 2.5e-6),
+    a = simulate("straight", duration_s=60.0, seed=11, gyro_lsb_rad=np.full(3, 2.5e-6),
                      accel_lsb_m_per_s=np.full(3, 5e-5))
-    b = sim.simulate("straight", duration_s=60.0, seed=11, gyro_lsb_rad=np.full(3, 2.5e-6),
+    b = simulate("straight", duration_s=60.0, seed=11, gyro_lsb_rad=np.full(3, 2.5e-6),
                      accel_lsb_m_per_s=np.full(3, 5e-5))
-    c = sim.simulate("straight", duration_s=60.0, seed=12, gyro_lsb_rad=np.full(3, 2.5e-6),
+    c = simulate("straight", duration_s=60.0, seed=12, gyro_lsb_rad=np.full(3, 2.5e-6),
                      accel_lsb_m_per_s=np.full(3, 5e-5))
     for name in ("dtheta_meas", "dv_meas", "counts_gyro", "counts_accel", "gps_lat", "gps_h", "gps_speed"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
@@ -206,7 +224,7 @@ def test_same_seed_identical_other_seed_different():
 
 def test_quantized_measurements_are_counts_times_lsb_and_carry_the_profile_bias():
     lsb_g, lsb_a = np.full(3, 2.5e-6), np.full(3, 5e-5)
-    res = sim.simulate("static", duration_s=300.0, seed=5, gyro_lsb_rad=lsb_g, accel_lsb_m_per_s=lsb_a)
+    res = simulate("static", duration_s=300.0, seed=5, gyro_lsb_rad=lsb_g, accel_lsb_m_per_s=lsb_a)
     np.testing.assert_array_equal(res.dtheta_meas, res.counts_gyro * lsb_g)
     np.testing.assert_array_equal(res.dv_meas, res.counts_accel * lsb_a)
     p = get_profile("table2")
@@ -227,10 +245,10 @@ def test_engine_vibration_only_at_rest_with_engine_on_and_zero_mean(paper):
     assert np.all(vib[~on] == 0.0) and np.all(paper.dtheta_vibration[~on] == 0.0)
     k = slice(64, 59 * 64)  # inside the first rest, away from the tapers
     rms_a = np.sqrt(np.mean((paper.dv_vibration[k] / paper.dt) ** 2, axis=0))
-    assert np.all(rms_a > 0.3 * sim.VIBRATION_ACCEL_M_PER_S2 / np.sqrt(2))
+    assert np.all(rms_a > 0.3 * VIBRATION_ACCEL_M_PER_S2 / np.sqrt(2))
     # sinusoids: the 58 s mean is tiny compared with the amplitude (no fake bias)
     mean_a = paper.dv_vibration[k].sum(axis=0) / (58.0)
-    assert np.all(np.abs(mean_a) < 1e-3 * sim.VIBRATION_ACCEL_M_PER_S2)
+    assert np.all(np.abs(mean_a) < 1e-3 * VIBRATION_ACCEL_M_PER_S2)
 
 
 def test_gps_outage_epochs_and_representable_values(paper):
@@ -244,7 +262,7 @@ def test_gps_outage_epochs_and_representable_values(paper):
     for a in (g.gps_lat[fix], g.gps_lon[fix]):
         u = np.abs(a) / DEG_TO_RAD * 60e7
         assert np.max(np.abs(u - np.rint(u))) < 1e-4
-    alt_mm = (g.gps_h[fix] - sim.GEOID_SEPARATION_M) * 1000.0
+    alt_mm = (g.gps_h[fix] - GEOID_SEPARATION_M) * 1000.0
     assert np.max(np.abs(alt_mm - np.rint(alt_mm))) < 1e-6
     kn = g.gps_speed[fix] / (1852.0 / 3600.0) * 1000.0
     assert np.max(np.abs(kn - np.rint(kn))) < 1e-6
@@ -252,18 +270,18 @@ def test_gps_outage_epochs_and_representable_values(paper):
 
 
 def test_gps_noise_statistics_match_the_model():
-    res = sim.simulate("static", duration_s=3600.0, seed=2, rate_hz=8)  # GPS needs no fast IMU
+    res = simulate("static", duration_s=3600.0, seed=2, rate_hz=8)  # GPS needs no fast IMU
     fix = res.gps_fix_quality > 0
-    lat, lon, h = sim.START_LAT_RAD, sim.START_LON_RAD, sim.START_HEIGHT_M
+    lat, lon, h = START_LAT_RAD, START_LON_RAD, START_HEIGHT_M
     e = earth.lla_to_ned(res.gps_lat[fix], res.gps_lon[fix], res.gps_h[fix], lat, lon, h)
     # first differences: Var = 2 s_w^2 + 2 s_gm^2 (1 - phi), independent of the slow GM level
-    phi = math.exp(-1.0 / sim.GPS_POS_CORRELATION_S)
-    expect = np.sqrt(2 * sim.GPS_POS_WHITE_SIGMA_NED_M**2 + 2 * sim.GPS_POS_GM_SIGMA_NED_M**2 * (1 - phi))
+    phi = math.exp(-1.0 / GPS_POS_CORRELATION_S)
+    expect = np.sqrt(2 * GPS_POS_WHITE_SIGMA_NED_M**2 + 2 * GPS_POS_GM_SIGMA_NED_M**2 * (1 - phi))
     np.testing.assert_allclose(np.diff(e, axis=0).std(axis=0), expect, rtol=0.06)
     # lag-1 correlation of the position error: (s_gm^2 phi) / (s_gm^2 + s_w^2)
     x = e - e.mean(axis=0)
     rho = np.sum(x[1:] * x[:-1], axis=0) / np.sum(x * x, axis=0)
-    rho_expect = sim.GPS_POS_GM_SIGMA_NED_M**2 * phi / sim.GPS_POS_SIGMA_NED_M**2
+    rho_expect = GPS_POS_GM_SIGMA_NED_M**2 * phi / GPS_POS_SIGMA_NED_M**2
     np.testing.assert_allclose(rho, rho_expect, atol=0.06)
     # velocity noise: horizontal speed of a static receiver is Rayleigh, mean s sqrt(pi/2)
     np.testing.assert_allclose(res.gps_speed[fix].mean(), 0.05 * math.sqrt(math.pi / 2), rtol=0.05)
@@ -272,15 +290,15 @@ def test_gps_noise_statistics_match_the_model():
 def test_segments_and_channels_closed_forms():
     # one rate step of D over T: value after the step is D (t - t_a - T/2)
     dt = 1 / 64
-    steps = np.array([[sim._RATE, 1.0, 2.0, 0.3], [sim._LEVEL, 0.5, 1.0, 2.0]])
+    steps = np.array([[_RATE, 1.0, 2.0, 0.3], [_LEVEL, 0.5, 1.0, 2.0]])
     t = np.arange(0, 6 * 64 + 1) * dt
-    x, xd, xdd = sim._eval_channel(steps[:1], t)
+    x, xd, xdd = _eval_channel(steps[:1], t)
     after = t >= 3.0
     np.testing.assert_allclose(x[after], 0.3 * (t[after] - 1.0 - 1.0), atol=1e-14)
     np.testing.assert_allclose(xd[after], 0.3, atol=1e-15)
     # numerical derivative of the value equals the rate everywhere (smooth shape)
     np.testing.assert_allclose(np.gradient(x, dt)[1:-1], xd[1:-1], atol=1e-4)
-    y, yd, ydd = sim._eval_channel(steps[1:], t)
+    y, yd, ydd = _eval_channel(steps[1:], t)
     np.testing.assert_allclose(y[t >= 1.5], 2.0, atol=1e-15)
     np.testing.assert_allclose(yd.sum() * dt, 2.0, rtol=1e-12)
     assert yd.max() == pytest.approx(2 * 2.0 / 1.0, rel=1e-3)  # peak rate 2 D / T

@@ -10,7 +10,7 @@ from navcore.filters.config import FilterConfig
 from navcore.filters.kalman import correct, predict
 from navcore.metrics import TruthTrack, evaluate_nav
 from navcore.engine.nav_types import Mounting
-from navcore.sim.sim import simulate
+from navcore.sim.simulate import simulate
 from navcore.filters.smoother import rts_closed_loop, smooth_run
 
 

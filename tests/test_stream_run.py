@@ -14,7 +14,7 @@ import pytest
 
 from navcore.engine import engine
 from navcore.filters.config import FilterConfig
-from navcore.sim.sim import simulate
+from navcore.sim.simulate import simulate
 
 CONFIG = FilterConfig.from_profile("table2")
 PAPER = ("ins_only", "feedback", "feedforward", "combined", "combined_constrained")

@@ -13,7 +13,7 @@ Files written into the output directory (each atomically, :mod:`pipeline.mcap.at
     ``start_time_ns + k * 1e9 / rate_hz``.
 ``gps.nmea``
     GGA, RMC and VTG at 1 Hz (GP talker, CRLF, checksums), with the precision the
-    simulator rounds to (:func:`navcore.sim.sim.nmea_representable`): latitude/longitude
+    simulator rounds to (:func:`navcore.sim.gps.nmea_representable`): latitude/longitude
     ``ddmm.mmmmmmm``, GGA altitude above MSL with 3 decimals and the constant geoid
     separation (``h = alt + sep``), speed in knots with 3 decimals, course with 2.  During
     an outage: GGA with fix quality 0, no position, 0 satellites and HDOP 99.99; RMC
@@ -38,7 +38,19 @@ from pathlib import Path
 
 import numpy as np
 
-from navcore.sim import sim as _sim
+from navcore.sim.constants import (
+    GPS_POS_CORRELATION_S,
+    GPS_POS_SIGMA_NED_M,
+    GPS_VEL_SIGMA_NED_M_PER_S,
+    NMEA_ALT_DECIMALS,
+    NMEA_COURSE_DEG_DECIMALS,
+    NMEA_HDOP_DECIMALS,
+    NMEA_LATLON_MINUTE_DECIMALS,
+    NMEA_NO_FIX_HDOP,
+    NMEA_SPEED_KNOT_DECIMALS,
+)
+from navcore.sim.gps import latlon_minute_units
+from navcore.sim.simulate import SimResult, simulate
 from navcore.ins.units import KNOT_TO_M_PER_S, RAD_TO_DEG, S_TO_NS
 from schemas.bp3010 import LAYOUT
 
@@ -71,7 +83,7 @@ POSITIONS_FILE = "positions.csv"
 SCENARIO_FORMAT = "insgps-scenario/1"
 
 #: HDOP written in a GGA sentence without a fix (as u-blox receivers do).
-NO_FIX_HDOP_TEXT = f"{_sim.NMEA_NO_FIX_HDOP:.2f}"
+NO_FIX_HDOP_TEXT = f"{NMEA_NO_FIX_HDOP:.2f}"
 
 
 def simulate_capture(
@@ -82,8 +94,8 @@ def simulate_capture(
     outages: list[tuple[float, float]] | None = None,
     t0_ns: int | None = None,
     rate_hz: int = 64,
-) -> _sim.SimResult:
-    """:func:`navcore.sim.sim.simulate` with the BP3010 LSBs of :data:`LAYOUT` (scaled to
+) -> SimResult:
+    """:func:`navcore.sim.simulate.simulate` with the BP3010 LSBs of :data:`LAYOUT` (scaled to
     ``rate_hz``), so that the result carries the int16 counts the frames hold.
 
     Raises
@@ -95,7 +107,7 @@ def simulate_capture(
         raise ConfigError(f"rate {rate_hz} Hz not one of {LAYOUT.rate_codes_hz}")
     scale = LAYOUT.lsb_scale(rate_hz)
     try:
-        return _sim.simulate(
+        return simulate(
             scenario, duration_s=duration_s, seed=seed, imu_profile=imu_profile, outages=outages,
             t0_ns=t0_ns, rate_hz=rate_hz,
             gyro_lsb_rad=LAYOUT.gyro_lsb_rad * scale, accel_lsb_m_per_s=LAYOUT.accel_lsb_m_per_s * scale,
@@ -104,12 +116,12 @@ def simulate_capture(
         raise ConfigError(str(e)) from None
 
 
-def _require_counts(res: _sim.SimResult) -> None:
+def _require_counts(res: SimResult) -> None:
     if res.counts_gyro is None:
         raise ConfigError("the simulation has no int16 counts: run it with the frame LSBs (simulate_capture)")
 
 
-def status_bytes(res: _sim.SimResult) -> np.ndarray:
+def status_bytes(res: SimResult) -> np.ndarray:
     """Status byte of every frame: saturation bits and the rate code. (N,) uint8."""
     _require_counts(res)
     code = LAYOUT.rate_codes_hz.index(int(res.rate_hz))
@@ -119,7 +131,7 @@ def status_bytes(res: _sim.SimResult) -> np.ndarray:
     return st
 
 
-def build_frames(res: _sim.SimResult, first_counter: int = 0) -> bytes:
+def build_frames(res: SimResult, first_counter: int = 0) -> bytes:
     """The BP3010 byte stream of a simulation (``N * LAYOUT.frame_length`` bytes)."""
     _require_counts(res)
     n = res.n_samples
@@ -136,7 +148,7 @@ def build_frames(res: _sim.SimResult, first_counter: int = 0) -> bytes:
     return fr.tobytes()
 
 
-def sidecar_doc(res: _sim.SimResult, first_counter: int = 0) -> dict:
+def sidecar_doc(res: SimResult, first_counter: int = 0) -> dict:
     """The logger's sidecar: UTC time of the first frame's sample (end of its interval)."""
     dt_ns = S_TO_NS // int(res.rate_hz)
     start = int(res.t0_ns) + dt_ns
@@ -155,13 +167,13 @@ def nmea_checksum(body: str) -> str:
 
 
 def _latlon_text(angle_rad: float, deg_digits: int, pos: str, neg: str) -> tuple[str, str]:
-    negative, deg, units = _sim.latlon_minute_units(np.array([angle_rad]))
-    d = _sim.NMEA_LATLON_MINUTE_DECIMALS
+    negative, deg, units = latlon_minute_units(np.array([angle_rad]))
+    d = NMEA_LATLON_MINUTE_DECIMALS
     whole, frac = divmod(int(units[0]), 10**d)
     return f"{int(deg[0]):0{deg_digits}d}{whole:02d}.{frac:0{d}d}", (neg if negative[0] else pos)
 
 
-def nmea_sentences(res: _sim.SimResult) -> list[str]:
+def nmea_sentences(res: SimResult) -> list[str]:
     """GGA, RMC, VTG per GPS epoch, each ``$...*hh`` without line end."""
     out = []
     sep = res.geoid_separation_m
@@ -174,12 +186,12 @@ def nmea_sentences(res: _sim.SimResult) -> list[str]:
         if res.gps_fix_quality[k] > 0:
             lat, ns_ = _latlon_text(res.gps_lat[k], 2, "N", "S")
             lon, ew = _latlon_text(res.gps_lon[k], 3, "E", "W")
-            alt = f"{res.gps_alt_msl[k]:.{_sim.NMEA_ALT_DECIMALS}f}"
+            alt = f"{res.gps_alt_msl[k]:.{NMEA_ALT_DECIMALS}f}"
             kn_val = res.gps_speed[k] / KNOT_TO_M_PER_S
-            kn = f"{kn_val:.{_sim.NMEA_SPEED_KNOT_DECIMALS}f}"
+            kn = f"{kn_val:.{NMEA_SPEED_KNOT_DECIMALS}f}"
             kmh = f"{res.gps_speed[k] * 3.6:.3f}"
-            crs = f"{res.gps_course[k] * RAD_TO_DEG:.{_sim.NMEA_COURSE_DEG_DECIMALS}f}"
-            hdop = f"{res.gps_hdop[k]:.{_sim.NMEA_HDOP_DECIMALS}f}"
+            crs = f"{res.gps_course[k] * RAD_TO_DEG:.{NMEA_COURSE_DEG_DECIMALS}f}"
+            hdop = f"{res.gps_hdop[k]:.{NMEA_HDOP_DECIMALS}f}"
             gga = ["GPGGA", hms, lat, ns_, lon, ew, str(int(res.gps_fix_quality[k])),
                    f"{int(res.gps_num_sats[k]):02d}", hdop, alt, "M", f"{sep:.1f}", "M", "", ""]
             rmc = ["GPRMC", hms, "A", lat, ns_, lon, ew, kn, crs, date, "", "", "A"]
@@ -194,7 +206,7 @@ def nmea_sentences(res: _sim.SimResult) -> list[str]:
     return out
 
 
-def truth_frame(res: _sim.SimResult):
+def truth_frame(res: SimResult):
     """The truth as a polars DataFrame at the IMU rate (columns: module docstring)."""
     import polars as pl
 
@@ -217,7 +229,7 @@ def truth_frame(res: _sim.SimResult):
     )
 
 
-def _schedule_rows(res: _sim.SimResult) -> tuple[str | None, list[dict]]:
+def _schedule_rows(res: SimResult) -> tuple[str | None, list[dict]]:
     rows = []
     kind = None
     for e in res.schedule:
@@ -233,7 +245,7 @@ def _schedule_rows(res: _sim.SimResult) -> tuple[str | None, list[dict]]:
     return kind, rows
 
 
-def scenario_doc(res: _sim.SimResult, files: list[str] | None = None) -> dict:
+def scenario_doc(res: SimResult, files: list[str] | None = None) -> dict:
     """``scenario.json``: what was simulated, with units in the key names."""
     i = res.initial
     _, rows = _schedule_rows(res)
@@ -254,9 +266,9 @@ def scenario_doc(res: _sim.SimResult, files: list[str] | None = None) -> dict:
         "engine_on_s": [[a, b] for a, b in res.engine_intervals],
         "schedule": rows,
         "geoid_separation_m": res.geoid_separation_m,
-        "gps_sigma_pos_ned_m": _sim.GPS_POS_SIGMA_NED_M.tolist(),
-        "gps_sigma_vel_ned_m_per_s": _sim.GPS_VEL_SIGMA_NED_M_PER_S.tolist(),
-        "gps_pos_correlation_s": _sim.GPS_POS_CORRELATION_S,
+        "gps_sigma_pos_ned_m": GPS_POS_SIGMA_NED_M.tolist(),
+        "gps_sigma_vel_ned_m_per_s": GPS_VEL_SIGMA_NED_M_PER_S.tolist(),
+        "gps_pos_correlation_s": GPS_POS_CORRELATION_S,
         "initial_state": {
             "lat_deg": i.lat * RAD_TO_DEG,
             "lon_deg": i.lon * RAD_TO_DEG,
@@ -279,7 +291,7 @@ def _csv(rows: list[dict]) -> bytes:
     return ("\n".join(lines) + "\n").encode("ascii")
 
 
-def write_captures(res: _sim.SimResult, outdir: str | Path, first_counter: int = 0) -> dict[str, Path]:
+def write_captures(res: SimResult, outdir: str | Path, first_counter: int = 0) -> dict[str, Path]:
     """Write every capture of a simulation into ``outdir`` (created if needed).
 
     Returns
@@ -326,7 +338,7 @@ def write_captures(res: _sim.SimResult, outdir: str | Path, first_counter: int =
     return files
 
 
-def summary(res: _sim.SimResult, files: dict[str, Path]) -> dict:
+def summary(res: SimResult, files: dict[str, Path]) -> dict:
     """Machine-readable summary of a run of ``insgps simulate``."""
     return {
         "scenario": res.scenario,
