@@ -15,7 +15,8 @@ runtime.apply()  # tuned as an insgps process is (pipeline.runtime), before nump
 
 import numpy as np  # noqa: E402
 
-from navcore.engine import engine  # noqa: E402
+from navcore.engine.engine import run_prepared  # noqa: E402
+from navcore.engine.prepare import prepare  # noqa: E402
 from navcore.filters.config import FilterConfig  # noqa: E402
 from navcore.sim.simulate import simulate  # noqa: E402
 
@@ -28,18 +29,18 @@ def main() -> None:
     s = simulate("long-drive", duration_s=args.duration, seed=0)
     c = FilterConfig.from_profile()
     t0 = time.perf_counter()
-    prep = engine.prepare(s.imu_data(), s.gps_data(), c)
+    prep = prepare(s.imu_data(), s.gps_data(), c)
     t_prep = time.perf_counter() - t0
     print(f"{len(s.t_s)} IMU samples; prepare (calibration, alignment, rest detection): {t_prep:.3f} s")
     for name in ("ins_only", "feedback", "combined", "combined_constrained", "ekf15", "smoother"):
         t0 = time.perf_counter()
-        engine.run_prepared(name, prep)  # compile / load the cache
+        run_prepared(name, prep)  # compile / load the cache
         t_first = time.perf_counter() - t0
         times, cpu = [], []
         for _ in range(args.repeat):
             t0 = time.perf_counter()
             c0 = time.process_time()
-            engine.run_prepared(name, prep)
+            run_prepared(name, prep)
             cpu.append(time.process_time() - c0)
             times.append(time.perf_counter() - t0)
         med = float(np.median(times))

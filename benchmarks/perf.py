@@ -233,7 +233,8 @@ def child_main(argv: list[str]) -> int:
         return 0
     if what == "engine":
         # mechanization alone (ins_only) and mechanization + filters (default variant)
-        from navcore.engine import engine
+        from navcore.engine.engine import run_prepared
+        from navcore.engine.prepare import prepare
         from navcore.filters.config import FilterConfig
         from pipeline.processing.config import default_variant
         from pipeline.processing.inputs import read_engine_inputs
@@ -244,11 +245,11 @@ def child_main(argv: list[str]) -> int:
         res = {}
         for rep in range(2):  # first pass loads numba's cache; the second is reported
             t0 = time.perf_counter()
-            prep = engine.prepare(inp.imu, inp.gps, cfg, inp.mounting)
+            prep = prepare(inp.imu, inp.gps, cfg, inp.mounting)
             t1 = time.perf_counter()
-            r_ins = engine.run_prepared("ins_only", prep)
+            r_ins = run_prepared("ins_only", prep)
             t2 = time.perf_counter()
-            r_def = engine.run_prepared(DEFAULT_VARIANT, prep)
+            r_def = run_prepared(DEFAULT_VARIANT, prep)
             t3 = time.perf_counter()
             res = {"prepare_s": t1 - t0, "ins_only_s": t2 - t1, "default_s": t3 - t2}
         n = inp.imu.t_s.shape[0]

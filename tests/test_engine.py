@@ -6,7 +6,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from navcore.engine import engine
+from navcore.engine.engine import _PaperRun, _run_paper, run_variant, run_variants
+from navcore.engine.prepare import prepare
+from navcore.engine.preprocess import calibrate_increments
 from navcore.filters.config import FilterConfig
 from navcore.engine.nav_types import MODE_NAMES, ImuData
 from navcore.sim.simulate import simulate
@@ -36,7 +38,7 @@ def test_calibration_inverts_the_imu_error_model():
     imu = ImuData(t_s=np.cumsum(dt), dtheta_b=meas_w * dt[:, None], dv_b=meas_f * dt[:, None], dt_s=dt)
     c = CONFIG.replace(gyro_bias_rad_per_s=bg, gyro_scale_ppm=sg, gyro_misalignment_rad=Mg,
                        accel_bias_m_per_s2=ba, accel_scale_ppm=sa, accel_misalignment_rad=Ma)
-    out = engine.calibrate_increments(imu, c)
+    out = calibrate_increments(imu, c)
     np.testing.assert_allclose(out.dtheta_b, w * dt[:, None], atol=1e-15)
     np.testing.assert_allclose(out.dv_b, f * dt[:, None], atol=1e-13)
     assert not np.shares_memory(out.dtheta_b, imu.dtheta_b)
@@ -44,7 +46,7 @@ def test_calibration_inverts_the_imu_error_model():
 
 def test_variant_results_follow_the_contract(drive):
     s = drive
-    res = engine.run_variants(PAPER, s.imu_data(), s.gps_data(), CONFIG)
+    res = run_variants(PAPER, s.imu_data(), s.gps_data(), CONFIG)
     n = len(s.t_s)
     assert list(res) == list(PAPER)
     for name, r in res.items():
@@ -75,13 +77,13 @@ def test_variant_results_follow_the_contract(drive):
 
 def test_final_covariances_symmetric_positive_definite(drive):
     s = drive
-    prep = engine.prepare(s.imu_data(), s.gps_data(), CONFIG)
+    prep = prepare(s.imu_data(), s.gps_data(), CONFIG)
     from navcore.filters import parallel_kf as pk
 
-    out = engine._run_paper("combined_constrained", prep)
+    out = _run_paper("combined_constrained", prep)
     assert out.alignment["n_fixes_rejected"] == 0
     # rerun the kernel for its final covariances (the carried state after the last sample)
-    run = engine._PaperRun("combined_constrained", prep, float(prep.imu.t_s[0]), float(prep.imu.dt_s[0]))
+    run = _PaperRun("combined_constrained", prep, float(prep.imu.t_s[0]), float(prep.imu.dt_s[0]))
     run.step(prep.imu, prep.rest_flag)
     for P in (run.state["P1"], run.state["P2"]):
         assert np.array_equal(P, P.T)
@@ -92,10 +94,10 @@ def test_bad_inputs_raise(drive):
     s = drive
     imu = s.imu_data()
     with pytest.raises(ValueError, match="unknown variant"):
-        engine.run_variant("kalman", imu, s.gps_data(), CONFIG)
+        run_variant("kalman", imu, s.gps_data(), CONFIG)
     dth = imu.dtheta_b.copy()
     dth[5, 1] = np.nan
     with pytest.raises(ValueError, match="non-finite"):
-        engine.run_variant("feedback", replace(imu, dtheta_b=dth), s.gps_data(), CONFIG)
+        run_variant("feedback", replace(imu, dtheta_b=dth), s.gps_data(), CONFIG)
     with pytest.raises(ValueError, match="start position"):
-        engine.run_variant("feedback", imu, None, CONFIG)
+        run_variant("feedback", imu, None, CONFIG)

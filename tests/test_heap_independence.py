@@ -23,14 +23,14 @@ ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = r"""
 import hashlib
 import numpy as np
-from navcore.engine import engine
+from navcore.engine.engine import run_variants
 from navcore.filters.config import FilterConfig
 from navcore.sim.simulate import simulate
 
 drive = simulate("long-drive", seed=1, duration_s=1200)
 imu, gps = drive.imu_data(), drive.gps_data()
 names = ("feedback", "feedforward", "combined", "combined_constrained", "ekf15")
-res = engine.run_variants(names, imu, gps, FilterConfig.from_profile("table2"))
+res = run_variants(names, imu, gps, FilterConfig.from_profile("table2"))
 kinds = {e.kind for r in res.values() for e in r.events}
 assert "filter_reset" in kinds, kinds  # the gate recovery ran
 assert np.isnan(np.asarray(gps.vel_n)[:, 2]).all()  # no down velocity

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import scipy.stats
 
-from navcore.engine import engine
+from navcore.engine.engine import run_variant, run_variants
 from navcore.ins.earth import lla_to_ned
 from navcore.filters.config import FilterConfig
 from navcore.filters.kalman import van_loan
@@ -71,7 +71,7 @@ def test_static_imu_gyro_drift_estimate_converges_to_the_true_bias():
     imu = static_imu(T, 0.0, 0.0, 0.3, b_g, np.zeros(3), CONFIG, seed=7)
     init = dict(gyro_bias_rad_per_s=np.zeros(3), gyro_bias_sigma_rad_per_s=5e-4,
                 roll=0.0, pitch=0.0, yaw=0.3, lat=LAT, lon=LON, h=H)
-    r = engine.run_variant("feedback", imu, static_gps(T, 8), CONFIG, initial=init)
+    r = run_variant("feedback", imu, static_gps(T, 8), CONFIG, initial=init)
     est = r.filt.ins_error[-1, 9:12]
     sig = r.filt.ins_error_sigma[-1, 9:12]
     # x and y drifts tilt the platform and are observed through the velocity; the z drift
@@ -88,7 +88,7 @@ def test_constant_velocity_drive_estimates_an_initial_tilt(straight):
     err0 = np.radians([0.5, -0.4])
     init = dict(roll=s.truth_roll[0] + err0[0], pitch=s.truth_pitch[0] + err0[1],
                 gyro_bias_rad_per_s=np.zeros(3), tilt_sigma_rad=np.radians(1.0))
-    r = engine.run_variant("feedback", imu, s.gps_data(), CONFIG, initial=init)
+    r = run_variant("feedback", imu, s.gps_data(), CONFIG, initial=init)
     rp_err = r.nav.euler_rad[:, :2] - np.c_[s.truth_roll, s.truth_pitch]
     t = r.nav.t_s
     np.testing.assert_allclose(rp_err[0], err0, atol=1e-9)
@@ -100,7 +100,7 @@ def test_constant_velocity_drive_estimates_an_initial_tilt(straight):
 
 def test_combined_switches_exactly_at_outage_start_and_end(straight):
     s = straight
-    r = engine.run_variant("combined", s.imu_data(), s.gps_data(), CONFIG)
+    r = run_variant("combined", s.imu_data(), s.gps_data(), CONFIG)
     sw = [(e.t_s, e.message) for e in r.events if e.kind == "mode_switch"]
     # last fix at 99 s; the outage is declared once no fix came for more than 1.5 s, i.e.
     # at the first 0.5 s epoch after 100.5 s; feedback again at the first fix (130 s)
@@ -117,7 +117,7 @@ def test_combined_switches_exactly_at_outage_start_and_end(straight):
 
 def test_feedforward_leaves_the_ins_untouched(straight):
     s = straight
-    res = engine.run_variants(["ins_only", "feedforward"], s.imu_data(), s.gps_data(), CONFIG)
+    res = run_variants(["ins_only", "feedforward"], s.imu_data(), s.gps_data(), CONFIG)
     ins, ff = res["ins_only"], res["feedforward"]
     assert np.all(ff.nav.mode == MODE_FEEDFORWARD)
     # at each filter epoch: output = INS - KF1 estimate, and the INS is ins_only's
@@ -132,7 +132,7 @@ def test_feedforward_leaves_the_ins_untouched(straight):
 
 def test_position_nees_of_the_combined_filter_is_consistent():
     s = simulate("straight", duration_s=300.0, seed=4, outages=[])
-    r = engine.run_variant("combined", s.imu_data(), s.gps_data(), CONFIG)
+    r = run_variant("combined", s.imu_data(), s.gps_data(), CONFIG)
     e = _ned_error(r.nav, s)
     t = r.nav.t_s
     sel = (t > 30.0) & (np.arange(len(t)) % 32 == 0)
@@ -152,7 +152,7 @@ def test_gate_rejects_a_100_m_outlier(straight):
     lat = gps.lat_rad.copy()
     lat[k] += 100.0 / 6.36e6   # 100 m north
     bad = replace(gps, lat_rad=lat)
-    r = engine.run_variant("combined", s.imu_data(), bad, CONFIG)
+    r = run_variant("combined", s.imu_data(), bad, CONFIG)
     inn = r.innovations
     pos = inn.kind == MEAS_GPS_POS
     hit = pos & np.isclose(inn.t_s, gps.t_s[k])
@@ -180,7 +180,7 @@ def test_zero_angular_rate_update_holds_the_heading_at_rest():
     ini = dict(lat=float(sim.truth_lat[0]), lon=float(sim.truth_lon[0]), h=float(sim.truth_h[0]),
                yaw=float(sim.truth_yaw[0]), v_n=np.zeros(3), gyro_bias_rad_per_s=np.zeros(3),
                gyro_bias_sigma_rad_per_s=np.full(3, 2.0e-4))
-    res = engine.run_variants(["ins_only", "feedback"], imu, None, cfg, initial=ini)
+    res = run_variants(["ins_only", "feedback"], imu, None, cfg, initial=ini)
     drift = bg[2] * sim.duration_s  # 0.03 rad = 1.7 deg
     yaw_free = res["ins_only"].nav.euler_rad[-1, 2] - sim.truth_yaw[-1]
     yaw_kf = res["feedback"].nav.euler_rad[-1, 2] - sim.truth_yaw[-1]
@@ -204,7 +204,7 @@ def test_kf2_velocity_states_stay_consistent_over_hours():
     g = s.gps_data()
     m = s.gps_fix_quality > 0
     g = GpsData(g.t_s, g.lat_rad, g.lon_rad, g.height_m, s.gps_vel_n[m], g.sigma_pos_ned_m, g.sigma_vel_ned_m_per_s)
-    r = engine.run_variants(["feedback"], s.imu_data(), g, FilterConfig.from_profile("table2"))["feedback"]
+    r = run_variants(["feedback"], s.imu_data(), g, FilterConfig.from_profile("table2"))["feedback"]
     inn = r.innovations
     k = inn.kind == 1  # MEAS_GPS_VEL
     assert MEAS_GPS_VEL == 1

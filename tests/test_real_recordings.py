@@ -14,7 +14,7 @@ import pytest
 
 import shared_data
 from navcore.ins.alignment import align
-from navcore.engine.engine import detect_platform, rest_noise
+from navcore.engine.preprocess import detect_platform, rest_noise
 from navcore.filters.config import FilterConfig
 from navcore.engine.nav_types import GpsData, ImuData
 from navcore.sim.simulate import simulate
@@ -270,7 +270,7 @@ def test_no_time_offset_from_noise():
 
 
 def test_gnss_velocity_lag_recovered():
-    from navcore.engine.engine import gnss_velocity_lag
+    from navcore.engine.preprocess import gnss_velocity_lag
 
     s = simulate("figure-eight", duration_s=300.0, seed=1)
     g = _rtk_gps(s, sigma_m=0.01)
@@ -310,7 +310,8 @@ def test_no_cascade_of_rejections_on_a_consumer_mems_drive():
     """The paper's drive with a consumer-grade IMU at the limits (1 deg/s, 0.3 m/s^2 turn-on
     biases, 1 % scale factors; ``consumer`` profile) and engine vibration: the generic
     defaults keep every fix; the BP3010's Table II noise model loses the GPS in cascades."""
-    from navcore.engine.engine import _run_buffered, prepare
+    from navcore.engine.engine import _run_buffered
+    from navcore.engine.prepare import prepare
     from navcore.engine.nav_types import MEAS_GPS_POS, MEAS_GPS_VEL
 
     s = simulate("paper-drive", seed=3, imu_profile="consumer")
@@ -353,7 +354,8 @@ def test_process_platform_and_heading_options(tmp_path):
 def test_gnss_reacquired_at_the_first_fix_after_an_outage():
     """An IMU far worse than its noise model (Table II noise on a consumer unit): after the
     paper drive's 100 s outage the first fixes are taken, not rejected until three in a row."""
-    from navcore.engine.engine import _run_buffered, prepare
+    from navcore.engine.engine import _run_buffered
+    from navcore.engine.prepare import prepare
     from navcore.engine.nav_types import MEAS_GPS_POS
 
     s = simulate("paper-drive", seed=3, imu_profile="consumer")

@@ -12,7 +12,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from navcore.engine import engine
+from navcore.engine.engine import StreamRun, concat_results, run_variant, run_variants
+from navcore.engine.preprocess import slice_imu
 from navcore.filters.config import FilterConfig
 from navcore.sim.simulate import simulate
 
@@ -48,21 +49,21 @@ def _assert_same(a, b):
 @pytest.mark.parametrize("sizes,seed", [((1,), 0), ((7, 33, 64, 1000), 1), ((20000,), 2)])
 def test_windows_equal_one_pass(drive, sizes, seed):
     imu, gps = drive.imu_data(), drive.gps_data()
-    whole = engine.run_variants(PAPER, imu, gps, CONFIG)
+    whole = run_variants(PAPER, imu, gps, CONFIG)
     n = len(imu.t_s)
     if sizes == (1,):  # every sample its own window: only the first 3000 samples
-        imu = engine.slice_imu(imu, 0, 3000)
-        whole = engine.run_variants(PAPER, imu, gps, CONFIG)
+        imu = slice_imu(imu, 0, 3000)
+        whole = run_variants(PAPER, imu, gps, CONFIG)
         n = 3000
-    sr = engine.StreamRun(PAPER, imu, gps, CONFIG)
+    sr = StreamRun(PAPER, imu, gps, CONFIG)
     parts = {name: [] for name in PAPER}
     for a, b in _windows(n, sizes, seed):
-        for name, r in sr.feed(engine.slice_imu(imu, a, b)).items():
+        for name, r in sr.feed(slice_imu(imu, a, b)).items():
             parts[name].append(r)
     for name, r in sr.finish().items():
         parts[name].append(r)
     for name in PAPER:
-        _assert_same(engine.concat_results(parts[name]), whole[name])
+        _assert_same(concat_results(parts[name]), whole[name])
     # the drive has what makes windows hard: rest (ZUPT), an outage (mode switches)
     kinds = {e.kind for e in whole["combined_constrained"].events}
     if sizes != (1,):
@@ -73,10 +74,10 @@ def test_gap_between_windows_is_an_event(drive):
     imu, gps = drive.imu_data(), drive.gps_data()
     n = len(imu.t_s)
     cut = n // 2
-    sr = engine.StreamRun(["feedback"], imu, gps, CONFIG)
+    sr = StreamRun(["feedback"], imu, gps, CONFIG)
     ev = []
     for a, b in ((0, cut), (cut + 64, n)):  # one second missing at the boundary
-        for r in sr.feed(engine.slice_imu(imu, a, b)).values():
+        for r in sr.feed(slice_imu(imu, a, b)).values():
             ev += r.events
     for r in sr.finish().values():
         ev += r.events
@@ -86,19 +87,19 @@ def test_gap_between_windows_is_an_event(drive):
 
 def test_buffered_variants_and_bad_windows(drive):
     imu, gps = drive.imu_data(), drive.gps_data()
-    imu = engine.slice_imu(imu, 0, 64 * 200)
-    sr = engine.StreamRun(["ekf15", "feedback"], imu, gps, CONFIG)
+    imu = slice_imu(imu, 0, 64 * 200)
+    sr = StreamRun(["ekf15", "feedback"], imu, gps, CONFIG)
     out = sr.feed(imu)
     assert set(out) == {"feedback"}  # the EKF waits for the whole recording
     fin = sr.finish()
     assert "ekf15" in fin
-    whole = engine.run_variant("ekf15", imu, gps, CONFIG)
+    whole = run_variant("ekf15", imu, gps, CONFIG)
     assert np.array_equal(fin["ekf15"].nav.lat_rad, whole.nav.lat_rad)
-    sr = engine.StreamRun(["feedback"], imu, gps, CONFIG)
-    sr.feed(engine.slice_imu(imu, 0, 100))
+    sr = StreamRun(["feedback"], imu, gps, CONFIG)
+    sr.feed(slice_imu(imu, 0, 100))
     with pytest.raises(ValueError, match="increasing"):
-        sr.feed(engine.slice_imu(imu, 50, 200))
-    bad = replace(engine.slice_imu(imu, 100, 200), dv_b=np.full((100, 3), np.nan))
+        sr.feed(slice_imu(imu, 50, 200))
+    bad = replace(slice_imu(imu, 100, 200), dv_b=np.full((100, 3), np.nan))
     with pytest.raises(ValueError, match="non-finite"):
         sr.feed(bad)
 
@@ -107,20 +108,20 @@ def test_threads_give_the_same_results(drive):
     # the variants of a window run on worker threads (their kernels release the GIL):
     # shared inputs must not be modified and every result must equal the one-thread run
     imu, gps = drive.imu_data(), drive.gps_data()
-    imu = engine.slice_imu(imu, 0, 64 * 400)
+    imu = slice_imu(imu, 0, 64 * 400)
     names = list(PAPER) + ["ekf15", "smoother"]
     dth0 = imu.dtheta_b.copy()
     out = {}
     for workers in (1, 2):
-        sr = engine.StreamRun(names, imu, gps, CONFIG, workers=workers)
+        sr = StreamRun(names, imu, gps, CONFIG, workers=workers)
         assert sr.workers == workers
         parts = {name: [] for name in names}
         for a, b in _windows(len(imu.t_s), (500, 3000), 4):
-            for name, r in sr.feed(engine.slice_imu(imu, a, b)).items():
+            for name, r in sr.feed(slice_imu(imu, a, b)).items():
                 parts[name].append(r)
         for name, r in sr.finish().items():
             parts[name].append(r)
-        out[workers] = {name: engine.concat_results(parts[name]) for name in names}
+        out[workers] = {name: concat_results(parts[name]) for name in names}
     assert np.array_equal(imu.dtheta_b, dth0)
     for name in names:
         _assert_same(out[2][name], out[1][name])

@@ -55,7 +55,7 @@ def test_cross_validation_never_gives_the_filter_a_withheld_fix(monkeypatch):
         seen.append(np.asarray(gps.t_s).copy())
         return _Res()
 
-    monkeypatch.setattr("navcore.engine.engine.run_prepared_with", fake_run)
+    monkeypatch.setattr("navcore.engine.prepare.run_prepared_with", fake_run)
 
     class _Prep:
         config = FilterConfig.generic_mems()

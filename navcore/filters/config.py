@@ -376,9 +376,9 @@ class FilterConfig:
         - the IMU-to-GNSS time offset estimated from the data (``estimate_time_offset``,
           :mod:`navcore.engine.timing`) and applied;
         - a car's residual mounting yaw and pitch estimated from the data
-          (``estimate_mounting``, :func:`navcore.engine.engine.mounting_residual`) and applied;
+          (``estimate_mounting``, :func:`navcore.engine.prepare.mounting_residual`) and applied;
         - ``platform = "auto"``: the constraints that hold for the platform the GNSS track
-          shows (:func:`navcore.engine.engine.detect_platform`).
+          shows (:func:`navcore.engine.preprocess.detect_platform`).
 
         ``insgps process`` uses these when neither a configuration nor the recording names
         the IMU (a BP3010 capture takes the paper's ``table2`` profile).

@@ -272,7 +272,7 @@ def initial_covariance(config, sigmas: dict | None = None, gps_error_states: boo
     Defaults: position the GPS sigma; velocity 0.1 m/s; tilt ``max(1 deg, s_a / g)`` (a
     horizontal accelerometer bias ``s_a`` is levelled away as a tilt at rest), yaw 180 deg
     (no heading until the first initialization); gyro bias 20 deg/h (the residual of a
-    static estimate: see :func:`navcore.engine.engine.gyro_bias_sigma` for the one the engine
+    static estimate: see :func:`navcore.engine.prepare.gyro_bias_sigma` for the one the engine
     passes); accelerometer bias ``sqrt(s_a^2 + B_a^2)`` with ``s_a =
     config.accel_bias_sigma_m_per_s2`` (turn-on residual) and ``B_a`` the bias instability;
     scale factors ``config.gyro_scale_sigma_ppm``, ``config.accel_scale_sigma_ppm``.
@@ -363,7 +363,7 @@ def run_ekf15_full(
         ``heading_known`` (bool: skip the GPS-course heading initialization),
         ``heading_sigma_rad`` (1-sigma of a known heading), ``sigmas`` (dict, see
         :func:`initial_covariance`) -- the ``initial`` dict of
-        :func:`navcore.engine.engine.prepare` has these keys.
+        :func:`navcore.engine.prepare.prepare` has these keys.
     at_rest : (N,) bool, optional
         Rest detector output per IMU sample (ZUPT); default: never at rest.
     use_constraints : bool
@@ -380,7 +380,7 @@ def run_ekf15_full(
         (no states) when the correlation time is 0.
     gps_velocity_lag_s : float, optional
         Latency of the receiver's velocity behind its positions (s); default
-        ``initial["gps_velocity_lag_s"]`` or 0 (:func:`navcore.engine.engine.gnss_velocity_lag`).
+        ``initial["gps_velocity_lag_s"]`` or 0 (:func:`navcore.engine.preprocess.gnss_velocity_lag`).
     use_zaru : bool
         Zero angular rate update with every accepted ZUPT.
     bias_random_walk : bool

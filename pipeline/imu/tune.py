@@ -207,7 +207,7 @@ class _Runner:
         return c.replace(**kw) if kw else c
 
     def run(self, scales: dict[str, float], gps=None):
-        from navcore.engine.engine import run_prepared_with
+        from navcore.engine.prepare import run_prepared_with
 
         if self.deadline is not None and time.monotonic() > self.deadline:
             raise TimeoutError
@@ -299,7 +299,7 @@ def tune_recording(path: str | Path, *, config_path: str | Path | None = None, b
     progress : ``progress(stage, fraction)``.
     windows : cross-validation windows (s from the start), default :func:`cv_windows`.
     """
-    from navcore.engine.engine import prepare
+    from navcore.engine.prepare import prepare
 
     from pipeline.errors import RecordingError
     from pipeline.processing.config import _filter_config, load_config
@@ -321,7 +321,7 @@ def tune_recording(path: str | Path, *, config_path: str | Path | None = None, b
 
 def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[str, float], None] | None = None,
                   windows=None) -> TuneResult:
-    """:func:`tune_recording` on inputs already prepared (:func:`navcore.engine.engine.prepare`)."""
+    """:func:`tune_recording` on inputs already prepared (:func:`navcore.engine.prepare.prepare`)."""
     t_start = time.monotonic()
     say = progress or (lambda stage, frac: None)
     deadline = None if budget_s is None else t_start + float(budget_s)

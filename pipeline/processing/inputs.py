@@ -347,7 +347,7 @@ class _ImuDecoder:
 def read_stream_inputs(path: str | Path, doc: dict | None = None, head_s: float | None = None):
     """First pass of a streaming run: the GPS channels and the header, the IMU only for its
     head (the first ``head_s`` seconds, default the longest alignment head
-    :data:`navcore.engine.engine.ALIGN_HEAD_S`), and whether the IMU log times are in order.
+    :data:`navcore.engine.prepare.ALIGN_HEAD_S`), and whether the IMU log times are in order.
 
     Returns
     -------
@@ -359,7 +359,7 @@ def read_stream_inputs(path: str | Path, doc: dict | None = None, head_s: float 
     ------
     MissingChannelError, RecordingError
     """
-    from navcore.engine.engine import ALIGN_HEAD_S
+    from navcore.engine.prepare import ALIGN_HEAD_S
 
     from pipeline.mcap.reader import ChannelMessages, ChunkCache, Recording, open_batches
 

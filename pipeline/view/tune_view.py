@@ -14,7 +14,7 @@ def write_tune_rrd(recording: str | Path, res, rrd_path: str | Path, *, config_p
     NIS per degree of freedom and the chi-square gate to ``rrd_path`` (atomically)."""
     import rerun as rr
 
-    from navcore.engine.engine import prepare
+    from navcore.engine.prepare import prepare
     from navcore.engine.nav_types import MEAS_GPS_POS
 
     from pipeline.mcap.atomic import atomic_path

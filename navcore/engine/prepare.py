@@ -1,0 +1,497 @@
+"""What the variants share, prepared once (:func:`prepare`): alignment on the head of the
+recording, the IMU-to-GNSS time offset and the mounting estimated from the data, the rest
+detector, the initial sigmas.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from navcore.arrays import median
+from navcore.ins.alignment import align, rest_window_samples, window_gps_slow, window_rest_stats
+from navcore.engine.nav_types import Event, GpsData, ImuData, Mounting, VariantResult
+from navcore.ins.rotations import quat_from_euler
+from navcore.engine.preprocess import (
+    _check_inputs,
+    calibrate_increments,
+    detect_platform,
+    gnss_velocity_lag,
+    head_length,
+    rest_noise,
+    slice_imu,
+    to_vehicle,
+    vehicle_config,
+    vehicle_mounting,
+)
+
+
+#: 1-sigma of the leveled tilt: a horizontal accelerometer bias of ~2 mg is indistinguishable
+#: from tilt at rest (2e-3 rad).
+INITIAL_TILT_SIGMA_RAD = 2.0e-3
+#: 1-sigma of the initial velocity error at rest (m/s).
+INITIAL_VEL_SIGMA_M_PER_S = 0.1
+#: 1-sigma of the gyro bias when no rest period gave an estimate (0.03 deg/s).
+UNKNOWN_GYRO_BIAS_SIGMA_RAD_PER_S = 5.0e-4
+#: Smallest 1-sigma of the residual gyro bias after the static estimate (rad/s).
+GYRO_BIAS_SIGMA_FLOOR_RAD_PER_S = 2.0e-6
+#: Smallest initial gyro-bias sigma of the full-state EKF (20 deg/h): its bias states also
+#: absorb the horizontal Earth rate when the heading was unknown at rest.
+EKF_GYRO_BIAS_SIGMA_MIN_RAD_PER_S = 20.0 * np.pi / 180.0 / 3600.0
+#: Heads of the recording the alignment looks at (s from the first sample): the first in
+#: which a heading is found (or given) is used, else the longest. The initial rest period
+#: and the first reliable GPS course lie in the first minutes of a drive; bounding the head
+#: keeps the alignment independent of the recording's length (and lets it run before the
+#: rest of the recording has been read).
+ALIGN_HEAD_S = (600.0, 1800.0)
+
+
+class Prepared:
+    """Everything the variants share (see the module docstring). Attributes: ``imu``
+    (calibrated ImuData: the whole recording for :func:`prepare`, the alignment head for a
+    :class:`StreamRun`), ``gps``, ``config``, ``C_vb``, ``lever_arm_b``, ``alignment``
+    (dict), ``events`` (alignment and heading events), ``rest_flag`` (N,) bool (None in a
+    StreamRun), ``initial`` (dict for the filters: lat, lon, h, v_n, q_nb, roll, pitch, yaw,
+    biases, heading_known, heading_sigma_rad), ``dt0`` (nominal sample period, s)."""
+
+    def __init__(self, imu, gps, config, C_vb, lever_arm_b, alignment, events, rest_flag, initial,
+                 dt0=None):
+        self.imu = imu
+        self.gps = gps
+        self.config = config
+        self.C_vb = C_vb
+        self.lever_arm_b = lever_arm_b
+        self.alignment = alignment
+        self.events = events
+        self.rest_flag = rest_flag
+        self.initial = initial
+        self.time_offset_s = 0.0
+        self.mounting_residual = None
+        self.dt0 = median(imu.dt_s) if dt0 is None else float(dt0)
+        self._gps_arrays = None
+
+    @property
+    def mounting(self) -> Mounting:
+        return Mounting(C_vb=self.C_vb, lever_arm_b=self.lever_arm_b)
+
+
+def _gps_until(gps: GpsData | None, t_end: float) -> GpsData | None:
+    if gps is None or len(gps.t_s) == 0:
+        return gps
+    m = int(np.searchsorted(np.asarray(gps.t_s), t_end, side="right"))
+    if m == len(gps.t_s):
+        return gps
+    return GpsData(t_s=gps.t_s[:m], lat_rad=gps.lat_rad[:m], lon_rad=gps.lon_rad[:m], height_m=gps.height_m[:m],
+                   vel_n=gps.vel_n[:m], sigma_pos_ned_m=gps.sigma_pos_ned_m[:m],
+                   sigma_vel_ned_m_per_s=gps.sigma_vel_ned_m_per_s[:m])
+
+
+#: Time offset estimation: passes at most, the correction below which it stops (s), and
+#: the largest 1-sigma (s) of an offset that is applied (navcore.engine.timing).
+TIME_OFFSET_PASSES = 3
+TIME_OFFSET_TOL_S = 0.003
+TIME_OFFSET_MAX_SIGMA_S = 0.02
+
+
+def scale_gps_sigmas(gps: GpsData | None, config, factor: float | None = None) -> GpsData | None:
+    """``gps`` with its position sigmas times ``factor`` (default ``config.gps_sigma_scale``);
+    fixes without a sigma get ``config.gps_pos_sigma_m`` times the factor."""
+    f = float(config.gps_sigma_scale if factor is None else factor)
+    if gps is None or f == 1.0:
+        return gps
+    sp = np.asarray(gps.sigma_pos_ned_m, dtype=np.float64)
+    sp = np.where(np.isfinite(sp), sp, np.asarray(config.gps_pos_sigma_m)[None, :]) * f
+    return GpsData(t_s=gps.t_s, lat_rad=gps.lat_rad, lon_rad=gps.lon_rad, height_m=gps.height_m, vel_n=gps.vel_n,
+                   sigma_pos_ned_m=sp, sigma_vel_ned_m_per_s=gps.sigma_vel_ned_m_per_s)
+
+
+def run_prepared_with(name: str, prep: Prepared, *, config=None, gps: GpsData | None = None) -> VariantResult:
+    """``ekf15`` or ``smoother`` over a prepared recording with another configuration's noise
+    terms (``config``, same alignment) and/or other fixes (``gps``, e.g. some withheld):
+    what :mod:`pipeline.imu.tune` varies. The prepared object is not changed."""
+    from navcore.engine.engine import _run_buffered  # the runs need what is prepared here
+
+    cfg = prep.config if config is None else config
+    g = prep.gps if gps is None else gps
+    if cfg.gps_sigma_scale != prep.config.gps_sigma_scale:
+        g = scale_gps_sigmas(g, prep.config, cfg.gps_sigma_scale / prep.config.gps_sigma_scale)
+    p2 = Prepared(prep.imu, g, cfg, prep.C_vb, prep.lever_arm_b, prep.alignment, prep.events, prep.rest_flag,
+                  prep.initial, dt0=prep.dt0)
+    return _run_buffered(name, p2)
+
+
+def shift_imu(imu: ImuData, offset_s: float) -> ImuData:
+    """``imu`` with ``offset_s`` added to its sample times (the IMU-to-GNSS time offset)."""
+    if offset_s == 0.0:
+        return imu
+    return ImuData(t_s=np.asarray(imu.t_s, dtype=np.float64) + offset_s, dtheta_b=imu.dtheta_b, dv_b=imu.dv_b,
+                   dt_s=imu.dt_s)
+
+
+def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, initial: dict | None) -> Prepared:
+    """:func:`_setup_once` with the IMU-to-GNSS time offset: ``config.imu_time_offset_s``
+    when set, else (``config.estimate_time_offset``) the offset a first ``ekf15`` pass over
+    the head shows (:func:`navcore.engine.timing.imu_time_offset`). The samples are shifted by it
+    (``Prepared.time_offset_s``; every later window too)."""
+    off = float(config.imu_time_offset_s)
+    info = None
+    if off == 0.0 and config.estimate_time_offset and gps is not None and len(gps.t_s) >= 30:
+        # the first pass's attitude carries the offset's error: estimate again on the
+        # shifted samples until the correction is below TIME_OFFSET_TOL_S
+        est = 0.0
+        for _ in range(TIME_OFFSET_PASSES):
+            prep0 = _setup_once(shift_imu(head_c, est), gps, config, mounting, initial)
+            d, info = _estimate_time_offset(prep0)
+            if not np.isfinite(info.get("estimate_s", np.nan)):
+                break
+            est += float(info["estimate_s"])
+            if abs(float(info["estimate_s"])) < TIME_OFFSET_TOL_S:
+                break
+        info = dict(info, estimate_s=est, passes=_ + 1)
+        info["applied"] = bool(np.isfinite(info.get("sigma_s", np.nan)) and info["sigma_s"] <= TIME_OFFSET_MAX_SIGMA_S
+                               and abs(est) >= max(TIME_OFFSET_TOL_S, info["sigma_s"]) and not info["at_search_edge"])
+        off = est if info["applied"] else 0.0
+    C_res, m_info = None, None
+    if config.estimate_mounting and gps is not None and len(gps.t_s) >= 30:
+        # the first pass's heading comes from the course through the mounting in force, so
+        # it carries part of the residual: estimate again in the corrected frame
+        total = np.eye(3)
+        for n_pass in range(MOUNT_PASSES):
+            prep0 = _setup_once(shift_imu(to_vehicle(head_c, total), off), gps, config, mounting, initial)
+            if prep0.alignment.get("platform") != "car":
+                break
+            run = _first_pass(prep0)
+            if run is None:
+                break
+            C_step, info_step = mounting_residual(run, prep0.imu)
+            m_info = info_step if m_info is None else dict(info_step, applied=m_info["applied"] or info_step["applied"])
+            if C_step is None:
+                break
+            total = C_step @ total
+        if m_info is not None and not np.array_equal(total, np.eye(3)):
+            C_res = total
+            u = total[0]  # the vehicle's forward axis in the IMU's processing frame
+            m_info.update(applied=True, passes=n_pass + 1, yaw_deg=float(np.degrees(np.arctan2(u[1], u[0]))),
+                          pitch_deg=float(np.degrees(np.arctan2(-u[2], np.hypot(u[0], u[1])))))
+    if C_res is not None:
+        head_c = to_vehicle(head_c, C_res)
+    prep = _setup_once(shift_imu(head_c, off), gps, config, mounting, initial)
+    prep.time_offset_s = off
+    prep.mounting_residual = C_res
+    if m_info is not None:
+        prep.alignment["mounting_residual"] = m_info
+        prep.events.append(Event(
+            t_s=float(head_c.t_s[0]), kind="mounting",
+            message=(f"residual mounting yaw {m_info['yaw_deg']:+.2f} deg, pitch {m_info['pitch_deg']:+.2f} deg "
+                     f"from {m_info['seconds']:.0f} s of straight driving: applied" if m_info["applied"] else
+                     f"residual mounting: none applied ({m_info['seconds']:.0f} s of straight driving"
+                     + (f", yaw {m_info['yaw_deg']:+.2f} deg, pitch {m_info['pitch_deg']:+.2f} deg)"
+                        if "yaw_deg" in m_info else ")"))))
+    prep.alignment["imu_time_offset_s"] = off
+    if info is not None:
+        prep.alignment["imu_time_offset"] = info
+        est = info.get("estimate_s", float("nan"))
+        msg = (f"IMU time offset {off * 1e3:+.1f} ms applied (acceleration consistency over {info['fixes']} fixes: "
+               f"residual {info['residual_at_zero_m']:.3f} -> {info['residual_m']:.3f} m)" if info["applied"]
+               else f"IMU time offset: none applied (estimate {est * 1e3:+.1f} ms, not significant)"
+               if np.isfinite(est) else "IMU time offset: not observable (too few fixes or no dynamics)")
+        prep.events.append(Event(t_s=float(head_c.t_s[0]), kind="time_offset", message=msg))
+    elif off != 0.0:
+        prep.events.append(Event(t_s=float(head_c.t_s[0]), kind="time_offset",
+                                 message=f"IMU time offset {off * 1e3:+.1f} ms (configuration)"))
+    return prep
+
+
+def _first_pass(prep0: Prepared):
+    """An ``ekf15`` pass over the prepared head (for the time offset and the mounting), or
+    None when it cannot run."""
+    from navcore.filters.ekf15 import run_ekf15_full
+
+    init = dict(prep0.initial)
+    sig = dict(init.get("sigmas", {}) or {})
+    sig.setdefault("gyro_bias_rad_per_s", np.maximum(gyro_bias_sigma(prep0), EKF_GYRO_BIAS_SIGMA_MIN_RAD_PER_S))
+    init["sigmas"] = sig
+    try:
+        return run_ekf15_full(prep0.imu, prep0.gps, prep0.config, prep0.mounting, init,
+                              use_constraints=prep0.alignment.get("platform", "car") == "car")
+    except (ValueError, ZeroDivisionError):
+        return None
+
+
+#: Mounting residual (car): slowest speed (m/s) and largest yaw rate (rad/s) of the samples
+#: used, least time of them (s), and the smallest residual angle applied (rad).
+MOUNT_MIN_SPEED_M_PER_S = 5.0
+MOUNT_MAX_YAW_RATE_RAD_PER_S = np.deg2rad(3.0)
+MOUNT_MIN_TIME_S = 20.0
+MOUNT_MIN_ANGLE_RAD = np.deg2rad(0.1)
+MOUNT_PASSES = 3
+
+
+def mounting_residual(run, imu: ImuData) -> tuple[np.ndarray | None, dict]:
+    """The rotation ``C_res`` (3, 3) from the processing frame to the frame in which a car's
+    velocity is along x (the non-holonomic constraint's frame), from a filter pass: the mean
+    direction ``u`` of the body-frame velocity ``C_bn v_n`` while driving straight
+    (speed above :data:`MOUNT_MIN_SPEED_M_PER_S`, yaw rate below
+    :data:`MOUNT_MAX_YAW_RATE_RAD_PER_S`) is the vehicle's forward axis; its yaw
+    ``atan2(u_y, u_x)`` and pitch ``atan2(-u_z, |u_xy|)`` are the residual mounting angles
+    (roll does not move the velocity and stays). None when fewer than
+    :data:`MOUNT_MIN_TIME_S` of such driving or both angles below
+    :data:`MOUNT_MIN_ANGLE_RAD`."""
+    from navcore.ins.rotations import dcm_from_quat_batch
+
+    info = {"applied": False, "seconds": 0.0}
+    nav = run.nav
+    v = np.asarray(nav.vel_n)[1:]
+    q = np.asarray(nav.q_nb)[1:]
+    dt = np.asarray(imu.dt_s)
+    wz = np.asarray(imu.dtheta_b)[:, 2] / dt
+    sp = np.hypot(v[:, 0], v[:, 1])
+    use = (sp > MOUNT_MIN_SPEED_M_PER_S) & (np.abs(wz) < MOUNT_MAX_YAW_RATE_RAD_PER_S)
+    info["seconds"] = float(dt[use].sum())
+    if info["seconds"] < MOUNT_MIN_TIME_S:
+        return None, info
+    C = dcm_from_quat_batch(q[use])
+    vb = np.einsum("nji,nj->ni", C, v[use])  # C_bn v_n = C_nb^T v_n
+    u = (vb / np.linalg.norm(vb, axis=1)[:, None] * dt[use, None]).sum(axis=0)
+    u /= np.linalg.norm(u)
+    yaw = float(np.arctan2(u[1], u[0]))
+    pitch = float(np.arctan2(-u[2], np.hypot(u[0], u[1])))
+    info.update(yaw_deg=float(np.degrees(yaw)), pitch_deg=float(np.degrees(pitch)))
+    if max(abs(yaw), abs(pitch)) < MOUNT_MIN_ANGLE_RAD:
+        return None, info
+    # vehicle axes in the processing frame: x along u, y horizontal-ish, z completing
+    x = u
+    y = np.cross(np.array([0.0, 0.0, 1.0]), x)
+    y /= np.linalg.norm(y)
+    z = np.cross(x, y)
+    info["applied"] = True
+    return np.stack([x, y, z]), info  # rows: C_res maps processing-frame vectors to vehicle axes
+
+
+def _estimate_time_offset(prep0: Prepared) -> tuple[float, dict]:
+    """The time offset from a first ``ekf15`` pass over the prepared head."""
+    from navcore.engine.timing import imu_time_offset
+
+    run = _first_pass(prep0)
+    if run is None:
+        return 0.0, {"applied": False, "estimate_s": float("nan"), "fixes": 0}
+    imu = prep0.imu
+    g = prep0.gps
+    return imu_time_offset(imu.t_s, imu.dt_s, imu.dv_b, run.nav.q_nb, g.t_s, g.lat_rad, g.lon_rad)
+
+
+def _setup_once(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, initial: dict | None) -> Prepared:
+    """Mounting, alignment on the head (:data:`ALIGN_HEAD_S`) and the filters' initial
+    values from the calibrated head ``head_c``; ``rest_flag`` left None."""
+    initial = {} if initial is None else dict(initial)
+    if np.isfinite(config.initial_heading_deg) and "yaw" not in initial:
+        # a known heading of the vehicle at the start (config / --heading)
+        initial["yaw"] = float(np.radians(config.initial_heading_deg))
+    # the increments are in the vehicle frame already (to_vehicle): no rotation is left
+    _C, lever = vehicle_mounting(config, mounting)
+    C_vb = np.eye(3)
+    mnt = Mounting(C_vb=C_vb, lever_arm_b=lever)
+    n0 = head_length(head_c, ALIGN_HEAD_S[0])
+    dt0 = median(head_c.dt_s[:n0])
+    for i, seconds in enumerate(ALIGN_HEAD_S):
+        n = head_length(head_c, seconds)
+        head = slice_imu(head_c, 0, n)
+        al, ev = align(head, _gps_until(gps, float(head.t_s[-1]) + 0.5 * dt0), config, mnt, initial)
+        if (np.isfinite(al["yaw_rad"]) or n == len(head_c.t_s) or i == len(ALIGN_HEAD_S) - 1):
+            break
+    events = [ev]
+    platform = config.platform if config.platform != "auto" else detect_platform(gps)
+    al["platform"] = platform
+    al["platform_source"] = "config" if config.platform != "auto" else "GNSS track"
+    if config.noise_from_rest and al["rest_found"]:
+        est = rest_noise(head_c, al["rest_start_s"], al["rest_end_s"])
+        if est is not None:
+            g_w = np.maximum(config.gyro_white_noise_rad_per_sqrt_s, est[0])
+            a_w = np.maximum(config.accel_white_noise_m_per_s_per_sqrt_s, est[1])
+            config = config.replace(gyro_white_noise_rad_per_sqrt_s=g_w, accel_white_noise_m_per_s_per_sqrt_s=a_w)
+            al["noise_estimated"] = {"gyro_white_noise_rad_per_sqrt_s": g_w.tolist(),
+                                     "accel_white_noise_m_per_s_per_sqrt_s": a_w.tolist(),
+                                     "source": f"rest period {al['rest_start_s']:.2f}-{al['rest_end_s']:.2f} s"}
+            events.append(Event(t_s=float(al["rest_end_s"]), kind="noise_estimate",
+                                message="white noise from the rest period: gyro "
+                                        f"{np.array2string(g_w * 60.0 / np.pi * 180.0, precision=2)} deg/sqrt(h), "
+                                        f"accel {np.array2string(a_w * 60.0, precision=3)} m/s/sqrt(h)"))
+    vel_lag, lag_info = gnss_velocity_lag(gps)
+    al["gps_velocity_lag_s"] = vel_lag
+    al["gps_velocity_lag"] = lag_info
+    if vel_lag != 0.0:
+        events.append(Event(t_s=float(head_c.t_s[0]), kind="velocity_lag",
+                            message=f"GNSS velocity {vel_lag * 1e3:.0f} ms behind its positions "
+                                    f"(velocity residual {lag_info['rms_at_zero_m_per_s']:.3f} -> "
+                                    f"{lag_info['rms_at_best_m_per_s']:.3f} m/s)"))
+    events.append(Event(t_s=float(head_c.t_s[0]), kind="platform",
+                        message=f"platform {platform} ({al['platform_source']}): "
+                                + ("non-holonomic and height constraints in outages" if platform == "car"
+                                   else "no vehicle constraints")))
+    if al["heading_source"] == "acceleration_match":
+        events.append(Event(t_s=float(al["heading_time_s"]), kind="heading_init",
+                            message=f"heading from the GNSS accelerations: {np.degrees(al['yaw_rad']):.2f} deg at the start "
+                                    f"(1-sigma {np.degrees(al['heading_sigma_rad']):.2f} deg)"))
+    if al["heading_source"] == "gps_course":
+        events.append(Event(t_s=float(al["heading_time_s"]), kind="heading_init",
+                            message=f"heading from GPS course over ground: {np.degrees(al['yaw_rad']):.2f} deg at the start"))
+    lat = al["lat_rad"]
+    lon = al["lon_rad"]
+    h = al["h_m"]
+    if not (np.isfinite(lat) and np.isfinite(lon) and np.isfinite(h)):
+        raise ValueError("no start position: no GPS fix and none given in `initial` (lat, lon, h)")
+    yaw = al["yaw_rad"]
+    heading_known = bool(np.isfinite(yaw))
+    if al["heading_source"] == "given":
+        hdg_sigma = config.heading_sigma_rad
+    elif al["heading_source"] == "acceleration_match":
+        hdg_sigma = float(al["heading_sigma_rad"])
+    elif heading_known:
+        hdg_sigma = float(np.max(config.gps_vel_sigma_m_per_s[:2])) / config.heading_speed_threshold_m_per_s
+    else:
+        hdg_sigma = np.pi
+        yaw = 0.0
+    if "v_n" in initial:
+        v0 = np.asarray(initial["v_n"], dtype=np.float64)
+    elif al["rest_found"] or gps is None or len(gps.t_s) == 0 or not np.all(np.isfinite(gps.vel_n[0])):
+        v0 = np.zeros(3)
+    else:
+        v0 = np.asarray(gps.vel_n[0], dtype=np.float64)
+    init = dict(
+        lat=float(lat), lon=float(lon), h=float(h), v_n=v0,
+        roll=float(al["roll_rad"]), pitch=float(al["pitch_rad"]), yaw=float(yaw),
+        q_nb=quat_from_euler(al["roll_rad"], al["pitch_rad"], yaw),
+        gyro_bias_rad_per_s=np.asarray(al["gyro_bias_rad_per_s"], dtype=np.float64),
+        accel_bias_m_per_s2=np.asarray(al["accel_bias_m_per_s2"], dtype=np.float64),
+        heading_known=heading_known, heading_sigma_rad=float(hdg_sigma),
+        gps_velocity_lag_s=float(al.get("gps_velocity_lag_s", 0.0)),
+    )
+    for key in ("gyro_bias_sigma_rad_per_s", "tilt_sigma_rad"):
+        if key in initial:
+            init[key] = initial[key]
+    return Prepared(head_c, gps, config, C_vb, lever, al, events, None, init, dt0=dt0)
+
+
+class RestDetector:
+    """Rest flags per IMU sample, window by window (step 4 of the module docstring).
+
+    The samples are cut into windows of ``n`` samples (``static_detect_window_s`` at the
+    nominal period ``dt0``) counted from the first sample; a window is quiet when its mean
+    rate and specific force agree with the previous window's within the tolerances of
+    :func:`navcore.ins.alignment.window_rest_stats` and no fix in it moves
+    (:func:`navcore.ins.alignment.window_gps_slow`). The samples of a quiet window are at rest.
+    :meth:`flags` takes whole windows; the statistics of the last window are carried, so
+    any split of the samples gives the same flags.
+    """
+
+    def __init__(self, config, dt0: float, gps: GpsData | None, t_start: float, k_sigma: float = 6.0) -> None:
+        self.config = config
+        self.dt0 = float(dt0)
+        self.n = rest_window_samples(config, self.dt0)
+        self.gps = gps
+        self.t_start = float(t_start)
+        self.k_sigma = k_sigma
+        self._cum = 0.0
+        self._prev = None  # (w_mean, f_mean) of the last window
+
+    def flags(self, imu_c: ImuData) -> np.ndarray:
+        """(N,) bool for calibrated samples continuing the previous call (N a multiple of
+        :attr:`n`)."""
+        N = len(imu_c.t_s)
+        n = self.n
+        W = N // n
+        if W * n != N:
+            raise ValueError(f"RestDetector.flags needs whole windows of {n} samples, got {N}")
+        out = np.zeros(N, dtype=bool)
+        if W == 0:
+            return out
+        st = window_rest_stats(imu_c, self.config, n, self.dt0, self.k_sigma)
+        edges = self.t_start + np.cumsum(np.concatenate([[self._cum], st["T"]]))
+        self._cum = float(np.cumsum(np.concatenate([[self._cum], st["T"]]))[-1])
+        slow = window_gps_slow(edges, self.gps)
+        w_all = st["w_mean"]
+        f_all = st["f_mean"]
+        if self._prev is not None:
+            w_prev = np.concatenate([self._prev[0][None, :], w_all[:-1]])
+            f_prev = np.concatenate([self._prev[1][None, :], f_all[:-1]])
+            first = 0
+        else:
+            w_prev = np.concatenate([w_all[:1], w_all[:-1]])
+            f_prev = np.concatenate([f_all[:1], f_all[:-1]])
+            first = 1  # the first window has no predecessor: never quiet
+        dw = np.abs(w_all - w_prev) < st["tol_w"] * np.sqrt(2.0)
+        df = np.abs(f_all - f_prev) < st["tol_f"] * np.sqrt(2.0)
+        quiet = dw.all(axis=1) & df.all(axis=1) & (slow != 0)
+        quiet[:first] = False
+        self._prev = (w_all[-1].copy(), f_all[-1].copy())
+        out[:] = np.repeat(quiet, n)
+        return out
+
+
+def prepare(imu: ImuData, gps: GpsData | None, config, mounting: Mounting = Mounting(),
+            initial: dict | None = None) -> Prepared:
+    """Calibration, mounting, alignment and rest detection of a whole recording (shared by
+    all variants; :class:`StreamRun` does the same window by window).
+
+    Parameters
+    ----------
+    imu : ImuData
+        Raw increments.
+    gps : GpsData or None
+    config : FilterConfig
+    mounting : Mounting
+    initial : dict, optional
+        Known initial values (see :func:`navcore.ins.alignment.align`); also ``v_n`` (3,),
+        and the 1-sigma of the initial estimates ``gyro_bias_sigma_rad_per_s`` (3,) and
+        ``tilt_sigma_rad`` (default: from the rest period, :data:`INITIAL_TILT_SIGMA_RAD`).
+
+    Returns
+    -------
+    Prepared
+    """
+    _check_inputs(imu, gps)
+    gps = scale_gps_sigmas(gps, config)
+    C_vb, _lever = vehicle_mounting(config, mounting)
+    imu_c = to_vehicle(calibrate_increments(imu, config), C_vb)
+    config = vehicle_config(config, C_vb)
+    prep = _setup(imu_c, gps, config, mounting, initial)
+    if prep.mounting_residual is not None:
+        imu_c = to_vehicle(imu_c, prep.mounting_residual)
+    imu_c = shift_imu(imu_c, prep.time_offset_s)
+    det = RestDetector(prep.config, prep.dt0, gps, float(imu_c.t_s[0] - imu_c.dt_s[0]))
+    m = (len(imu_c.t_s) // det.n) * det.n
+    rest = np.zeros(len(imu_c.t_s), dtype=bool)
+    rest[:m] = det.flags(slice_imu(imu_c, 0, m))
+    prep.rest_flag = rest
+    return prep
+
+
+def gyro_bias_sigma(prep: Prepared) -> np.ndarray:
+    """1-sigma of the gyro bias left after the alignment (3,) rad/s, for every filter.
+
+    With a rest period of length ``T``: ``sqrt(B_g^2 + Q_g^2 / T)`` (the drift plus the
+    white-noise error of the mean rate over the rest period), at least
+    :data:`GYRO_BIAS_SIGMA_FLOOR_RAD_PER_S`. Without one: the turn-on residual
+    ``config.gyro_bias_sigma_rad_per_s`` (the ``datasheet`` profile: 0.2 deg/s).
+    ``initial["gyro_bias_sigma_rad_per_s"]`` overrides both.
+    """
+    c = prep.config
+    al = prep.alignment
+    if "gyro_bias_sigma_rad_per_s" in prep.initial:
+        return np.broadcast_to(np.asarray(prep.initial["gyro_bias_sigma_rad_per_s"], dtype=np.float64), (3,)).copy()
+    if al["rest_found"]:
+        T_rest = max(al["rest_end_s"] - al["rest_start_s"], 1e-3)
+        sb = np.sqrt(c.gyro_drift_sigma() ** 2 + c.gyro_arw_psd() / T_rest)
+        return np.maximum(sb, GYRO_BIAS_SIGMA_FLOOR_RAD_PER_S)
+    return np.full(3, max(c.gyro_bias_sigma_rad_per_s, UNKNOWN_GYRO_BIAS_SIGMA_RAD_PER_S))
+
+
+__all__ = [
+    "prepare",
+    "Prepared",
+    "RestDetector",
+    "gyro_bias_sigma",
+    "ALIGN_HEAD_S",
+    "INITIAL_TILT_SIGMA_RAD",
+    "INITIAL_VEL_SIGMA_M_PER_S",
+    "UNKNOWN_GYRO_BIAS_SIGMA_RAD_PER_S",
+]
