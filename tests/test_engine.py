@@ -78,7 +78,6 @@ def test_variant_results_follow_the_contract(drive):
 def test_final_covariances_symmetric_positive_definite(drive):
     s = drive
     prep = prepare(s.imu_data(), s.gps_data(), CONFIG)
-    from navcore.filters import parallel_kf as pk
 
     out = _run_paper("combined_constrained", prep)
     assert out.alignment["n_fixes_rejected"] == 0

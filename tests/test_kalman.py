@@ -266,7 +266,7 @@ def test_discretize_series_matches_van_loan_for_the_filter_models(profile):
     sqrt(Qd_ii Qd_jj) (the table in discretize_series' docstring)."""
     from navcore.filters.ekf15_model import EKF15_SERIES_ORDER, error_model_F, noise_input_G
     from navcore.filters.ekf15 import process_noise_psd
-    from navcore.filters.parallel_kf import KF2_SERIES_ORDER, kf2_model
+    from navcore.filters.parallel_kf_model import KF2_SERIES_ORDER, kf2_model
 
     c = FilterConfig.from_profile(profile)
     C = dcm_from_euler(0.02, -0.03, 1.0)

@@ -15,7 +15,7 @@ from navcore.filters.config import FilterConfig
 from navcore.filters.kalman import van_loan
 from navcore.filters.measurements import ned_difference
 from navcore.engine.nav_types import ImuData, MEAS_GPS_POS, MODE_FEEDBACK, MODE_FEEDFORWARD
-from navcore.filters.parallel_kf import kf2_model
+from navcore.filters.parallel_kf_model import kf2_model
 from navcore.ins.rotations import dcm_from_euler
 from navcore.sim.simulate import simulate
 from test_alignment import LAT, LON, H, static_gps, static_imu

@@ -12,7 +12,7 @@ Bounds stated here (and where they come from)
 * a single 100 m outlier is rejected by the chi-square gate: 100 % of them, each with a
   ``fix_rejected`` event at the outlier's time;
 * after a 30 m step (or the end of an outage) the paper's filters accept GPS again within
-  :data:`navcore.filters.parallel_kf.GATE_RECOVERY_FIXES` fixes (1 Hz GPS: 3 s), with a
+  :data:`navcore.filters.kalman.GATE_RECOVERY_FIXES` fixes (1 Hz GPS: 3 s), with a
   ``filter_reset`` event; so does the EKF (its gate uses the marginal GPS sigma, see
   :func:`navcore.filters.kalman.correct_gated_split`), and it rejects single 50 m outliers too.
 
@@ -156,7 +156,7 @@ def test_single_50m_outliers_rejected_by_the_ekf(drive, size_m):
 
 
 def test_30m_step_accepted_again_within_bound(drive):
-    from navcore.filters.parallel_kf import GATE_RECOVERY_FIXES
+    from navcore.filters.kalman import GATE_RECOVERY_FIXES
 
     sim, imu, gps, cfg = drive
     st = int(np.searchsorted(gps.t_s, STEP_T_S))
@@ -245,7 +245,7 @@ def test_invalid_imu_samples_are_refused_or_flagged(drive, fault):
 
 @pytest.mark.parametrize("length_s", [10.0, 60.0, 400.0])
 def test_gps_outages_are_events_and_recover(drive, length_s):
-    from navcore.filters.parallel_kf import GATE_RECOVERY_FIXES
+    from navcore.filters.kalman import GATE_RECOVERY_FIXES
 
     sim, imu, gps, cfg = drive
     a = 150.0
@@ -276,7 +276,7 @@ def test_one_hour_outage_long_drive():
     form (sigmas grow, events at both ends) and take GPS back; the paper's filters within
     GATE_RECOVERY_FIXES fixes."""
     from navcore.filters.config import FilterConfig
-    from navcore.filters.parallel_kf import GATE_RECOVERY_FIXES
+    from navcore.filters.kalman import GATE_RECOVERY_FIXES
     from pipeline.sim.simulate import simulate_capture
 
     a, b = 150.0, 150.0 + 3600.0

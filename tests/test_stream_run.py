@@ -1,6 +1,6 @@
 """StreamRun: window-by-window processing gives exactly the whole-recording result.
 
-The paper kernel carries its whole state between windows (navcore.filters.parallel_kf.initial_state /
+The paper kernel carries its whole state between windows (navcore.filters.parallel_kf_model.initial_state /
 run_window) and the rest detector carries its last window, so any split of the samples must
 give bit-identical navigation states, filter epochs, innovations and events. A state that is
 not carried (a forgotten accumulator, the gap detector's previous time, the held feed-forward

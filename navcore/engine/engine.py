@@ -19,7 +19,7 @@ Preparation:
    also requires a slow fix, or a slow INS when no fix).
 
 The paper's variants run in :func:`navcore.filters.parallel_kf.run_window`, whose whole state is
-carried from window to window (:func:`navcore.filters.parallel_kf.initial_state`): processing in
+carried from window to window (:func:`navcore.filters.parallel_kf_model.initial_state`): processing in
 windows gives exactly the result of one pass. ``ekf15`` and ``smoother`` are dispatched to
 :mod:`navcore.filters.ekf15` / :mod:`navcore.filters.smoother` once the whole recording has been fed (the
 smoother needs the whole forward pass).
@@ -42,7 +42,33 @@ from navcore.engine.nav_types import (
     VariantResult,
     MODE_NAMES,
 )
-from navcore.filters import parallel_kf as pk
+from navcore.filters.measurements import ZUPT_GPS_SPEED_M_PER_S, ZUPT_INS_SPEED_M_PER_S
+from navcore.filters.parallel_kf import run_window
+from navcore.filters.parallel_kf_model import (
+    EVENT_KINDS,
+    EV_FILTER_RESET,
+    EV_FIX_REJECTED,
+    EV_IMU_GAP,
+    EV_MODE_SWITCH,
+    EV_OUTAGE_END,
+    EV_OUTAGE_START,
+    IS_N_REJECTED,
+    KERNEL_VARIANTS,
+    P_BETA,
+    P_COG_SIGMA,
+    P_HDG_PSD,
+    P_HDG_SPEED,
+    P_HEIGHT_GRADE,
+    P_HEIGHT_SIGMA,
+    P_KF_PERIOD,
+    P_OUTAGE,
+    P_SIZE,
+    P_ZARU_SIGMA,
+    P_ZUPT_GPS_SPEED,
+    P_ZUPT_INS_SPEED,
+    P_ZUPT_SIGMA,
+    initial_state,
+)
 from navcore.ins.rotations import euler_from_quat_batch
 from navcore.engine.prepare import (
     EKF_GYRO_BIAS_SIGMA_MIN_RAD_PER_S,
@@ -84,19 +110,19 @@ def _gps_arrays(gps: GpsData | None, config):
 def _kernel_inputs(prep: Prepared):
     c = prep.config
     al = prep.alignment
-    params = np.zeros(pk.P_SIZE)
-    params[pk.P_KF_PERIOD] = c.kf_period_s
-    params[pk.P_BETA] = c.beta_per_s
-    params[pk.P_OUTAGE] = c.outage_threshold_s
-    params[pk.P_HDG_SPEED] = c.heading_speed_threshold_m_per_s
-    params[pk.P_HEIGHT_SIGMA] = c.height_constraint_sigma_m
-    params[pk.P_ZUPT_SIGMA] = c.zupt_sigma_m_per_s
-    params[pk.P_HDG_PSD] = float(np.max(c.gyro_arw_psd() + 2.0 * c.bias_correlation_time_s * c.gyro_drift_sigma() ** 2))
-    params[pk.P_ZUPT_GPS_SPEED] = pk.ZUPT_GPS_SPEED_M_PER_S
-    params[pk.P_ZUPT_INS_SPEED] = pk.ZUPT_INS_SPEED_M_PER_S
-    params[pk.P_COG_SIGMA] = float(np.max(c.gps_vel_sigma_m_per_s[:2]))
-    params[pk.P_HEIGHT_GRADE] = c.height_constraint_grade
-    params[pk.P_ZARU_SIGMA:pk.P_ZARU_SIGMA + 3] = c.zaru_sigma(c.kf_period_s)
+    params = np.zeros(P_SIZE)
+    params[P_KF_PERIOD] = c.kf_period_s
+    params[P_BETA] = c.beta_per_s
+    params[P_OUTAGE] = c.outage_threshold_s
+    params[P_HDG_SPEED] = c.heading_speed_threshold_m_per_s
+    params[P_HEIGHT_SIGMA] = c.height_constraint_sigma_m
+    params[P_ZUPT_SIGMA] = c.zupt_sigma_m_per_s
+    params[P_HDG_PSD] = float(np.max(c.gyro_arw_psd() + 2.0 * c.bias_correlation_time_s * c.gyro_drift_sigma() ** 2))
+    params[P_ZUPT_GPS_SPEED] = ZUPT_GPS_SPEED_M_PER_S
+    params[P_ZUPT_INS_SPEED] = ZUPT_INS_SPEED_M_PER_S
+    params[P_COG_SIGMA] = float(np.max(c.gps_vel_sigma_m_per_s[:2]))
+    params[P_HEIGHT_GRADE] = c.height_constraint_grade
+    params[P_ZARU_SIGMA:P_ZARU_SIGMA + 3] = c.zaru_sigma(c.kf_period_s)
     P1 = np.diag(np.concatenate([c.gps_pos_sigma_m**2, np.full(3, INITIAL_VEL_SIGMA_M_PER_S**2)]))
     sb = gyro_bias_sigma(prep)
     tilt_sigma = float(prep.initial.get("tilt_sigma_rad", INITIAL_TILT_SIGMA_RAD))
@@ -119,7 +145,7 @@ class _PaperRun:
         init = prep.initial
         self.name = name
         self.prep = prep
-        self.code = pk.KERNEL_VARIANTS[name]
+        self.code = KERNEL_VARIANTS[name]
         self.method = 0 if c.mechanization == "full" else 1
         params, P1, P2, Ph, gate = _kernel_inputs(prep)
         if prep._gps_arrays is None:
@@ -128,7 +154,7 @@ class _PaperRun:
         self.const = (np.ascontiguousarray(prep.C_vb), np.ascontiguousarray(prep.lever_arm_b), params,
                       c.kf1_accel_psd(), c.kf1_position_psd(), c.gyro_arw_psd(), c.kf2_velocity_psd(),
                       c.gyro_drift_psd(), nhc_white_equivalent_sigma(c), gate)
-        self.state = pk.initial_state(
+        self.state = initial_state(
             self.code, t0, dt0, init["lat"], init["lon"], init["h"], np.asarray(init["v_n"], dtype=np.float64),
             np.asarray(init["q_nb"], dtype=np.float64), init["gyro_bias_rad_per_s"], init["accel_bias_m_per_s2"],
             self.gps_arrays[0], P1, P2, Ph, c.kf_period_s)
@@ -139,7 +165,7 @@ class _PaperRun:
         state as its first navigation row, and the preparation's events)."""
         s = self.state
         C_vb, lever, params, p1, p2, p3, p4, p5, nhc, gate = self.const
-        out = pk.run_window(
+        out = run_window(
             self.code, self.method, imu_c.t_s, imu_c.dtheta_b, imu_c.dv_b, imu_c.dt_s,
             np.ascontiguousarray(rest_flag, dtype=np.bool_), *self.gps_arrays,
             C_vb, lever, params, p1, p2, p3, p4, p5, nhc, gate,
@@ -169,7 +195,7 @@ class _PaperRun:
             events.append(_event(tt, code, val))
         events.sort(key=lambda e: e.t_s)
         al = dict(self.prep.alignment)
-        al["n_fixes_rejected"] = int(s["IS"][pk.IS_N_REJECTED])
+        al["n_fixes_rejected"] = int(s["IS"][IS_N_REJECTED])
         self.first = False
         return VariantResult(name=self.name, nav=nav, filt=filt, innovations=inn, events=events, alignment=al)
 
@@ -181,18 +207,18 @@ def _run_paper(name: str, prep: Prepared) -> VariantResult:
 
 
 def _event(t: float, code: int, val: float) -> Event:
-    kind = pk.EVENT_KINDS[code]
-    if code == pk.EV_MODE_SWITCH:
+    kind = EVENT_KINDS[code]
+    if code == EV_MODE_SWITCH:
         msg = f"mode -> {MODE_NAMES[int(val)]}"
-    elif code == pk.EV_OUTAGE_START:
+    elif code == EV_OUTAGE_START:
         msg = f"GPS outage: no fix since {val:.2f} s"
-    elif code == pk.EV_OUTAGE_END:
+    elif code == EV_OUTAGE_END:
         msg = f"GPS back after {val:.2f} s without a fix"
-    elif code == pk.EV_FIX_REJECTED:
+    elif code == EV_FIX_REJECTED:
         msg = f"GPS fix rejected by the chi-square gate (NIS {val:.1f})"
-    elif code == pk.EV_FILTER_RESET:
+    elif code == EV_FILTER_RESET:
         msg = f"{int(val)} consecutive fixes rejected: covariance inflated, GPS re-acquired"
-    elif code == pk.EV_IMU_GAP:
+    elif code == EV_IMU_GAP:
         msg = f"IMU gap of {val:.3f} s"
     else:
         msg = kind.replace("_", " ")
@@ -234,7 +260,7 @@ def run_prepared(name: str, prep: Prepared) -> VariantResult:
     """Run one variant on prepared inputs (see :func:`prepare`)."""
     if name not in VARIANTS:
         raise ValueError(f"unknown variant {name!r}; valid: {', '.join(VARIANTS)}")
-    if name in pk.KERNEL_VARIANTS:
+    if name in KERNEL_VARIANTS:
         return _run_paper(name, prep)
     return _run_buffered(name, prep)
 
@@ -303,9 +329,9 @@ class StreamRun:
         dt0 = float(head.dt_s[0])
         self.rest = RestDetector(self.prep.config, self.prep.dt0, gps, t0 - dt0)
         self.config_v = config
-        self.paper = {n: _PaperRun(n, self.prep, t0, dt0) for n in names if n in pk.KERNEL_VARIANTS}
+        self.paper = {n: _PaperRun(n, self.prep, t0, dt0) for n in names if n in KERNEL_VARIANTS}
         self.prep.imu = None  # the head served the alignment; the samples come through feed()
-        self.buffered = [n for n in names if n not in pk.KERNEL_VARIANTS]
+        self.buffered = [n for n in names if n not in KERNEL_VARIANTS]
         self._buf_imu: list[ImuData] = []
         self._buf_rest: list[np.ndarray] = []
         self._pending: ImuData | None = None

@@ -277,7 +277,7 @@ def process_recording(
             # the IMU is processed as the second pass reads it (bounded memory)
             imu_cid = next((c.id for c in recording.channels.values() if c.topic == IMU_TOPIC), None)
             streamed, side = names, None
-            from navcore.filters.parallel_kf import KERNEL_VARIANTS
+            from navcore.filters.parallel_kf_model import KERNEL_VARIANTS
 
             later = [n for n in names if n not in KERNEL_VARIANTS]
             if later and len(later) < len(names) and _parallel(workers):
