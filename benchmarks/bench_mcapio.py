@@ -43,7 +43,8 @@ runtime.apply()  # tuned as an insgps process is (pipeline.runtime), before nump
 
 from pipeline.mcap.writer import McapBulkWriter  # noqa: E402
 from pipeline.mcap.reader import read_recording
-from pipeline.mcap.protocodec import FixedCodec, LocationFixCodec  # noqa: E402
+from pipeline.mcap.fixedcodec import FixedCodec  # noqa: E402
+from pipeline.mcap.locationfix import LocationFixCodec
 from schemas.registry import get_schema  # noqa: E402
 
 T0 = 1_700_000_000_000_000_000
@@ -111,6 +112,7 @@ def load_revision(rev: str):
     imported beside the current modules under ``pipeline._rev_*`` names: a namespace with
     ``McapBulkWriter`` and ``open_batches``. Revisions before the ``pipeline/mcap/`` layout had
     them in one module, ``pipeline/mcapio.py``."""
+    import importlib
     import importlib.util
     import subprocess
     import types
@@ -119,29 +121,35 @@ def load_revision(rev: str):
         p = subprocess.run(["git", "-C", str(ROOT), "show", f"{rev}:{path}"], capture_output=True, text=True)
         return p.stdout if p.returncode == 0 else None
 
-    if show("pipeline/mcapio.py") is not None:
-        layout = [("protocodec", "pipeline/protocodec.py"), ("mcapio", "pipeline/mcapio.py")]
-    else:
-        layout = [(n, f"pipeline/mcap/{n}.py") for n in ("protocodec", "records", "kernels", "writer", "reader")]
     tmp = Path(tempfile.mkdtemp(prefix="bench_mcapio_rev_"))
-    mods = {}
-    for name, path in layout:
-        src = show(path)
-        if src is None:
-            raise RuntimeError(f"{path} not in revision {rev}")
-        src = src.replace(".protocodec", "._rev_protocodec")
-        for other, _ in layout:
-            src = src.replace(f"pipeline.mcap.{other} ", f"pipeline._rev_{other} ")
-        file = tmp / f"_rev_{name}.py"
-        file.write_text(src)
-        spec = importlib.util.spec_from_file_location(f"pipeline._rev_{name}", file)
-        mod = importlib.util.module_from_spec(spec)
-        sys.modules[spec.name] = mod
-        spec.loader.exec_module(mod)
-        mods[name] = mod
-    if "mcapio" in mods:
+    if show("pipeline/mcapio.py") is not None:  # one module, beside its protocodec
+        mods = {}
+        for name in ("protocodec", "mcapio"):
+            src = show(f"pipeline/{name}.py").replace(".protocodec", "._rev_protocodec")
+            file = tmp / f"_rev_{name}.py"
+            file.write_text(src)
+            spec = importlib.util.spec_from_file_location(f"pipeline._rev_{name}", file)
+            mod = importlib.util.module_from_spec(spec)
+            sys.modules[spec.name] = mod
+            spec.loader.exec_module(mod)
+            mods[name] = mod
         return mods["mcapio"]
-    return types.SimpleNamespace(McapBulkWriter=mods["writer"].McapBulkWriter, open_batches=mods["reader"].open_batches)
+    # the pipeline/mcap/ package of the revision, as the package pipeline._rev_mcap
+    names = subprocess.run(["git", "-C", str(ROOT), "ls-tree", "--name-only", rev, "pipeline/mcap/"],
+                           capture_output=True, text=True, check=True).stdout.split()
+    pkg = tmp / "_rev_mcap"
+    pkg.mkdir()
+    for path in names:
+        if path.endswith(".py"):
+            (pkg / Path(path).name).write_text(show(path).replace("pipeline.mcap.", "pipeline._rev_mcap."))
+    spec = importlib.util.spec_from_file_location("pipeline._rev_mcap", pkg / "__init__.py",
+                                                  submodule_search_locations=[str(pkg)])
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    reader = importlib.import_module("pipeline._rev_mcap.reader")
+    writer = importlib.import_module("pipeline._rev_mcap.writer")
+    return types.SimpleNamespace(McapBulkWriter=writer.McapBulkWriter, open_batches=reader.open_batches)
 
 
 def current():

@@ -67,7 +67,7 @@ class FieldSpec:
 
 def fixed_layout(fields) -> bool:
     """True when a message has fields and all of them are non-repeated fixed-width scalars:
-    what the bulk codec :class:`pipeline.mcap.protocodec.FixedCodec` handles."""
+    what the bulk codec :class:`pipeline.mcap.fixedcodec.FixedCodec` handles."""
     return bool(fields) and all(f.dtype is not None and not f.repeated for f in fields)
 
 

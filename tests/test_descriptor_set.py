@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 from google.protobuf import descriptor_pb2, descriptor_pool
 
-from pipeline.mcap.protocodec import FixedCodec, LocationFixCodec, MessageCodec, codec_for, codec_for_schema, encode_log
+from pipeline.mcap.fixedcodec import FixedCodec
+from pipeline.mcap.locationfix import LocationFixCodec
+from pipeline.mcap.protocodec import MessageCodec, codec_for, codec_for_schema, encode_log
 from schemas import build_descriptors
 from schemas.descriptor_set import (
     file_set_for,

@@ -76,7 +76,7 @@ def write_sim_recording(path: Path, *, duration_s: float = SIM_DURATION_S, seed:
                            "sigma_lat_m": np.full(t_gps.shape, np.nan), "sigma_lon_m": np.full(t_gps.shape, np.nan),
                            "sigma_alt_m": np.full(t_gps.shape, np.nan)})
         if with_foreign:
-            from pipeline.mcap.protocodec import messages_to_buffer
+            from pipeline.mcap.wire import messages_to_buffer
 
             note = w.add_channel(FOREIGN_TOPIC, schema_id=0, message_encoding="json", metadata={"origin": "test"})
             t = t_imu[::640]

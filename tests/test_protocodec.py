@@ -10,14 +10,10 @@ import pytest
 from foxglove_schemas_protobuf.LocationFix_pb2 import LocationFix
 from foxglove_schemas_protobuf.Log_pb2 import Log
 
-from pipeline.mcap.protocodec import (
-    CodecError,
-    FixedCodec,
-    LocationFixCodec,
-    MessageCodec,
-    codec_for,
-    messages_to_buffer,
-)
+from pipeline.mcap.wire import CodecError, messages_to_buffer
+from pipeline.mcap.fixedcodec import FixedCodec
+from pipeline.mcap.locationfix import LocationFixCodec
+from pipeline.mcap.protocodec import MessageCodec, codec_for
 from schemas.registry import OWN_SCHEMAS, get_schema
 
 SPECIAL_F64 = np.array([np.nan, np.inf, -np.inf, -0.0, 0.0, np.finfo(float).max, -np.finfo(float).max,
@@ -249,7 +245,7 @@ def test_message_codec_and_codec_for():
 def test_memcpy_from_address_gathers_from_separate_buffers():
     import numba as nb
 
-    from pipeline.mcap.protocodec import memcpy_from_address
+    from pipeline.mcap.byteops import memcpy_from_address
 
     @nb.njit
     def gather(out, addr, lengths):

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.mcap.protocodec import messages_to_buffer
+from pipeline.mcap.wire import messages_to_buffer
 from pipeline.ros2.cdr import LAYOUTS, MSGDEFS, CdrError, decode, decode_spans, encode, stamp_ns
 from ros2_bags import fix_msg, imu_msg, twist_msg, typestore
 

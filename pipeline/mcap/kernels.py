@@ -7,7 +7,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from pipeline.mcap.protocodec import load_u32, load_u64, memcpy_from_address, memcpy_u8, store_u32, store_u64
+from pipeline.mcap.byteops import load_u32, load_u64, memcpy_from_address, memcpy_u8, store_u32, store_u64
 from pipeline.mcap.records import MESSAGE_HEADER
 
 

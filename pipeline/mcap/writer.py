@@ -341,7 +341,7 @@ class McapBulkWriter:
             Log time of each message (the sample's time, ns since the epoch).
         columns : mapping of str to array
             Fixed-layout schemas: one column per field; ``t_ns`` defaults to ``log_time_ns``.
-            ``foxglove.LocationFix``: see :class:`pipeline.mcap.protocodec.LocationFixCodec`;
+            ``foxglove.LocationFix``: see :class:`pipeline.mcap.locationfix.LocationFixCodec`;
             ``timestamp_ns`` defaults to ``log_time_ns``.
         """
         self._check_channel(channel_id)
@@ -349,7 +349,8 @@ class McapBulkWriter:
         n = t.shape[0] if t.ndim else None
         codec = self._codec(channel_id)
         cols = dict(columns)
-        from pipeline.mcap.protocodec import FixedCodec, LocationFixCodec
+        from pipeline.mcap.fixedcodec import FixedCodec
+        from pipeline.mcap.locationfix import LocationFixCodec
 
         if isinstance(codec, FixedCodec):
             if "t_ns" in codec.fields and "t_ns" not in cols:
@@ -371,7 +372,7 @@ class McapBulkWriter:
                        publish_time_ns=None, sequence=None) -> None:
         """Queue protobuf message objects (serialized with ``SerializeToString``)."""
         self._check_channel(channel_id)
-        from pipeline.mcap.protocodec import messages_to_buffer
+        from pipeline.mcap.wire import messages_to_buffer
 
         buf, off = messages_to_buffer([m.SerializeToString() for m in messages])
         self.write_encoded(channel_id, log_time_ns, buf, off, publish_time_ns=publish_time_ns, sequence=sequence)

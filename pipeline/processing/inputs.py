@@ -34,7 +34,8 @@ class EngineInputs:
 
 def _decode(recording, topic: str) -> tuple[np.ndarray, dict]:
     """(log_time (N,), columns) of one channel with its bulk codec (schema from the file)."""
-    from pipeline.mcap.protocodec import CodecError, codec_for_schema
+    from pipeline.mcap.wire import CodecError
+    from pipeline.mcap.protocodec import codec_for_schema
 
     ch = recording.channel(topic)
     sch = recording.schemas.get(ch.schema_id)
@@ -319,7 +320,8 @@ class _ImuDecoder:
         self.codec = None
 
     def __call__(self, cid: int, msgs) -> dict:
-        from pipeline.mcap.protocodec import CodecError, codec_for_schema
+        from pipeline.mcap.wire import CodecError
+        from pipeline.mcap.protocodec import codec_for_schema
 
         path = self.path
         if self.codec is None:

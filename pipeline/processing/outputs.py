@@ -191,7 +191,7 @@ class _Stream:
         rows = slice(self.pos, j) if self.order is None else self.order[self.pos : j]
         t = self.t_ns[self.pos : j]
         if self.messages is not None:
-            from pipeline.mcap.protocodec import messages_to_buffer
+            from pipeline.mcap.wire import messages_to_buffer
 
             buf, off = messages_to_buffer([self.messages[i] for i in np.arange(n)[rows].tolist()])
             writer.write_encoded(self.cid, t, buf, off)
@@ -275,7 +275,7 @@ class _VariantOut:
         if not n:
             return
         if messages is not None:
-            from pipeline.mcap.protocodec import messages_to_buffer
+            from pipeline.mcap.wire import messages_to_buffer
 
             buf, off = messages_to_buffer(messages)
             self.w.write_encoded(self.cid[suffix], t_ns, buf, off)

@@ -109,7 +109,10 @@ def messages_frame(schema: SchemaRecord | None, channel: ChannelRecord, messages
     RecordingError
         If the schema or a message cannot be decoded (topic named).
     """
-    from pipeline.mcap.protocodec import CodecError, FixedCodec, LocationFixCodec, MessageCodec, codec_for_schema
+    from pipeline.mcap.wire import CodecError
+    from pipeline.mcap.fixedcodec import FixedCodec
+    from pipeline.mcap.locationfix import LocationFixCodec
+    from pipeline.mcap.protocodec import MessageCodec, codec_for_schema
 
     cols: dict[str, Any] = _time_columns(messages.log_time)
     try:
@@ -135,7 +138,7 @@ def messages_frame(schema: SchemaRecord | None, channel: ChannelRecord, messages
         elif channel.message_encoding == "json":
             import json
 
-            from pipeline.mcap.protocodec import buffer_to_messages
+            from pipeline.mcap.wire import buffer_to_messages
 
             rows = [json.loads(b) for b in buffer_to_messages(messages.data, messages.offsets)]
             if rows:
@@ -143,7 +146,7 @@ def messages_frame(schema: SchemaRecord | None, channel: ChannelRecord, messages
                 for k in keys:
                     cols[k] = pl.Series(k, [r.get(k) for r in rows], strict=False)
         else:
-            from pipeline.mcap.protocodec import buffer_to_messages
+            from pipeline.mcap.wire import buffer_to_messages
 
             cols["data"] = pl.Series("data", buffer_to_messages(messages.data, messages.offsets), dtype=pl.Binary)
     except (CodecError, ValueError, KeyError, TypeError) as e:
