@@ -16,7 +16,8 @@ from mcap.stream_reader import StreamReader
 from mcap_protobuf.decoder import DecoderFactory
 
 from pipeline.errors import RecordingError
-from pipeline.mcap.reader import ChannelMessages, ReadReport, iter_batches, read_recording
+from pipeline.mcap.recording import ChannelMessages, ReadReport
+from pipeline.mcap.reader import iter_batches, read_recording
 from pipeline.mcap.writer import McapBulkWriter
 
 T0 = 1_700_000_000_000_000_000
@@ -712,8 +713,9 @@ def _batches_flat(stream):
 def test_chunk_cache_second_pass_decompresses_nothing(sample, tmp_path, monkeypatch):
     import shutil
 
-    from pipeline.mcap import reader as mcapio
-    from pipeline.mcap.reader import ChunkCache, open_batches, summary_chunk_bytes
+    from pipeline.mcap import scanner
+    from pipeline.mcap.reader import ChunkCache, open_batches
+    from pipeline.mcap.summary import summary_chunk_bytes
 
     p = tmp_path / "c.mcap"
     shutil.copy(sample["path"], p)
@@ -721,8 +723,8 @@ def test_chunk_cache_second_pass_decompresses_nothing(sample, tmp_path, monkeypa
         idx = make_reader(f).get_summary().chunk_indexes
     assert summary_chunk_bytes(p) == sum(c.uncompressed_size for c in idx) and len(idx) > 3
     calls = []
-    real = mcapio._decompress
-    monkeypatch.setattr(mcapio, "_decompress", lambda *a: (calls.append(1), real(*a))[1])
+    real = scanner._decompress
+    monkeypatch.setattr(scanner, "_decompress", lambda *a: (calls.append(1), real(*a))[1])
     plain = _batches_flat(open_batches(p))
     n_chunks = len(calls)
     assert n_chunks == len(idx)
@@ -762,7 +764,7 @@ def test_chunk_cache_dropped_when_the_file_changes(sample, tmp_path, monkeypatch
     import os
     import shutil
 
-    from pipeline.mcap import reader as mcapio
+    from pipeline.mcap import scanner
     from pipeline.mcap.reader import ChunkCache, open_batches
 
     p = tmp_path / "c.mcap"
@@ -776,8 +778,8 @@ def test_chunk_cache_dropped_when_the_file_changes(sample, tmp_path, monkeypatch
     other.write_bytes(bytes(data))
     os.replace(other, p)
     calls = []
-    real = mcapio._decompress
-    monkeypatch.setattr(mcapio, "_decompress", lambda *a: (calls.append(1), real(*a))[1])
+    real = scanner._decompress
+    monkeypatch.setattr(scanner, "_decompress", lambda *a: (calls.append(1), real(*a))[1])
     held = cache.bytes_held
     _batches_flat(open_batches(p, chunk_cache=cache.peeking()))  # reads none of the old file's
     assert calls and cache.bytes_held == held

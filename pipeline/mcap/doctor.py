@@ -88,7 +88,7 @@ class Diagnosis:
 
 def _scan(path: Path, on_batch=None):
     """Salvaging scan; calls ``on_batch(batch)`` per chunk; returns (scanner, health)."""
-    from pipeline.mcap.reader import _Scanner
+    from pipeline.mcap.scanner import _Scanner
 
     if not path.exists():
         raise RecordingError("no such file", path=path)

@@ -93,7 +93,7 @@ from pipeline.mcap.records import (
 
 
 if TYPE_CHECKING:
-    from pipeline.mcap.reader import ChannelMessages, RawChunk, RecordBatch, Recording
+    from pipeline.mcap.recording import ChannelMessages, RawChunk, RecordBatch, Recording
 
 
 

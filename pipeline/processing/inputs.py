@@ -84,7 +84,7 @@ def sanitize_imu(t_ns, dtheta, dv, dt):
 
 
 def engine_inputs(recording, doc: dict | None = None, *, imu: tuple[int, ImuData] | None = None) -> EngineInputs:
-    """Build ImuData / GpsData / Mounting from a :class:`pipeline.mcap.reader.Recording`.
+    """Build ImuData / GpsData / Mounting from a :class:`pipeline.mcap.recording.Recording`.
 
     * ``/imu/raw`` (``insgps.ImuIncrements``): increments and ``dt_s``; ``t0_ns`` = first log
       time; messages are taken in log-time order.
@@ -266,7 +266,9 @@ def read_engine_inputs(path: str | Path, doc: dict | None = None):
     ------
     MissingChannelError, RecordingError
     """
-    from pipeline.mcap.reader import ChannelMessages, Recording, open_batches, summary_message_counts
+    from pipeline.mcap.recording import ChannelMessages, Recording
+    from pipeline.mcap.reader import open_batches
+    from pipeline.mcap.summary import summary_message_counts
 
     path = Path(path)
     stream = open_batches(path, topics=(IMU_TOPIC, *_GPS_TOPICS))
@@ -363,7 +365,8 @@ def read_stream_inputs(path: str | Path, doc: dict | None = None, head_s: float 
     """
     from navcore.engine.prepare import ALIGN_HEAD_S
 
-    from pipeline.mcap.reader import ChannelMessages, ChunkCache, Recording, open_batches
+    from pipeline.mcap.recording import ChannelMessages, Recording
+    from pipeline.mcap.reader import ChunkCache, open_batches
 
     path = Path(path)
     head_ns = int(round((ALIGN_HEAD_S[-1] if head_s is None else head_s) * 1e9))

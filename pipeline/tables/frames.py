@@ -10,7 +10,7 @@ Public API
     The same frame in pieces of about ``batch_rows`` rows, read chunk by chunk (bounded memory
     on long files).
 ``frame_of(recording, topic_or_id) -> pl.DataFrame``
-    A frame from a :class:`pipeline.mcap.reader.Recording` already in memory.
+    A frame from a :class:`pipeline.mcap.recording.Recording` already in memory.
 ``messages_frame(schema, channel, messages) -> pl.DataFrame``
     A frame from the records and arrays of :mod:`pipeline.mcap.writer`.
 
@@ -44,7 +44,8 @@ import numpy as np
 import polars as pl
 
 from pipeline.errors import MissingChannelError, RecordingError
-from pipeline.mcap.reader import ChannelMessages, Recording, iter_batches, read_recording
+from pipeline.mcap.recording import ChannelMessages, Recording
+from pipeline.mcap.reader import iter_batches, read_recording
 from pipeline.mcap.records import ChannelRecord, SchemaRecord
 
 LOCATION_FIX_COLUMNS = {
