@@ -31,6 +31,7 @@ import numpy as np
 
 from navcore.arrays import median
 from navcore.alignment import align, rest_window_samples, window_gps_slow, window_rest_stats
+from navcore.earth import normal_gravity
 from navcore.kalman import chi2_thresholds
 from navcore.nav_types import (
     VARIANTS,
@@ -168,6 +169,43 @@ def rest_noise(imu: ImuData, t0: float, t1: float) -> tuple[np.ndarray, np.ndarr
             rate = x / dt[:, None]
             d = np.diff(rate, axis=0)
             out.append(np.maximum(d.std(axis=0) / np.sqrt(2.0) * np.sqrt(median(dt)), floor))
+    return out[0], out[1]
+
+
+#: rest_mean_scatter: length of a batch (s) and the fewest batches it uses.
+REST_BATCH_S = 1.0
+REST_MIN_BATCHES = 3
+
+
+def rest_mean_scatter(imu: ImuData, t0: float, t1: float,
+                      batch_s: float = REST_BATCH_S) -> tuple[np.ndarray, np.ndarray] | None:
+    """Standard error (gyro rad/s, accel m/s^2, per axis) of the mean rate and specific force
+    over a rest period ``[t0, t1]`` by the method of batch means: the period cut into
+    ``m`` batches of ``batch_s``, the scatter of the batch means over ``sqrt(m)``. For a
+    white process it equals the white-noise error of the mean; a device held in a hand, or on
+    an idling engine, moves slowly at "rest", and its batch means show how far the rest
+    period's mean (the gyro bias and the levelling) can be off, which the white-noise formula
+    does not (batch means for the variance of a mean of a correlated series: Law & Kelton,
+    *Simulation Modeling and Analysis*, ch. 9). None with fewer than
+    :data:`REST_MIN_BATCHES` batches."""
+    t = np.asarray(imu.t_s)
+    i0, i1 = int(np.searchsorted(t, t0)), int(np.searchsorted(t, t1, side="right"))
+    dt = np.asarray(imu.dt_s)[i0:i1]
+    if i1 - i0 < 10 or not np.all(dt > 0.0):
+        return None
+    n = max(int(round(batch_s / median(dt))), 1)
+    m = (i1 - i0) // n
+    if m < REST_MIN_BATCHES:
+        return None
+    out = []
+    for x in (np.asarray(imu.dtheta_b)[i0:i1], np.asarray(imu.dv_b)[i0:i1]):
+        with np.errstate(over="ignore", invalid="ignore"):
+            xs = x[: m * n].reshape(m, n, 3).sum(axis=1)
+            ts = dt[: m * n].reshape(m, n).sum(axis=1)
+            means = xs / ts[:, None]
+            out.append(means.std(axis=0, ddof=1) / np.sqrt(m))
+    if not (np.all(np.isfinite(out[0])) and np.all(np.isfinite(out[1]))):
+        return None
     return out[0], out[1]
 
 
@@ -639,6 +677,14 @@ def _setup_once(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting
         heading_known=heading_known, heading_sigma_rad=float(hdg_sigma),
         gps_velocity_lag_s=float(al.get("gps_velocity_lag_s", 0.0)),
     )
+    if al["rest_found"] and "tilt_sigma_rad" not in initial:
+        scatter = rest_mean_scatter(head_c, al["rest_start_s"], al["rest_end_s"])
+        if scatter is not None:
+            # the levelling is as good as the rest period's mean specific force: a rest
+            # that moves (a hand) levels worse than INITIAL_TILT_SIGMA_RAD
+            tilt = float(np.max(scatter[1][:2])) / normal_gravity(float(lat), float(h))
+            if tilt > INITIAL_TILT_SIGMA_RAD:
+                init["tilt_sigma_rad"] = tilt
     for key in ("gyro_bias_sigma_rad_per_s", "tilt_sigma_rad"):
         if key in initial:
             init[key] = initial[key]
@@ -783,8 +829,9 @@ def gyro_bias_sigma(prep: Prepared) -> np.ndarray:
     """1-sigma of the gyro bias left after the alignment (3,) rad/s, for every filter.
 
     With a rest period of length ``T``: ``sqrt(B_g^2 + Q_g^2 / T)`` (the drift plus the
-    white-noise error of the mean rate over the rest period), at least
-    :data:`GYRO_BIAS_SIGMA_FLOOR_RAD_PER_S`. Without one: the turn-on residual
+    white-noise error of the mean rate over the rest period), raised to the batch-means
+    error of that mean (:func:`rest_mean_scatter`: a rest in a hand or on an idling engine
+    moves), at least :data:`GYRO_BIAS_SIGMA_FLOOR_RAD_PER_S`. Without one: the turn-on residual
     ``config.gyro_bias_sigma_rad_per_s`` (the ``datasheet`` profile: 0.2 deg/s).
     ``initial["gyro_bias_sigma_rad_per_s"]`` overrides both.
     """
@@ -795,6 +842,11 @@ def gyro_bias_sigma(prep: Prepared) -> np.ndarray:
     if al["rest_found"]:
         T_rest = max(al["rest_end_s"] - al["rest_start_s"], 1e-3)
         sb = np.sqrt(c.gyro_drift_sigma() ** 2 + c.gyro_arw_psd() / T_rest)
+        scatter = rest_mean_scatter(prep.imu, al["rest_start_s"], al["rest_end_s"])
+        if scatter is not None:
+            # a "rest" in a hand or on a running engine moves: its mean rate is only as
+            # good as the batch means say (rest_mean_scatter)
+            sb = np.maximum(sb, scatter[0])
         return np.maximum(sb, GYRO_BIAS_SIGMA_FLOOR_RAD_PER_S)
     return np.full(3, max(c.gyro_bias_sigma_rad_per_s, UNKNOWN_GYRO_BIAS_SIGMA_RAD_PER_S))
 

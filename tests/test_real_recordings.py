@@ -151,6 +151,30 @@ def test_rest_noise_recovers_a_white_noise_density():
     assert a == pytest.approx(np.full(3, N_a), rel=0.03)
 
 
+def test_rest_mean_scatter_sees_a_rest_that_moves():
+    """Batch means: for white noise the error of the mean rate is N / sqrt(T); a hand that
+    sways at "rest" makes the mean (the gyro bias of the alignment) worse, and the scatter
+    says by how much where the white-noise formula does not."""
+    from navcore.engine import rest_mean_scatter
+
+    rng = np.random.default_rng(5)
+    n, dt = 3000, 0.01  # 30 s at 100 Hz
+    N_g = 2e-4
+    t = dt * (1 + np.arange(n))
+    dth = rng.normal(0.0, N_g * np.sqrt(dt), (n, 3))
+    dv = np.tile([0.0, 0.0, -9.8 * dt], (n, 1))
+    imu = ImuData(t_s=t, dtheta_b=dth, dv_b=dv, dt_s=np.full(n, dt))
+    g, _ = rest_mean_scatter(imu, 0.0, n * dt)
+    white = N_g / np.sqrt(n * dt)
+    assert np.all(g > 0.5 * white) and np.all(g < 2.0 * white)
+    # a sway of 0.02 rad/s at 0.13 Hz (a hand), white noise as before
+    sway = 0.02 * np.sin(2 * np.pi * 0.13 * t)[:, None] * dt
+    g2, _ = rest_mean_scatter(ImuData(t_s=t, dtheta_b=dth + sway, dv_b=dv, dt_s=np.full(n, dt)), 0.0, n * dt)
+    assert np.all(g2 > 10.0 * white)
+    # too short for three batches
+    assert rest_mean_scatter(imu, 0.0, 2.0) is None
+
+
 def test_generic_defaults_do_not_assume_a_bp3010():
     from pipeline.process import base_config
 
@@ -203,6 +227,32 @@ def test_walk_kit_rtk_fixes_are_followed_and_none_rejected(walk_run):
     assert scores["smoother"]["outside_settled"]["h_rms"] < 0.03
     assert by["ekf15"].fixes_rejected <= 0.01 * res.gps_fixes
     assert by["ekf15"].gps_pos_nis_count > 100 and np.isfinite(by["ekf15"].gps_pos_nis_mean)
+
+
+@needs_walk
+def test_walk_kit_outages_bridged_by_the_default_processing(tmp_path):
+    """The kit's two 20 s outages, default processing: the start "rest" is a hand holding
+    the device, so the gyro bias it gives is only as good as its batch means; with the
+    white-noise sigma alone (before) ekf15 drifted 4.3 and 4.0 m, now 1.0 and 2.3 m
+    (KF-GINS, given the kit's initial state and noise: 0.58 and 2.95 m)."""
+    kit = _kit("walk-0827")
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import real_data
+
+    from pipeline.ingest import ingest_captures
+    from pipeline.process import process_recording
+
+    meta = json.loads((kit / "meta.json").read_text())
+    rpy, lever = real_data.kit_mounting(meta)
+    ingest_captures(kit / "imu.csv", kit / "gnss_outage.nmea", tmp_path / "w.mcap", imu_rotation_deg=rpy,
+                    lever_arm_m=lever)
+    process_recording(tmp_path / "w.mcap", tmp_path / "w.nav.mcap", variants="ekf15")
+    scorer = real_data._scorer(KITS)
+    truth = scorer.load_truth(str(kit / "reference.txt"))
+    windows = json.loads((kit / "outages.json").read_text())["windows"]
+    e = scorer.evaluate(truth, real_data.trajectory(tmp_path / "w.nav.mcap", "ekf15", int(meta["gps_week"])),
+                        windows, lever)
+    assert e["outage_summary"]["rms_of_max_h"] < 2.5
 
 
 @needs_walk
