@@ -13,11 +13,16 @@ Three stages, each a source a tuned value can come from (written beside it in th
    filtering", IEEE TAC 1972: the maximum-likelihood identification of the noise covariances
    from the innovations). The curvature of the log-likelihood at the optimum gives each
    scale's uncertainty; a scale whose likelihood is flat (sigma above a factor of two) is
-   reported as not resolved by the data and left at its prior.
+   reported as not resolved by the data and left at its prior. The IMU white-noise scales
+   must also hold up on the held-out windows of stage 3 (beat the starting values there by
+   the rule of :func:`_cv_better`); where they do not, the starting values stay and the
+   likelihood's estimate is reported beside them.
 3. **Cross-validation** (``cross-validation``): GNSS is withheld in windows while moving, as a
    user's outages would; the bias-instability scales (which the innovations with GNSS
    barely see) that minimize the RMS of the maximum horizontal error inside the windows
-   against the withheld fixes, with the withheld fixes inside the filter's 3-sigma at least
+   against the withheld fixes (a candidate replaces the current values only when it beats
+   them by 10 % and in more than half of the windows, and only with at least three windows:
+   a shorter recording keeps the starting values), with the withheld fixes inside the filter's 3-sigma at least
    :data:`MIN_CONTAINMENT` of the time, are chosen. The held-out drift before and after is
    reported. The withheld fixes never reach the filter (:func:`withhold`).
 
@@ -59,6 +64,12 @@ MAX_RESOLVED_FACTOR = 2.0
 LIKELIHOOD_PARAMS = ("gyro_white", "accel_white", "gnss_sigma")
 CV_PARAMS = ("gyro_bias", "accel_bias")
 CV_FACTORS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
+#: Fewest held-out windows with which cross-validation may change a value (with fewer, one
+#: lucky window would choose the noise model: the starting values stay).
+CV_MIN_WINDOWS = 3
+#: Least relative gain of the held-out objective for a candidate to replace the current one
+#: (:func:`_cv_better`).
+CV_MIN_GAIN = 0.1
 
 _KEYS = {
     "gyro_white": "gyro_white_noise_rad_per_sqrt_s",
@@ -243,7 +254,23 @@ class _Runner:
         eh = np.hypot(en, ee)
         mx = [float(eh[(t_all > a) & (t_all < b)].max()) for a, b in windows if np.any((t_all > a) & (t_all < b))]
         return {"cv_rms_max_h_m": float(np.sqrt(np.mean(np.square(mx)))) if mx else float("nan"),
-                "containment": float(inside.mean()) if inside.size else float("nan")}
+                "containment": float(inside.mean()) if inside.size else float("nan"),
+                "max_h_per_window_m": mx}
+
+
+def _cv_better(cand: dict, ref: dict) -> bool:
+    """True when the held-out figures ``cand`` beat ``ref`` by more than the windows' own
+    scatter can give: the objective lower by :data:`CV_MIN_GAIN` and the maximum error lower
+    in more than half of the windows (a paired comparison; with a handful of 20 s windows one
+    lucky window must not choose the noise model)."""
+    a, b = _cv_objective(cand), _cv_objective(ref)
+    if not (a < (1.0 - CV_MIN_GAIN) * b):
+        return False
+    xa, xb = cand.get("max_h_per_window_m") or [], ref.get("max_h_per_window_m") or []
+    if len(xa) != len(xb) or not xa:
+        return True
+    wins = sum(1 for x, y in zip(xa, xb) if x < y)
+    return wins > len(xa) / 2.0
 
 
 def _cv_objective(h: dict) -> float:
@@ -335,6 +362,7 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
     timed_out = False
     at_edge: dict[str, bool] = {}
     gnss_estimate = None
+    rejected: dict[str, float] = {}
     runner.deadline = deadline
     try:
         # stage 2: likelihood, coordinate search in log2 space, two sweeps
@@ -374,19 +402,33 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
                 sigmas[p] = None
                 if at_edge.get(p):
                     scales[p] = 1.0
+        # the likelihood's IMU white noise must hold up on the held-out windows: where it
+        # drifts further there than the starting values (or beats them only by chance,
+        # _cv_better), the starting values stay and the estimate is reported
+        if any(scales[p] != 1.0 for p in ("gyro_white", "accel_white")):
+            start = {p: (scales[p] if p not in ("gyro_white", "accel_white") else 1.0) for p in scales}
+            keep = False
+            if len(windows) >= CV_MIN_WINDOWS:
+                h_lik, h_start = runner.held_out(scales, windows), runner.held_out(start, windows)
+                keep = _cv_objective(h_lik) <= _cv_objective(h_start) and _cv_better(h_lik, h_start)
+            if not keep:
+                for p in ("gyro_white", "accel_white"):
+                    if scales[p] != 1.0:
+                        rejected[p] = scales[p]
+                        scales[p] = 1.0
         # stage 3: cross-validation of the bias terms on the held-out windows
-        if windows:
+        if len(windows) >= CV_MIN_WINDOWS:
             for i, p in enumerate(CV_PARAMS):
                 say(f"cross-validation: {p}", (n_steps + i) / (n_steps + len(CV_PARAMS)))
-                best, best_s = _cv_objective(runner.held_out(scales, windows)), scales[p]
+                best_h, best_s = runner.held_out(scales, windows), scales[p]
                 for f in CV_FACTORS:
                     if f == 1.0:
                         continue
                     s = dict(scales)
-                    s[p] = best_s * f if False else scales[p] * f
-                    obj = _cv_objective(runner.held_out(s, windows))
-                    if obj < 0.98 * best:
-                        best, best_s = obj, s[p]
+                    s[p] = scales[p] * f
+                    h = runner.held_out(s, windows)
+                    if _cv_better(h, best_h):
+                        best_h, best_s = h, s[p]
                 scales[p] = best_s
     except TimeoutError:
         timed_out = True
@@ -400,11 +442,19 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
     sources = {}
     for p in LIKELIHOOD_PARAMS:
         sources[_KEYS[p]] = "likelihood" if sigmas[p] is not None else "default (not resolved by the likelihood)"
+        if p in rejected:
+            sources[_KEYS[p]] = (f"default: the likelihood's factor {rejected[p]:.3g} did not hold up on the "
+                                 "held-out windows" if len(windows) >= CV_MIN_WINDOWS else
+                                 f"default: the likelihood's factor {rejected[p]:.3g} could not be cross-checked "
+                                 f"({len(windows)} held-out window(s), {CV_MIN_WINDOWS} needed)")
+            sigmas[p] = None
     if gnss_estimate is not None and gnss_estimate < 1.0:
         sources[_KEYS["gnss_sigma"]] = (f"default: the likelihood's {gnss_estimate:.3g} is below the receiver's own "
                                         "sigmas, which are kept")
     for p in CV_PARAMS:
-        sources[_KEYS[p]] = "cross-validation" if windows else "default (no window to withhold GNSS in)"
+        sources[_KEYS[p]] = ("cross-validation" if len(windows) >= CV_MIN_WINDOWS else
+                             f"default ({len(windows)} window(s) to withhold GNSS in while moving, "
+                             f"{CV_MIN_WINDOWS} needed: the recording is too short to cross-validate)")
     if static:
         for p in ("gyro_white", "accel_white"):
             sources[_KEYS[p]] += "; static Allan floor " + ", ".join(
@@ -412,7 +462,17 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
     cfg = {"noise": {_KEYS[p]: np.asarray(getattr(tuned, _KEYS[p])).tolist() for p in
                      ("gyro_white", "accel_white", "gyro_bias", "accel_bias")},
            "filter": {"gps_sigma_scale": float(tuned.gps_sigma_scale)}}
-    cfg["noise"]["noise_from_rest"] = False  # the white noise is explicit now
+    if all(scales[p] == 1.0 for p in ("gyro_white", "accel_white")) and prep.config.noise_from_rest:
+        # the white noise stays what process measures at rest on each recording: written as
+        # values, the rest detector would take them as its tolerances and find other rests
+        for p in ("gyro_white", "accel_white"):
+            del cfg["noise"][_KEYS[p]]
+        cfg["noise"]["noise_from_rest"] = True
+        sources["noise_from_rest"] = ("default: the white noise measured at rest by insgps process on each "
+                                      "recording; " + "; ".join(sources[_KEYS[p]] for p in ("gyro_white", "accel_white")))
+    else:
+        cfg["noise"]["noise_from_rest"] = False  # the white noise is explicit now
+        sources["noise_from_rest"] = "the white noise is given explicitly"
     cfg["noise"]["bias_correlation_time_s"] = float(tuned.bias_correlation_time_s)
     al = prep.alignment
     estimated = {"platform": al.get("platform"), "imu_time_offset_s": al.get("imu_time_offset_s"),
@@ -432,8 +492,6 @@ def config_toml(res: TuneResult) -> str:
             val = ("[" + ", ".join(f"{x:.6g}" for x in v) + "]") if isinstance(v, list) else (
                 ("true" if v else "false") if isinstance(v, bool) else f"{v:.6g}")
             src = res.sources.get(key)
-            if key == "noise_from_rest":
-                src = "the white noise is given explicitly"
             if key == "bias_correlation_time_s":
                 src = "default"
             lines.append(f"{key} = {val}" + (f"  # {src}" if src else ""))

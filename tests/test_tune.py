@@ -127,3 +127,33 @@ def test_tune_budget_and_refuses_its_input_as_output(sim_recording, tmp_path, ca
     assert out["estimated"]["timed_out"] is True
     assert main(["tune", str(sim_recording), "-o", str(sim_recording)]) != 0
     assert "overwrite" in capsys.readouterr().err
+
+
+def test_cross_validation_needs_a_paired_win():
+    """One lucky window does not choose the noise model: a candidate replaces the current
+    values only when it is 10 % better overall and better in more than half of the windows."""
+    from pipeline.tune import _cv_better
+
+    ref = {"cv_rms_max_h_m": 10.0, "containment": 1.0, "max_h_per_window_m": [10.0, 10.0, 10.0]}
+    one_lucky = {"cv_rms_max_h_m": 6.0, "containment": 1.0, "max_h_per_window_m": [1.0, 10.5, 10.5]}
+    two_of_three = {"cv_rms_max_h_m": 8.5, "containment": 1.0, "max_h_per_window_m": [8.0, 8.0, 10.2]}
+    marginal = {"cv_rms_max_h_m": 9.5, "containment": 1.0, "max_h_per_window_m": [9.5, 9.5, 9.5]}
+    assert not _cv_better(one_lucky, ref)
+    assert _cv_better(two_of_three, ref)
+    assert not _cv_better(marginal, ref)
+    # the 3-sigma containment counts: better drift with the withheld fixes outside 3 sigma is not better
+    inconsistent = dict(two_of_three, containment=0.5)
+    assert not _cv_better(inconsistent, ref)
+
+
+def test_too_short_to_cross_validate_keeps_the_starting_values(sim_recording):
+    """With fewer than three held-out windows nothing is cross-validated: the noise model stays
+    the starting one, and the sources say why."""
+    from pipeline.tune import CV_MIN_WINDOWS, tune_recording
+
+    res = tune_recording(sim_recording, windows=[(100.0, 120.0), (200.0, 220.0)])
+    assert CV_MIN_WINDOWS == 3
+    for p in ("gyro_white", "accel_white", "gyro_bias", "accel_bias"):
+        assert res.scales[p] == 1.0
+    srcs = " ".join(res.sources.values())
+    assert "too short to cross-validate" in srcs
