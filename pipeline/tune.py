@@ -477,7 +477,8 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
     al = prep.alignment
     estimated = {"platform": al.get("platform"), "imu_time_offset_s": al.get("imu_time_offset_s"),
                  "imu_time_offset": al.get("imu_time_offset"), "mounting_residual": al.get("mounting_residual"),
-                 "gps_velocity_lag_s": al.get("gps_velocity_lag_s"), "timed_out": timed_out}
+                 "gps_velocity_lag_s": al.get("gps_velocity_lag_s"), "timed_out": timed_out,
+                 "gnss_sigma_likelihood": gnss_estimate, "likelihood_not_kept": dict(rejected)}
     return TuneResult(scales=scales, sigmas=sigmas, sources=sources, config=cfg, before=before, after=after,
                       windows=[(float(a), float(b)) for a, b in windows], static=static, estimated=estimated,
                       runs=runner.runs, seconds=time.monotonic() - t_start)

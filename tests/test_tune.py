@@ -157,3 +157,18 @@ def test_too_short_to_cross_validate_keeps_the_starting_values(sim_recording):
         assert res.scales[p] == 1.0
     srcs = " ".join(res.sources.values())
     assert "too short to cross-validate" in srcs
+
+
+def test_likelihood_recovers_a_known_gnss_noise_scale(sim_recording, tmp_path):
+    """The innovations' likelihood sees the GNSS sigmas: given the receiver's sigmas doubled
+    (a known scale), it finds the factor that brings them back to what it finds from the
+    recording's own sigmas, within 15 %."""
+    from pipeline.tune import tune_recording
+
+    est = {}
+    for sc in (1.0, 2.0):
+        cfg = tmp_path / f"s{sc}.toml"
+        cfg.write_text(f"[filter]\ngps_sigma_scale = {sc}\n")
+        est[sc] = tune_recording(sim_recording, config_path=cfg).estimated["gnss_sigma_likelihood"]
+    assert est[1.0] is not None and est[2.0] is not None
+    assert est[2.0] / est[1.0] == pytest.approx(0.5, rel=0.15)
