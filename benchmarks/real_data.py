@@ -177,7 +177,8 @@ def _estimated(nav: Path, variant: str) -> dict:
     from pipeline.frames import read_frame
 
     ev = read_frame(str(nav), f"/nav/{variant}/events")
-    keep = ("alignment", "platform", "noise_estimate", "heading_init", "velocity_lag", "time_offset", "mounting")
+    keep = ("alignment", "rest_quality", "platform", "noise_estimate", "heading_init", "velocity_lag", "time_offset",
+            "mounting")
     return {n.split("/", 1)[1]: m for n, m in zip(ev["name"].to_list(), ev["message"].to_list())
             if n.split("/", 1)[-1] in keep}
 

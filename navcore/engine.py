@@ -688,7 +688,15 @@ def _setup_once(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting
     for key in ("gyro_bias_sigma_rad_per_s", "tilt_sigma_rad"):
         if key in initial:
             init[key] = initial[key]
-    return Prepared(head_c, gps, config, C_vb, lever, al, events, None, init, dt0=dt0)
+    prep = Prepared(head_c, gps, config, C_vb, lever, al, events, None, init, dt0=dt0)
+    if al["rest_found"]:
+        sb = gyro_bias_sigma(prep)
+        al["gyro_bias_sigma_rad_per_s"] = sb.tolist()
+        events.append(Event(t_s=float(al["rest_end_s"]), kind="rest_quality",
+                            message="gyro bias from the rest good to "
+                                    f"{np.array2string(np.degrees(sb) * 3600.0, precision=1)} deg/h (1-sigma), "
+                                    f"levelling to {np.degrees(init.get('tilt_sigma_rad', INITIAL_TILT_SIGMA_RAD)):.3f} deg"))
+    return prep
 
 
 class RestDetector:
