@@ -826,8 +826,11 @@ def _kernel_inputs(prep: Prepared):
     P1 = np.diag(np.concatenate([c.gps_pos_sigma_m**2, np.full(3, INITIAL_VEL_SIGMA_M_PER_S**2)]))
     sb = gyro_bias_sigma(prep)
     tilt_sigma = float(prep.initial.get("tilt_sigma_rad", INITIAL_TILT_SIGMA_RAD))
+    # the accelerometer-bias states (an extension of the paper's KF2) start at the turn-on
+    # residual, or with no variance for the paper's eight-state KF2 (kf2_accel_bias_states)
+    sa = np.full(3, float(c.accel_bias_sigma_m_per_s2) if c.kf2_accel_bias_states else 0.0)
     P2 = np.diag(np.concatenate([np.full(2, tilt_sigma**2),
-                                 np.full(3, INITIAL_VEL_SIGMA_M_PER_S**2), sb**2]))
+                                 np.full(3, INITIAL_VEL_SIGMA_M_PER_S**2), sb**2, sa**2]))
     Ph = prep.initial["heading_sigma_rad"] ** 2
     gate = chi2_thresholds(c.gate_probability, 15)
     return params, P1, P2, Ph, gate
@@ -879,7 +882,8 @@ class _PaperRun:
         self.gps_arrays = prep._gps_arrays
         self.const = (np.ascontiguousarray(prep.C_vb), np.ascontiguousarray(prep.lever_arm_b), params,
                       c.kf1_accel_psd(), c.kf1_position_psd(), c.gyro_arw_psd(), c.kf2_velocity_psd(),
-                      c.gyro_drift_psd(), nhc_white_equivalent_sigma(c), gate)
+                      np.concatenate([c.gyro_drift_psd(), c.kf2_accel_bias_psd()]),
+                      nhc_white_equivalent_sigma(c), gate)
         self.state = pk.initial_state(
             self.code, t0, dt0, init["lat"], init["lon"], init["h"], np.asarray(init["v_n"], dtype=np.float64),
             np.asarray(init["q_nb"], dtype=np.float64), init["gyro_bias_rad_per_s"], init["accel_bias_m_per_s2"],
@@ -912,7 +916,7 @@ class _PaperRun:
         if self.name == "ins_only":
             nanx = np.full((len(f_t), 6), np.nan)
             f_x1 = f_s1 = nanx
-            f_x2 = f_s2 = np.full((len(f_t), 8), np.nan)
+            f_x2 = f_s2 = np.full((len(f_t), pk.KF2_N), np.nan)
         filt = FilterLog(t_s=f_t, mode=f_mode, gps_available=f_gps, ins_error=f_err, ins_error_sigma=f_errs,
                          kf1_x=f_x1, kf1_sigma=f_s1, kf2_x=f_x2, kf2_sigma=f_s2)
         inn = Innovations(t_s=i_t, kind=i_kind, z=i_z, sigma=i_sig, nis=i_nis, threshold=i_thr, accepted=i_acc)

@@ -168,6 +168,14 @@ class FilterConfig:
     scale_factor_states : bool
         Add gyro and accelerometer scale-factor states to the full-state EKF (``ekf15``,
         ``smoother``: 21 states instead of 15).
+    kf2_accel_bias_states : bool
+        An extension of the paper: give KF2 three accelerometer-bias states (11 states
+        instead of the paper's 8; initial sigma ``accel_bias_sigma_m_per_s2``, driven by
+        :meth:`accel_bias_psd`), fed back into the accelerometer compensation like the gyro
+        drift. Off (the paper's KF2, the ``table2`` default) the accelerometer bias is
+        folded into KF2's velocity noise (:meth:`kf2_velocity_psd`); on for an IMU the
+        recording does not name (:meth:`generic_mems`), whose turn-on bias of up to
+        0.3 m/s^2 the rest period sees only along gravity.
     imu_rotation_deg : (3,)
         Roll, pitch, yaw of the IMU in the vehicle frame (ZYX, deg).
     lever_arm_m : (3,)
@@ -220,6 +228,7 @@ class FilterConfig:
     mechanization: str = "full"
     height_constraint_grade: float = 0.03
     scale_factor_states: bool = False
+    kf2_accel_bias_states: bool = False
     platform: str = "auto"
     noise_from_rest: bool = False
     gps_quality_sigmas: bool = False
@@ -255,7 +264,7 @@ class FilterConfig:
                 if v not in PLATFORMS:
                     raise ValueError(f"platform must be one of {', '.join(repr(c) for c in PLATFORMS)}, got {v!r}")
             elif f.name in ("scale_factor_states", "noise_from_rest", "gps_quality_sigmas", "estimate_time_offset",
-                            "estimate_mounting"):
+                            "estimate_mounting", "kf2_accel_bias_states"):
                 if not isinstance(v, (bool, np.bool_)):
                     raise ValueError(f"{f.name} must be true or false, got {v!r}")
                 object.__setattr__(self, f.name, bool(v))
@@ -411,6 +420,7 @@ class FilterConfig:
             platform="auto",
             gps_quality_sigmas=True,
             scale_factor_states=True,
+            kf2_accel_bias_states=True,
             estimate_time_offset=True,
             estimate_mounting=True,
         )
@@ -518,13 +528,22 @@ class FilterConfig:
         q = 2.0 * self.beta_per_s * self.accel_bias_instability_m_per_s2**2
         return q + self.accel_random_walk_m_per_s2_per_sqrt_s**2
 
+    def kf2_accel_bias_psd(self) -> np.ndarray:
+        """PSD driving KF2's accelerometer-bias states (:attr:`kf2_accel_bias_states`):
+        :meth:`accel_bias_psd`, or zero for the paper's eight-state KF2, (3,) m^2/s^5."""
+        return self.accel_bias_psd() if self.kf2_accel_bias_states else np.zeros(3)
+
     def kf2_velocity_psd(self) -> np.ndarray:
-        """PSD of the velocity-error noise of KF2 (no accelerometer-bias states), (3,) m^2/s^3.
+        """PSD of the velocity-error noise of KF2, (3,) m^2/s^3.
 
         ``Q_a^2 + 2 tau B_a^2 + K_a^2 tau^2 / 3``: white noise plus the low-frequency
-        equivalent of the Gauss-Markov accelerometer bias, ``2 tau B_a^2``, and of the
-        random walk over one correlation time. Body axes are not NED axes, so the maximum
-        over the three body axes is used for N, E and D.
+        equivalent of the Gauss-Markov accelerometer bias, ``2 tau B_a^2``, and of the random
+        walk over one correlation time (the paper's KF2 has no accelerometer-bias states).
+        The same with :attr:`kf2_accel_bias_states`: KF2's velocity states are zeroed at every
+        feedback while KF1 owns the velocity, and with the white noise alone the extended KF2
+        turned overconfident on the real kits (78 of 670 fixes rejected on the UAV flight, 13
+        of 134 on the walk, against 0 with this noise). Body axes are not NED axes, so the
+        maximum over the three body axes is used for N, E and D.
         """
         tau = self.bias_correlation_time_s
         ba = self.accel_bias_instability_m_per_s2
@@ -647,6 +666,7 @@ SECTIONS: dict[str, tuple[str, ...]] = {
         "mechanization",
         "height_constraint_grade",
         "scale_factor_states",
+        "kf2_accel_bias_states",
         "platform",
         "gps_quality_sigmas",
         "imu_time_offset_s",

@@ -112,12 +112,17 @@ KF1_POS = slice(0, 3)
 KF1_VEL = slice(3, 6)
 LAYOUT_KF1 = make_layout(KF1_N, pos=0, vel=3)
 
-# KF2: the paper's eight states [Tn, Te, eVN, eVE, eVD, Gbx, Gby, Gbz] (section 3.3).
-KF2_N = 8
+# KF2: the paper's eight states [Tn, Te, eVN, eVE, eVD, Gbx, Gby, Gbz] (section 3.3), and
+# three accelerometer-bias states [Abx, Aby, Abz] (an extension of the paper: with
+# ``kf2_accel_bias_states`` off they have no variance and no noise, and the filter is the
+# paper's eight-state one to the last bit).
+KF2_N = 11
+KF2_PAPER_N = 8
 KF2_TILT = slice(0, 2)
 KF2_VEL = slice(2, 5)
 KF2_GYRO = slice(5, 8)
-LAYOUT_KF2 = make_layout(KF2_N, vel=2, att=0, n_att=2, gyro=5)
+KF2_ACCEL = slice(8, 11)
+LAYOUT_KF2 = make_layout(KF2_N, vel=2, att=0, n_att=2, gyro=5, accel=8)
 
 # One-state heading filter (yaw error), aided by GPS course over ground or a magnetometer
 # (KF2 has no yaw state).

@@ -186,7 +186,7 @@ KF2_SERIES_ORDER = 4
 
 
 @njit(cache=True)
-def kf2_model(C_nb_mean, f_down_mean, beta, gyro_arw_psd, vel_psd, drift_psd):
+def kf2_model(C_nb_mean, f_down_mean, beta, gyro_arw_psd, vel_psd, drift_psd, accel_bias_psd=None):
     """Continuous-time model of KF2: ``x' = F x + G w``, ``E[w w^T] = Qc delta``.
 
     ``F = A / h_N`` of the paper's transition (see the module docstring):
@@ -194,6 +194,12 @@ def kf2_model(C_nb_mean, f_down_mean, beta, gyro_arw_psd, vel_psd, drift_psd):
     ``eVE' = f_D ... = -f_D Tn``, ``G_b' = -beta G_b``. Noise: gyro white noise through
     ``C_nb`` rows 1-2 into the tilt, white acceleration into the velocity, the drift
     driving noise into ``G_b``.
+
+    Extension of the paper (states 9-11, the accelerometer bias ``A_b`` in body axes): the
+    residual bias enters the velocity error as ``eV' += C_nb A_b`` and decays as
+    ``A_b' = -beta A_b``, driven by ``accel_bias_psd`` (m^2/s^5; [Groves] eq. 14.65 with the
+    accelerometer-bias block of §14.2.4). With ``accel_bias_psd`` zero (or None) and no
+    initial variance the three states stay zero and the eight-state filter is unchanged.
 
     Parameters
     ----------
@@ -208,26 +214,32 @@ def kf2_model(C_nb_mean, f_down_mean, beta, gyro_arw_psd, vel_psd, drift_psd):
 
     Returns
     -------
-    F : (8, 8);  G : (8, 9);  Qc : (9, 9)
+    F : (11, 11);  G : (11, 12);  Qc : (12, 12)
     """
     F = np.zeros((KF2_N, KF2_N))
     for j in range(3):
         F[0, 5 + j] = C_nb_mean[0, j]
         F[1, 5 + j] = C_nb_mean[1, j]
         F[5 + j, 5 + j] = -beta
+        F[8 + j, 8 + j] = -beta
+        for i in range(3):
+            F[2 + i, 8 + j] = C_nb_mean[i, j]
     d_vd_rate = -f_down_mean
     F[2, 1] = -d_vd_rate
     F[3, 0] = d_vd_rate
-    G = np.zeros((KF2_N, 9))
-    Qc = np.zeros((9, 9))
+    G = np.zeros((KF2_N, 12))
+    Qc = np.zeros((12, 12))
     for j in range(3):
         G[0, j] = C_nb_mean[0, j]
         G[1, j] = C_nb_mean[1, j]
         G[2 + j, 3 + j] = 1.0
         G[5 + j, 6 + j] = 1.0
+        G[8 + j, 9 + j] = 1.0
         Qc[j, j] = gyro_arw_psd[j]
         Qc[3 + j, 3 + j] = vel_psd[j]
         Qc[6 + j, 6 + j] = drift_psd[j]
+        if accel_bias_psd is not None:
+            Qc[9 + j, 9 + j] = accel_bias_psd[j]
     return F, G, Qc
 
 
@@ -424,7 +436,8 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
     gps_sig_pos, gps_sig_vel : (M, 3) 1-sigma (defaults filled in). All fixes of the
         recording (the state keeps the index of the next one).
     C_vb : (3, 3); lever_arm_b : (3,)
-    params : (P_SIZE,) float; kf1_psd, kf1_pos_psd, kf2_arw_psd, kf2_vel_psd, kf2_drift_psd : (3,)
+    params : (P_SIZE,) float; kf1_psd, kf1_pos_psd, kf2_arw_psd, kf2_vel_psd : (3,); kf2_drift_psd : (6,)
+        the gyro-drift PSD (3) then the accelerometer-bias PSD (3, zero: the paper's KF2)
     nhc_sigma : (2,); gate : (16,) chi-square gates by dimension.
     ST, IST, x1_io, P1_io, x2_io, P2_io, xh_io, Ph_io
         The carried state, updated in place.
@@ -632,7 +645,8 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
             # (differs from the mean DCM by (omega T)^2 / 24, 1e-3 at 20 deg/s)
             Cm = dcm_from_quat(quat_normalize(acc_q))
             C_nb[:, :] = dcm_from_quat(q)
-            F2, G2, Qc2 = kf2_model(Cm, acc_dvn[2] / acc_T, beta, kf2_arw_psd, kf2_vel_psd, kf2_drift_psd)
+            F2, G2, Qc2 = kf2_model(Cm, acc_dvn[2] / acc_T, beta, kf2_arw_psd, kf2_vel_psd, kf2_drift_psd[0:3],
+                                    kf2_drift_psd[3:6])
             Phi2, Qd2 = discretize_series(F2, G2, Qc2, T, KF2_SERIES_ORDER)
             assign_state(x2, P2, predict(x2, P2, Phi2, Qd2))
             Ph[0, 0] = Ph[0, 0] + params[P_HDG_PSD] * T
@@ -864,6 +878,8 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
                 for i in range(3):
                     f_err[K, 9 + i] = bg[i] + x2[5 + i]
                     f_errs[K, 9 + i] = s2[5 + i]
+                    f_err[K, 12 + i] = ba[i] + x2[8 + i]
+                    f_errs[K, 12 + i] = s2[8 + i]
                 K += 1
 
             # ---- feedback: reset the INS by the estimates
@@ -873,6 +889,7 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
                     v[i] -= x1[3 + i]
                     x2[2 + i] = 0.0
                     bg[i] += x2[5 + i]
+                    ba[i] += x2[8 + i]
                 mpsi[0] = x2[0]
                 mpsi[1] = x2[1]
                 mpsi[2] = xh[0]
@@ -881,9 +898,8 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
                 x1[:] = 0.0
                 x2[0] = 0.0
                 x2[1] = 0.0
-                x2[5] = 0.0
-                x2[6] = 0.0
-                x2[7] = 0.0
+                for i in range(5, KF2_N):
+                    x2[i] = 0.0
                 xh[0] = 0.0
             for i in range(3):
                 corr_dp[i] = x1[i]

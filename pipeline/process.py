@@ -967,7 +967,8 @@ _INS_ERR = ("dpos_n_m", "dpos_e_m", "dpos_d_m", "dvel_n_m_per_s", "dvel_e_m_per_
             "gyro_bias_z_rad_per_s", "accel_bias_x_m_per_s2", "accel_bias_y_m_per_s2", "accel_bias_z_m_per_s2")
 _KF1 = _INS_ERR[:6]
 _KF2 = ("tilt_n_rad", "tilt_e_rad", "dvel_n_m_per_s", "dvel_e_m_per_s", "dvel_d_m_per_s",
-        "gyro_drift_x_rad_per_s", "gyro_drift_y_rad_per_s", "gyro_drift_z_rad_per_s")
+        "gyro_drift_x_rad_per_s", "gyro_drift_y_rad_per_s", "gyro_drift_z_rad_per_s",
+        "accel_bias_x_m_per_s2", "accel_bias_y_m_per_s2", "accel_bias_z_m_per_s2")
 
 
 def _block_columns(names: Sequence[str], x: np.ndarray, sigma: np.ndarray) -> dict:

@@ -58,7 +58,7 @@ def test_variant_results_follow_the_contract(drive):
         assert set(np.unique(nav.mode)) <= set(range(len(MODE_NAMES)))
         K = len(r.filt.t_s)
         assert K == pytest.approx((s.t_s[-1] - s.t_s[0] + s.dt) / CONFIG.kf_period_s, abs=1)
-        assert r.filt.kf2_x.shape == (K, 8) and r.filt.ins_error.shape == (K, 15)
+        assert r.filt.kf2_x.shape == (K, 11) and r.filt.ins_error.shape == (K, 15)
         ts = [e.t_s for e in r.events]
         assert ts == sorted(ts) and "alignment" in [e.kind for e in r.events]
         if name == "ins_only":
@@ -66,7 +66,10 @@ def test_variant_results_follow_the_contract(drive):
             continue
         # filter states finite, sigmas positive
         assert np.all(np.isfinite(r.filt.kf1_x)) and np.all(np.isfinite(r.filt.kf2_x))
-        assert np.all(r.filt.kf1_sigma > 0) and np.all(r.filt.kf2_sigma > 0)
+        assert np.all(r.filt.kf1_sigma > 0) and np.all(r.filt.kf2_sigma[:, :8] > 0)
+        if not CONFIG.kf2_accel_bias_states:
+            # the paper's KF2: the accelerometer-bias states of the extension stay exactly zero
+            assert np.all(r.filt.kf2_x[:, 8:] == 0.0) and np.all(r.filt.kf2_sigma[:, 8:] == 0.0)
         assert np.all(nav.sigma_pos_ned_m > 0) and np.all(np.isfinite(nav.sigma_euler_rad))
         assert np.all(r.innovations.nis >= 0)
     # sharing: the same alignment for all
@@ -83,9 +86,18 @@ def test_final_covariances_symmetric_positive_definite(drive):
     # rerun the kernel for its final covariances (the carried state after the last sample)
     run = engine._PaperRun("combined_constrained", prep, float(prep.imu.t_s[0]), float(prep.imu.dt_s[0]))
     run.step(prep.imu, prep.rest_flag)
-    for P in (run.state["P1"], run.state["P2"]):
+    # (the paper's KF2: its accelerometer-bias block of the extension is exactly zero)
+    P2 = run.state["P2"]
+    assert np.all(P2[8:, :] == 0.0) and np.all(P2[:, 8:] == 0.0)
+    for P in (run.state["P1"], P2[:8, :8]):
         assert np.array_equal(P, P.T)
         assert np.all(np.linalg.eigvalsh(P) > 0)
+    # with the extension on, the whole eleven-state covariance
+    prep_ab = engine.prepare(s.imu_data(), s.gps_data(), CONFIG.replace(kf2_accel_bias_states=True))
+    run = engine._PaperRun("combined_constrained", prep_ab, float(prep_ab.imu.t_s[0]), float(prep_ab.imu.dt_s[0]))
+    run.step(prep_ab.imu, prep_ab.rest_flag)
+    P2 = run.state["P2"]
+    assert np.array_equal(P2, P2.T) and np.all(np.linalg.eigvalsh(P2) > 0)
 
 
 def test_bad_inputs_raise(drive):

@@ -102,7 +102,8 @@ def test_nees_of_identity_covariance():
 
 
 def test_layouts_declare_blocks():
-    assert kf.LAYOUT_KF2[kf.L_N] == 8 and kf.LAYOUT_KF2[kf.L_NATT] == 2 and kf.LAYOUT_KF2[kf.L_POS] == -1
+    assert kf.LAYOUT_KF2[kf.L_N] == 11 and kf.LAYOUT_KF2[kf.L_NATT] == 2 and kf.LAYOUT_KF2[kf.L_POS] == -1
+    assert kf.LAYOUT_KF2[kf.L_GYRO] == 5 and kf.LAYOUT_KF2[kf.L_ACCEL] == 8 and kf.KF2_PAPER_N == 8
     assert kf.LAYOUT_EKF15[kf.L_YAW] == 8 and kf.LAYOUT_EKF15[kf.L_ACCEL] == 12
     assert kf.LAYOUT_KF1[kf.L_VEL] == 3 and kf.LAYOUT_KF1[kf.L_ATT] == -1
 
@@ -269,7 +270,9 @@ def test_discretize_series_matches_van_loan_for_the_filter_models(profile):
 
     c = FilterConfig.from_profile(profile)
     C = dcm_from_euler(0.02, -0.03, 1.0)
-    F2, G2, Q2 = kf2_model(C, -9.81, c.beta_per_s, c.gyro_arw_psd(), c.kf2_velocity_psd(), c.gyro_drift_psd())
+    # (with the accelerometer-bias states of the extension driven: every state has noise)
+    F2, G2, Q2 = kf2_model(C, -9.81, c.beta_per_s, c.gyro_arw_psd(), c.kf2_velocity_psd(), c.gyro_drift_psd(),
+                           c.accel_bias_psd())
     v = np.array([14.0, -14.0, 0.3])
     f_n = C @ np.array([1.0, 0.5, -9.81])
     tau = c.bias_correlation_time_s

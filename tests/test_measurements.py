@@ -50,12 +50,13 @@ def test_zaru_linear_model_matches_nonlinear_errors():
 
 
 def test_zaru_kf2_layout_fills_drift_and_tilt_columns():
-    """KF2 [Tn, Te, eVN, eVE, eVD, Gbx, Gby, Gbz]: drift columns 5..7 = I, tilts 0..1 the
+    """KF2 [Tn, Te, eVN, eVE, eVD, Gbx, Gby, Gbz, Abx, Aby, Abz]: drift columns 5..7 = I, tilts 0..1 the
     N, E columns of the attitude coupling, no yaw state."""
     C = dcm_from_euler(0.0, 0.0, 0.4)
     z, H, R = zaru_meas(LAYOUT_KF2, C.T @ omega_ie_n(LAT) + 1e-4, C, LAT, np.full(3, 2e-5))
-    assert H.shape == (3, 8)
+    assert H.shape == (3, 11)
     np.testing.assert_allclose(H[:, 5:8], np.eye(3))
+    assert np.all(H[:, 8:11] == 0.0)  # the accelerometer bias of the extension: no rate
     np.testing.assert_allclose(H[:, 0:2], (-C.T @ skew(omega_ie_n(LAT)))[:, 0:2], atol=1e-20)
     assert np.all(H[:, 2:5] == 0.0)
     np.testing.assert_allclose(z, 1e-4, atol=1e-15)

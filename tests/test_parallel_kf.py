@@ -59,10 +59,28 @@ def test_kf2_transition_matches_the_papers_increment_form():
     A[3, 0] = D_vd
     A[5:8, 5:8] = -H_N * beta * np.eye(3)
     Phi, Qd = van_loan(F, G, Qc, H_N)
-    np.testing.assert_allclose(Phi - np.eye(8), A, atol=(g * H_N) * H_N)  # O(h_N^2) terms
+    # the paper's eight states: its A; the three accelerometer-bias states of the extension
+    # reach nothing of them (they only feed the velocity) and get no noise
+    np.testing.assert_allclose(Phi[:8, :8] - np.eye(8), A, atol=(g * H_N) * H_N)  # O(h_N^2) terms
+    assert np.all(Phi[8:, :8] == 0.0) and np.all(Qd[8:, :] == 0.0) and np.all(Qd[:, 8:] == 0.0)
     # and exactly the exponential of F over the interval
     np.testing.assert_allclose(Phi[5, 5], np.exp(-beta * H_N), rtol=1e-14)
     assert np.all(np.linalg.eigvalsh(Qd) > -1e-30) and np.array_equal(Qd, Qd.T)
+
+
+def test_kf2_accelerometer_bias_extension_drives_the_velocity():
+    """Extension of the paper: the residual accelerometer bias A_b enters the velocity error as
+    C_nb A_b ([Groves] eq. 14.65) and decays with beta like the gyro drift."""
+    C = dcm_from_euler(0.02, -0.01, 0.8)
+    beta = 1.0 / 300.0
+    F, G, Qc = kf2_model(C, -9.81, beta, np.full(3, 1e-10), np.full(3, 1e-8), np.full(3, 1e-13),
+                         np.full(3, 4e-9))
+    np.testing.assert_array_equal(F[2:5, 8:11], C)
+    np.testing.assert_array_equal(np.diag(F)[8:11], -beta)
+    Phi, Qd = van_loan(F, G, Qc, 0.5)
+    # a bias held for T moves the velocity by ~C A_b T
+    np.testing.assert_allclose(Phi[2:5, 8:11], C * 0.5, rtol=2e-3)
+    assert np.all(np.diag(Qd)[8:11] > 0.0)
 
 
 def test_static_imu_gyro_drift_estimate_converges_to_the_true_bias():
@@ -234,3 +252,22 @@ def test_constrained_outage_nhc_white_equivalent():
     m = inn.kind == MEAS_NHC
     assert m.sum() > 100
     assert np.all(inn.sigma[m, :2] >= we * (1.0 - 1e-9))
+
+
+def test_kf2_accelerometer_bias_states_estimate_a_known_bias():
+    """The extension of the paper on the simulated drive with a horizontal accelerometer bias
+    added: KF2's accelerometer-bias states find it (the paper's KF2 has none and reports
+    none beyond the levelling's vertical one)."""
+    from navcore.nav_types import ImuData
+
+    s = simulate("paper-drive", duration_s=600.0, seed=0)
+    imu = s.imu_data()
+    ba = np.array([0.05, -0.04, 0.0])
+    imu = ImuData(imu.t_s, imu.dtheta_b, np.asarray(imu.dv_b) + ba * np.asarray(imu.dt_s)[:, None], imu.dt_s)
+    cfg = CONFIG.replace(accel_bias_sigma_m_per_s2=0.1)
+    est = {}
+    for on in (False, True):
+        r = engine.run_variant("feedback", imu, s.gps_data(), cfg.replace(kf2_accel_bias_states=on))
+        est[on] = r.filt.ins_error[-1, 12:15]
+    np.testing.assert_allclose(est[True][:2], ba[:2], rtol=0.25)
+    assert np.all(np.abs(est[False][:2]) < 0.01)
