@@ -142,13 +142,15 @@ def run_kit(kit: Path, scorer, variants: str, work: Path, say, tune: bool = Fals
     nav_all, res_all = runs["all"]
     nav_out, res_out = runs["outage"]
     out = {"default_variant": None, "kfgins": {k: base.get(k) for k in ("rms_of_max_h_m", "h_rms_gnss_m", "heading_rms_deg")},
+           "kfgins_attitude_vs_reference_deg": _kfgins_attitude(kit),
            "mounting_rpy_deg": [round(x, 3) for x in rpy], "lever_arm_m": lever, "variants": {}}
     summaries_all = {v.name: v for v in res_all.variants}
     for v in res_out.variants:
         if v.name == "ins_only":
             continue
         e_out = scorer.evaluate(truth, trajectory(nav_out, v.name, week), windows, lever)
-        e_all = scorer.evaluate(truth, trajectory(nav_all, v.name, week), windows, lever)
+        traj_all = trajectory(nav_all, v.name, week)
+        e_all = scorer.evaluate(truth, traj_all, windows, lever)
         sa = summaries_all[v.name]
         hd = e_all["heading_vs_rtk_course_deg"]["all"]
         fixes = max(int(res_all.gps_fixes), 1)
@@ -163,12 +165,58 @@ def run_kit(kit: Path, scorer, variants: str, work: Path, say, tune: bool = Fals
             "fixes": int(res_all.gps_fixes),
             "nis_mean": None if not sa.gps_pos_nis_count else round(sa.gps_pos_nis_mean, 3),
             "nis_consistent": sa.nis_consistent,
+            "attitude_vs_reference_deg": attitude_vs_reference(kit, traj_all, truth, windows),
         }
     if tune_info is not None:
         out["tune"] = tune_info
     out["default_variant"] = _default_variant(rec_all)
     out["estimated"] = _estimated(nav_all, out["default_variant"])
     return out
+
+
+#: Attitude against a kit's reference attitude (``reference_att.csv``): epochs with the
+#: reference height this far above its lowest (airborne) and this far from an outage window.
+AIRBORNE_HEIGHT_M = 10.0
+ATT_SETTLE_S = 10.0
+
+
+def attitude_vs_reference(kit: Path, traj: dict, truth: dict, windows: list) -> dict | None:
+    """Roll, pitch and yaw of a trajectory minus the kit's reference attitude
+    (``reference_att.csv``: ``t_gps_s,roll_deg,pitch_deg,yaw_deg``), RMS and mean in deg over
+    the airborne epochs (reference height more than :data:`AIRBORNE_HEIGHT_M` above its
+    lowest) outside the outage windows (and :data:`ATT_SETTLE_S` after each), as the kit's
+    KF-GINS ``attitude_vs_reference`` figures. None when the kit has no reference attitude
+    (course-based heading means nothing on an aircraft in wind)."""
+    path = kit / "reference_att.csv"
+    if not path.is_file():
+        return None
+    a = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    t = a[:, 0]
+    h = np.interp(t, truth["t"], truth["h"])
+    keep = h > np.min(truth["h"]) + AIRBORNE_HEIGHT_M
+    for w in windows:
+        keep &= ~((t > w["start"]) & (t < w["end"] + ATT_SETTLE_S))
+    keep &= (t >= traj["t"][0]) & (t <= traj["t"][-1])
+    if not np.any(keep):
+        return None
+    out = {}
+    for j, name in enumerate(("roll", "pitch", "yaw")):
+        mine = np.degrees(np.unwrap(np.radians(traj[name])))
+        d = np.interp(t[keep], traj["t"], mine) - a[keep, 1 + j]
+        d = (d + 180.0) % 360.0 - 180.0
+        out[name] = {"rms": round(float(np.sqrt(np.mean(d**2))), 3), "mean": round(float(np.mean(d)), 3)}
+    out["epochs"] = int(np.count_nonzero(keep))
+    return out
+
+
+def _kfgins_attitude(kit: Path) -> dict | None:
+    p = kit / "kfgins" / "baseline_results.json"
+    if not p.is_file():
+        return None
+    try:
+        return json.loads(p.read_text())["nooutage"]["attitude_vs_reference"]["airborne_outside_windows"]
+    except (KeyError, ValueError, TypeError):
+        return None
 
 
 def _estimated(nav: Path, variant: str) -> dict:
@@ -211,6 +259,16 @@ def print_table(kits: dict) -> None:
             print(f"{v:22s} {_fmt(r['rms_of_max_h_m']):>11s} {_fmt(ra, 2):>9s} {_fmt(r['h_rms_gnss_m']):>12s} "
                   f"{_fmt(rb, 2):>9s} {_fmt(r['heading_rms_deg'], 2):>8s} {_fmt(r['heading_mean_deg'], 2):>8s} "
                   f"{100 * r['rejected_fraction']:8.1f}% {_fmt(r['nis_mean'], 2):>8s} {_fmt(r['nis_consistent']):>10s}")
+        if any(r.get("attitude_vs_reference_deg") for r in k["variants"].values()):
+            ka = k.get("kfgins_attitude_vs_reference_deg") or {}
+            print("attitude minus the kit's reference attitude, airborne outside the windows (run with every "
+                  "fix), RMS / mean deg:")
+            rows = list(k["variants"].items()) + ([("KF-GINS", {"attitude_vs_reference_deg": ka})] if ka else [])
+            for v, r in rows:
+                att = r.get("attitude_vs_reference_deg")
+                if att:
+                    print(f"  {v:22s} " + "  ".join(f"{n} {att[n]['rms']:6.2f} / {att[n]['mean']:+6.2f}"
+                                                     for n in ("roll", "pitch", "yaw")))
         d = k["variants"].get(k["default_variant"])
         if d is not None:
             checks = []
@@ -223,6 +281,10 @@ def print_table(kits: dict) -> None:
             if kf.get("heading_rms_deg"):
                 checks.append(("heading RMS <= KF-GINS", d["heading_rms_deg"] is not None
                                and d["heading_rms_deg"] <= kf["heading_rms_deg"]))
+            ka = k.get("kfgins_attitude_vs_reference_deg")
+            if ka and d.get("attitude_vs_reference_deg"):
+                checks.append(("yaw RMS vs the reference attitude <= KF-GINS",
+                               d["attitude_vs_reference_deg"]["yaw"]["rms"] <= ka["yaw"]["rms"]))
             checks.append(("fixes rejected <= 1 %", d["rejected_fraction"] <= 0.01))
             print("targets (default variant): " + "; ".join(f"{c}: {'met' if ok else 'NOT met'}" for c, ok in checks))
         for key, msg in (k.get("estimated") or {}).items():
