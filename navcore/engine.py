@@ -403,7 +403,12 @@ def _gps_until(gps: GpsData | None, t_end: float) -> GpsData | None:
 #: the largest 1-sigma (s) of an offset that is applied (navcore.timing).
 TIME_OFFSET_PASSES = 3
 TIME_OFFSET_TOL_S = 0.003
-TIME_OFFSET_MAX_SIGMA_S = 0.02
+TIME_OFFSET_MAX_SIGMA_S = 0.05
+#: 1-sigma (s) of the IMU-to-GNSS offsets loggers have (a few hundred ms is common): the
+#: prior the estimate is shrunk toward zero with (the minimum-mean-square-error estimate
+#: ``est p^2 / (p^2 + sigma^2)`` of a zero-mean Gaussian offset of sigma ``p`` measured with
+#: sigma ``sigma``)
+TIME_OFFSET_PRIOR_SIGMA_S = 0.1
 
 
 def scale_gps_sigmas(gps: GpsData | None, config, factor: float | None = None) -> GpsData | None:
@@ -439,6 +444,19 @@ def shift_imu(imu: ImuData, offset_s: float) -> ImuData:
                    dt_s=imu.dt_s)
 
 
+def time_offset_to_apply(est: float, sigma: float, at_search_edge: bool = False) -> float:
+    """The IMU time offset (s) to apply for an estimate ``est`` of 1-sigma ``sigma``: the
+    estimate shrunk toward zero by :data:`TIME_OFFSET_PRIOR_SIGMA_S` (minimum mean square
+    error), or 0 when ``sigma`` is above :data:`TIME_OFFSET_MAX_SIGMA_S` (not determined),
+    the estimate lies at the edge of the search, or the shrunk value is below
+    :data:`TIME_OFFSET_TOL_S`."""
+    if not (np.isfinite(est) and np.isfinite(sigma)) or sigma > TIME_OFFSET_MAX_SIGMA_S or at_search_edge:
+        return 0.0
+    p2 = TIME_OFFSET_PRIOR_SIGMA_S**2
+    off = float(est) * p2 / (p2 + sigma**2)
+    return off if abs(off) >= TIME_OFFSET_TOL_S else 0.0
+
+
 def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, initial: dict | None) -> Prepared:
     """:func:`_setup_once` with the IMU-to-GNSS time offset: ``config.imu_time_offset_s``
     when set, else (``config.estimate_time_offset``) the offset a first ``ekf15`` pass over
@@ -459,9 +477,9 @@ def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, ini
             if abs(float(info["estimate_s"])) < TIME_OFFSET_TOL_S:
                 break
         info = dict(info, estimate_s=est, passes=_ + 1)
-        info["applied"] = bool(np.isfinite(info.get("sigma_s", np.nan)) and info["sigma_s"] <= TIME_OFFSET_MAX_SIGMA_S
-                               and abs(est) >= max(TIME_OFFSET_TOL_S, info["sigma_s"]) and not info["at_search_edge"])
-        off = est if info["applied"] else 0.0
+        off = time_offset_to_apply(est, float(info.get("sigma_s", np.nan)), bool(info.get("at_search_edge", True)))
+        info["applied"] = off != 0.0
+        info["applied_s"] = off
     C_res, m_info = None, None
     if config.estimate_mounting and gps is not None and len(gps.t_s) >= 30:
         # the first pass's heading comes from the course through the mounting in force, so
@@ -502,7 +520,8 @@ def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, ini
     if info is not None:
         prep.alignment["imu_time_offset"] = info
         est = info.get("estimate_s", float("nan"))
-        msg = (f"IMU time offset {off * 1e3:+.1f} ms applied (acceleration consistency over {info['fixes']} fixes: "
+        msg = (f"IMU time offset {off * 1e3:+.1f} ms applied (estimate {est * 1e3:+.1f} +- "
+               f"{info['sigma_s'] * 1e3:.1f} ms by acceleration consistency over {info['fixes']} fixes: "
                f"residual {info['residual_at_zero_m']:.3f} -> {info['residual_m']:.3f} m)" if info["applied"]
                else f"IMU time offset: none applied (estimate {est * 1e3:+.1f} ms, not significant)"
                if np.isfinite(est) else "IMU time offset: not observable (too few fixes or no dynamics)")

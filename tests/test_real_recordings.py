@@ -294,6 +294,22 @@ def _rtk_gps(s, sigma_m=0.02, seed=0):
                    sigma_vel_ned_m_per_s=np.full((n, 3), np.nan))
 
 
+def test_time_offset_applied_is_the_estimate_shrunk_by_its_uncertainty():
+    """A logger's offset is a few hundred ms at most: an estimate of 20 +- 22 ms is applied
+    as its minimum-mean-square-error value (not dropped as "not significant"), one that the
+    data do not determine (sigma above 50 ms), at the search edge or below 3 ms is not."""
+    from navcore.engine import TIME_OFFSET_PRIOR_SIGMA_S, time_offset_to_apply
+
+    p2 = TIME_OFFSET_PRIOR_SIGMA_S**2
+    assert time_offset_to_apply(0.020, 0.022) == pytest.approx(0.020 * p2 / (p2 + 0.022**2))
+    assert 0.018 < time_offset_to_apply(0.020, 0.022) < 0.020
+    assert time_offset_to_apply(-0.25, 0.002) == pytest.approx(-0.25, abs=1e-4)
+    assert time_offset_to_apply(0.020, 0.08) == 0.0
+    assert time_offset_to_apply(0.2, 0.01, at_search_edge=True) == 0.0
+    assert time_offset_to_apply(0.002, 0.001) == 0.0
+    assert time_offset_to_apply(float("nan"), 0.01) == 0.0
+
+
 @pytest.mark.parametrize("late_s", [0.25, -0.1])
 def test_imu_time_offset_recovered(late_s):
     from navcore.engine import StreamRun
