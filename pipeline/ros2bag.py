@@ -135,8 +135,12 @@ def bag_files(path) -> list[Path]:
 
 
 def mcap_profile(path) -> str | None:
-    """The profile of an MCAP file's header record, or None (not MCAP, unreadable)."""
+    """The profile of an MCAP file's header record, or None (not MCAP, unreadable, or not a
+    regular file: a FIFO with no writer would block the open, and the caller's own check,
+    :func:`pipeline.paths.regular_input`, then says what it is)."""
     try:
+        if not Path(path).is_file():
+            return None
         with open(path, "rb") as f:
             head = f.read(4096)
     except OSError:
