@@ -10,6 +10,7 @@ import numpy as np
 from navcore.arrays import median
 from navcore.ins.alignment import align, rest_window_samples, window_gps_slow, window_rest_stats
 from navcore.engine.nav_types import Event, GpsData, ImuData, Mounting, VariantResult
+from navcore.ins.earth import normal_gravity
 from navcore.ins.rotations import quat_from_euler
 from navcore.engine.preprocess import (
     _check_inputs,
@@ -17,6 +18,7 @@ from navcore.engine.preprocess import (
     detect_platform,
     gnss_velocity_lag,
     head_length,
+    rest_mean_scatter,
     rest_noise,
     slice_imu,
     to_vehicle,
@@ -89,7 +91,12 @@ def _gps_until(gps: GpsData | None, t_end: float) -> GpsData | None:
 #: the largest 1-sigma (s) of an offset that is applied (navcore.engine.timing).
 TIME_OFFSET_PASSES = 3
 TIME_OFFSET_TOL_S = 0.003
-TIME_OFFSET_MAX_SIGMA_S = 0.02
+TIME_OFFSET_MAX_SIGMA_S = 0.05
+#: 1-sigma (s) of the IMU-to-GNSS offsets loggers have (a few hundred ms is common): the
+#: prior the estimate is shrunk toward zero with (the minimum-mean-square-error estimate
+#: ``est p^2 / (p^2 + sigma^2)`` of a zero-mean Gaussian offset of sigma ``p`` measured with
+#: sigma ``sigma``)
+TIME_OFFSET_PRIOR_SIGMA_S = 0.1
 
 
 def scale_gps_sigmas(gps: GpsData | None, config, factor: float | None = None) -> GpsData | None:
@@ -127,6 +134,19 @@ def shift_imu(imu: ImuData, offset_s: float) -> ImuData:
                    dt_s=imu.dt_s)
 
 
+def time_offset_to_apply(est: float, sigma: float, at_search_edge: bool = False) -> float:
+    """The IMU time offset (s) to apply for an estimate ``est`` of 1-sigma ``sigma``: the
+    estimate shrunk toward zero by :data:`TIME_OFFSET_PRIOR_SIGMA_S` (minimum mean square
+    error), or 0 when ``sigma`` is above :data:`TIME_OFFSET_MAX_SIGMA_S` (not determined),
+    the estimate lies at the edge of the search, or the shrunk value is below
+    :data:`TIME_OFFSET_TOL_S`."""
+    if not (np.isfinite(est) and np.isfinite(sigma)) or sigma > TIME_OFFSET_MAX_SIGMA_S or at_search_edge:
+        return 0.0
+    p2 = TIME_OFFSET_PRIOR_SIGMA_S**2
+    off = float(est) * p2 / (p2 + sigma**2)
+    return off if abs(off) >= TIME_OFFSET_TOL_S else 0.0
+
+
 def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, initial: dict | None) -> Prepared:
     """:func:`_setup_once` with the IMU-to-GNSS time offset: ``config.imu_time_offset_s``
     when set, else (``config.estimate_time_offset``) the offset a first ``ekf15`` pass over
@@ -147,9 +167,9 @@ def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, ini
             if abs(float(info["estimate_s"])) < TIME_OFFSET_TOL_S:
                 break
         info = dict(info, estimate_s=est, passes=_ + 1)
-        info["applied"] = bool(np.isfinite(info.get("sigma_s", np.nan)) and info["sigma_s"] <= TIME_OFFSET_MAX_SIGMA_S
-                               and abs(est) >= max(TIME_OFFSET_TOL_S, info["sigma_s"]) and not info["at_search_edge"])
-        off = est if info["applied"] else 0.0
+        off = time_offset_to_apply(est, float(info.get("sigma_s", np.nan)), bool(info.get("at_search_edge", True)))
+        info["applied"] = off != 0.0
+        info["applied_s"] = off
     C_res, m_info = None, None
     if config.estimate_mounting and gps is not None and len(gps.t_s) >= 30:
         # the first pass's heading comes from the course through the mounting in force, so
@@ -190,7 +210,8 @@ def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, ini
     if info is not None:
         prep.alignment["imu_time_offset"] = info
         est = info.get("estimate_s", float("nan"))
-        msg = (f"IMU time offset {off * 1e3:+.1f} ms applied (acceleration consistency over {info['fixes']} fixes: "
+        msg = (f"IMU time offset {off * 1e3:+.1f} ms applied (estimate {est * 1e3:+.1f} +- "
+               f"{info['sigma_s'] * 1e3:.1f} ms by acceleration consistency over {info['fixes']} fixes: "
                f"residual {info['residual_at_zero_m']:.3f} -> {info['residual_m']:.3f} m)" if info["applied"]
                else f"IMU time offset: none applied (estimate {est * 1e3:+.1f} ms, not significant)"
                if np.isfinite(est) else "IMU time offset: not observable (too few fixes or no dynamics)")
@@ -365,10 +386,26 @@ def _setup_once(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting
         heading_known=heading_known, heading_sigma_rad=float(hdg_sigma),
         gps_velocity_lag_s=float(al.get("gps_velocity_lag_s", 0.0)),
     )
+    if al["rest_found"] and "tilt_sigma_rad" not in initial:
+        scatter = rest_mean_scatter(head_c, al["rest_start_s"], al["rest_end_s"])
+        if scatter is not None:
+            # the levelling is as good as the rest period's mean specific force: a rest
+            # that moves (a hand) levels worse than INITIAL_TILT_SIGMA_RAD
+            tilt = float(np.max(scatter[1][:2])) / normal_gravity(float(lat), float(h))
+            if tilt > INITIAL_TILT_SIGMA_RAD:
+                init["tilt_sigma_rad"] = tilt
     for key in ("gyro_bias_sigma_rad_per_s", "tilt_sigma_rad"):
         if key in initial:
             init[key] = initial[key]
-    return Prepared(head_c, gps, config, C_vb, lever, al, events, None, init, dt0=dt0)
+    prep = Prepared(head_c, gps, config, C_vb, lever, al, events, None, init, dt0=dt0)
+    if al["rest_found"]:
+        sb = gyro_bias_sigma(prep)
+        al["gyro_bias_sigma_rad_per_s"] = sb.tolist()
+        events.append(Event(t_s=float(al["rest_end_s"]), kind="rest_quality",
+                            message="gyro bias from the rest good to "
+                                    f"{np.array2string(np.degrees(sb) * 3600.0, precision=1)} deg/h (1-sigma), "
+                                    f"levelling to {np.degrees(init.get('tilt_sigma_rad', INITIAL_TILT_SIGMA_RAD)):.3f} deg"))
+    return prep
 
 
 class RestDetector:
@@ -469,8 +506,9 @@ def gyro_bias_sigma(prep: Prepared) -> np.ndarray:
     """1-sigma of the gyro bias left after the alignment (3,) rad/s, for every filter.
 
     With a rest period of length ``T``: ``sqrt(B_g^2 + Q_g^2 / T)`` (the drift plus the
-    white-noise error of the mean rate over the rest period), at least
-    :data:`GYRO_BIAS_SIGMA_FLOOR_RAD_PER_S`. Without one: the turn-on residual
+    white-noise error of the mean rate over the rest period), raised to the batch-means
+    error of that mean (:func:`rest_mean_scatter`: a rest in a hand or on an idling engine
+    moves), at least :data:`GYRO_BIAS_SIGMA_FLOOR_RAD_PER_S`. Without one: the turn-on residual
     ``config.gyro_bias_sigma_rad_per_s`` (the ``datasheet`` profile: 0.2 deg/s).
     ``initial["gyro_bias_sigma_rad_per_s"]`` overrides both.
     """
@@ -481,6 +519,11 @@ def gyro_bias_sigma(prep: Prepared) -> np.ndarray:
     if al["rest_found"]:
         T_rest = max(al["rest_end_s"] - al["rest_start_s"], 1e-3)
         sb = np.sqrt(c.gyro_drift_sigma() ** 2 + c.gyro_arw_psd() / T_rest)
+        scatter = rest_mean_scatter(prep.imu, al["rest_start_s"], al["rest_end_s"])
+        if scatter is not None:
+            # a "rest" in a hand or on a running engine moves: its mean rate is only as
+            # good as the batch means say (rest_mean_scatter)
+            sb = np.maximum(sb, scatter[0])
         return np.maximum(sb, GYRO_BIAS_SIGMA_FLOOR_RAD_PER_S)
     return np.full(3, max(c.gyro_bias_sigma_rad_per_s, UNKNOWN_GYRO_BIAS_SIGMA_RAD_PER_S))
 

@@ -111,6 +111,43 @@ def rest_noise(imu: ImuData, t0: float, t1: float) -> tuple[np.ndarray, np.ndarr
     return out[0], out[1]
 
 
+#: rest_mean_scatter: length of a batch (s) and the fewest batches it uses.
+REST_BATCH_S = 1.0
+REST_MIN_BATCHES = 3
+
+
+def rest_mean_scatter(imu: ImuData, t0: float, t1: float,
+                      batch_s: float = REST_BATCH_S) -> tuple[np.ndarray, np.ndarray] | None:
+    """Standard error (gyro rad/s, accel m/s^2, per axis) of the mean rate and specific force
+    over a rest period ``[t0, t1]`` by the method of batch means: the period cut into
+    ``m`` batches of ``batch_s``, the scatter of the batch means over ``sqrt(m)``. For a
+    white process it equals the white-noise error of the mean; a device held in a hand, or on
+    an idling engine, moves slowly at "rest", and its batch means show how far the rest
+    period's mean (the gyro bias and the levelling) can be off, which the white-noise formula
+    does not (batch means for the variance of a mean of a correlated series: Law & Kelton,
+    *Simulation Modeling and Analysis*, ch. 9). None with fewer than
+    :data:`REST_MIN_BATCHES` batches."""
+    t = np.asarray(imu.t_s)
+    i0, i1 = int(np.searchsorted(t, t0)), int(np.searchsorted(t, t1, side="right"))
+    dt = np.asarray(imu.dt_s)[i0:i1]
+    if i1 - i0 < 10 or not np.all(dt > 0.0):
+        return None
+    n = max(int(round(batch_s / median(dt))), 1)
+    m = (i1 - i0) // n
+    if m < REST_MIN_BATCHES:
+        return None
+    out = []
+    for x in (np.asarray(imu.dtheta_b)[i0:i1], np.asarray(imu.dv_b)[i0:i1]):
+        with np.errstate(over="ignore", invalid="ignore"):
+            xs = x[: m * n].reshape(m, n, 3).sum(axis=1)
+            ts = dt[: m * n].reshape(m, n).sum(axis=1)
+            means = xs / ts[:, None]
+            out.append(means.std(axis=0, ddof=1) / np.sqrt(m))
+    if not (np.all(np.isfinite(out[0])) and np.all(np.isfinite(out[1]))):
+        return None
+    return out[0], out[1]
+
+
 #: detect_platform: sustained GNSS speeds (m/s, 90th percentile of the moving fixes) below
 #: which the platform walks, and the climb (m over 10 s) or speed above which it flies.
 PEDESTRIAN_SPEED_P90_M_PER_S = 2.5

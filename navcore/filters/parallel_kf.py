@@ -214,7 +214,8 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
     gps_sig_pos, gps_sig_vel : (M, 3) 1-sigma (defaults filled in). All fixes of the
         recording (the state keeps the index of the next one).
     C_vb : (3, 3); lever_arm_b : (3,)
-    params : (P_SIZE,) float; kf1_psd, kf1_pos_psd, kf2_arw_psd, kf2_vel_psd, kf2_drift_psd : (3,)
+    params : (P_SIZE,) float; kf1_psd, kf1_pos_psd, kf2_arw_psd, kf2_vel_psd : (3,); kf2_drift_psd : (6,)
+        the gyro-drift PSD (3) then the accelerometer-bias PSD (3, zero: the paper's KF2)
     nhc_sigma : (2,); gate : (16,) chi-square gates by dimension.
     ST, IST, x1_io, P1_io, x2_io, P2_io, xh_io, Ph_io
         The carried state, updated in place.
@@ -422,7 +423,8 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
             # (differs from the mean DCM by (omega T)^2 / 24, 1e-3 at 20 deg/s)
             Cm = dcm_from_quat(quat_normalize(acc_q))
             C_nb[:, :] = dcm_from_quat(q)
-            F2, G2, Qc2 = kf2_model(Cm, acc_dvn[2] / acc_T, beta, kf2_arw_psd, kf2_vel_psd, kf2_drift_psd)
+            F2, G2, Qc2 = kf2_model(Cm, acc_dvn[2] / acc_T, beta, kf2_arw_psd, kf2_vel_psd, kf2_drift_psd[0:3],
+                                    kf2_drift_psd[3:6])
             Phi2, Qd2 = discretize_series(F2, G2, Qc2, T, KF2_SERIES_ORDER)
             assign_state(x2, P2, predict(x2, P2, Phi2, Qd2))
             Ph[0, 0] = Ph[0, 0] + params[P_HDG_PSD] * T
@@ -640,8 +642,11 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
                     f_x1[K, i] = x1[i]
                     f_s1[K, i] = s1[i]
                 for i in range(KF2_N):
-                    f_x2[K, i] = x2[i]
-                    f_s2[K, i] = s2[i]
+                    # the accelerometer-bias states of the extension, when off (the paper's
+                    # KF2: no variance, kf2_accel_bias_states), are not estimated: NaN
+                    if i < 8 or s2[i] > 0.0:
+                        f_x2[K, i] = x2[i]
+                        f_s2[K, i] = s2[i]
                 for i in range(6):
                     f_err[K, i] = x1[i]
                     f_errs[K, i] = s1[i]
@@ -654,6 +659,9 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
                 for i in range(3):
                     f_err[K, 9 + i] = bg[i] + x2[5 + i]
                     f_errs[K, 9 + i] = s2[5 + i]
+                    f_err[K, 12 + i] = ba[i] + x2[8 + i]
+                    if s2[8 + i] > 0.0:
+                        f_errs[K, 12 + i] = s2[8 + i]
                 K += 1
 
             # ---- feedback: reset the INS by the estimates
@@ -663,6 +671,7 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
                     v[i] -= x1[3 + i]
                     x2[2 + i] = 0.0
                     bg[i] += x2[5 + i]
+                    ba[i] += x2[8 + i]
                 mpsi[0] = x2[0]
                 mpsi[1] = x2[1]
                 mpsi[2] = xh[0]
@@ -671,9 +680,8 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
                 x1[:] = 0.0
                 x2[0] = 0.0
                 x2[1] = 0.0
-                x2[5] = 0.0
-                x2[6] = 0.0
-                x2[7] = 0.0
+                for i in range(5, KF2_N):
+                    x2[i] = 0.0
                 xh[0] = 0.0
             for i in range(3):
                 corr_dp[i] = x1[i]

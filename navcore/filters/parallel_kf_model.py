@@ -71,7 +71,7 @@ KF2_SERIES_ORDER = 4
 
 
 @njit(cache=True)
-def kf2_model(C_nb_mean, f_down_mean, beta, gyro_arw_psd, vel_psd, drift_psd):
+def kf2_model(C_nb_mean, f_down_mean, beta, gyro_arw_psd, vel_psd, drift_psd, accel_bias_psd=None):
     """Continuous-time model of KF2: ``x' = F x + G w``, ``E[w w^T] = Qc delta``.
 
     ``F = A / h_N`` of the paper's transition (see the module docstring):
@@ -79,6 +79,12 @@ def kf2_model(C_nb_mean, f_down_mean, beta, gyro_arw_psd, vel_psd, drift_psd):
     ``eVE' = f_D ... = -f_D Tn``, ``G_b' = -beta G_b``. Noise: gyro white noise through
     ``C_nb`` rows 1-2 into the tilt, white acceleration into the velocity, the drift
     driving noise into ``G_b``.
+
+    Extension of the paper (states 9-11, the accelerometer bias ``A_b`` in body axes): the
+    residual bias enters the velocity error as ``eV' += C_nb A_b`` and decays as
+    ``A_b' = -beta A_b``, driven by ``accel_bias_psd`` (m^2/s^5; [Groves] eq. 14.65 with the
+    accelerometer-bias block of §14.2.4). With ``accel_bias_psd`` zero (or None) and no
+    initial variance the three states stay zero and the eight-state filter is unchanged.
 
     Parameters
     ----------
@@ -93,26 +99,32 @@ def kf2_model(C_nb_mean, f_down_mean, beta, gyro_arw_psd, vel_psd, drift_psd):
 
     Returns
     -------
-    F : (8, 8);  G : (8, 9);  Qc : (9, 9)
+    F : (11, 11);  G : (11, 12);  Qc : (12, 12)
     """
     F = np.zeros((KF2_N, KF2_N))
     for j in range(3):
         F[0, 5 + j] = C_nb_mean[0, j]
         F[1, 5 + j] = C_nb_mean[1, j]
         F[5 + j, 5 + j] = -beta
+        F[8 + j, 8 + j] = -beta
+        for i in range(3):
+            F[2 + i, 8 + j] = C_nb_mean[i, j]
     d_vd_rate = -f_down_mean
     F[2, 1] = -d_vd_rate
     F[3, 0] = d_vd_rate
-    G = np.zeros((KF2_N, 9))
-    Qc = np.zeros((9, 9))
+    G = np.zeros((KF2_N, 12))
+    Qc = np.zeros((12, 12))
     for j in range(3):
         G[0, j] = C_nb_mean[0, j]
         G[1, j] = C_nb_mean[1, j]
         G[2 + j, 3 + j] = 1.0
         G[5 + j, 6 + j] = 1.0
+        G[8 + j, 9 + j] = 1.0
         Qc[j, j] = gyro_arw_psd[j]
         Qc[3 + j, 3 + j] = vel_psd[j]
         Qc[6 + j, 6 + j] = drift_psd[j]
+        if accel_bias_psd is not None:
+            Qc[9 + j, 9 + j] = accel_bias_psd[j]
     return F, G, Qc
 
 
