@@ -864,8 +864,11 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
                     f_x1[K, i] = x1[i]
                     f_s1[K, i] = s1[i]
                 for i in range(KF2_N):
-                    f_x2[K, i] = x2[i]
-                    f_s2[K, i] = s2[i]
+                    # the accelerometer-bias states of the extension, when off (the paper's
+                    # KF2: no variance, kf2_accel_bias_states), are not estimated: NaN
+                    if i < 8 or s2[i] > 0.0:
+                        f_x2[K, i] = x2[i]
+                        f_s2[K, i] = s2[i]
                 for i in range(6):
                     f_err[K, i] = x1[i]
                     f_errs[K, i] = s1[i]
@@ -879,7 +882,8 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
                     f_err[K, 9 + i] = bg[i] + x2[5 + i]
                     f_errs[K, 9 + i] = s2[5 + i]
                     f_err[K, 12 + i] = ba[i] + x2[8 + i]
-                    f_errs[K, 12 + i] = s2[8 + i]
+                    if s2[8 + i] > 0.0:
+                        f_errs[K, 12 + i] = s2[8 + i]
                 K += 1
 
             # ---- feedback: reset the INS by the estimates

@@ -65,11 +65,13 @@ def test_variant_results_follow_the_contract(drive):
             assert np.all(np.isnan(nav.sigma_pos_ned_m)) and np.all(np.isnan(r.filt.kf1_x))
             continue
         # filter states finite, sigmas positive
-        assert np.all(np.isfinite(r.filt.kf1_x)) and np.all(np.isfinite(r.filt.kf2_x))
+        assert np.all(np.isfinite(r.filt.kf1_x)) and np.all(np.isfinite(r.filt.kf2_x[:, :8]))
         assert np.all(r.filt.kf1_sigma > 0) and np.all(r.filt.kf2_sigma[:, :8] > 0)
         if not CONFIG.kf2_accel_bias_states:
-            # the paper's KF2: the accelerometer-bias states of the extension stay exactly zero
-            assert np.all(r.filt.kf2_x[:, 8:] == 0.0) and np.all(r.filt.kf2_sigma[:, 8:] == 0.0)
+            # the paper's KF2: the accelerometer-bias states of the extension are not
+            # estimated (NaN), nor is their share of the INS error's sigma
+            assert np.all(np.isnan(r.filt.kf2_x[:, 8:])) and np.all(np.isnan(r.filt.kf2_sigma[:, 8:]))
+            assert np.all(np.isnan(r.filt.ins_error_sigma[:, 12:15]))
         assert np.all(nav.sigma_pos_ned_m > 0) and np.all(np.isfinite(nav.sigma_euler_rad))
         assert np.all(r.innovations.nis >= 0)
     # sharing: the same alignment for all
