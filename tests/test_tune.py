@@ -173,3 +173,23 @@ def test_likelihood_recovers_a_known_gnss_noise_scale(sim_recording, tmp_path):
         est[sc] = tune_recording(sim_recording, config_path=cfg).estimated["gnss_sigma_likelihood"]
     assert est[1.0] is not None and est[2.0] is not None
     assert est[2.0] / est[1.0] == pytest.approx(0.5, rel=0.15)
+
+
+def test_static_floor_raises_only_a_white_noise_the_rest_contradicts():
+    """Stage 1: an axis whose starting white noise is below half of what the rest's Allan
+    deviation shows is raised to it; an axis within the factor, an unresolved (NaN) floor
+    and a recording without a rest change nothing."""
+    from pipeline.imu.tune import STATIC_FLOOR_FACTOR, static_floor
+
+    cfg = FilterConfig.from_profile("table2")
+    g = np.broadcast_to(np.asarray(cfg.gyro_white_noise_rad_per_sqrt_s, dtype=float), (3,))
+    a = np.broadcast_to(np.asarray(cfg.accel_white_noise_m_per_s_per_sqrt_s, dtype=float), (3,))
+    static = {"gyro_white": [g[0] * 5.0, g[1] * 0.9 * STATIC_FLOOR_FACTOR, g[2] * 3.0],
+              "accel_white": [float("nan"), a[1] * 10.0, a[2] * 10.0]}
+    out = static_floor(cfg, static)
+    assert set(out) == {"gyro_white"}
+    new, factors = out["gyro_white"]
+    np.testing.assert_allclose(new, [g[0] * 5.0, g[1], g[2] * 3.0])
+    np.testing.assert_allclose(factors, [5.0, 1.0, 3.0])
+    assert static_floor(cfg, {}) == {}
+    assert static_floor(cfg, {"gyro_white": list(g), "accel_white": list(a)}) == {}

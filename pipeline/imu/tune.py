@@ -5,7 +5,9 @@ Three stages, each a source a tuned value can come from (written beside it in th
 1. **Static Allan** (``static Allan``): the longest stretch the rest detector calls quiet gives
    the floor: the overlapping Allan deviation of each axis (:mod:`navcore.imu.allan`), its
    white-noise term ``Q`` (and the bias instability ``B`` where the stretch resolves it).
-   Vibration and motion in a moving vehicle raise the noise above this floor.
+   Vibration and motion in a moving vehicle raise the noise above this floor; a starting
+   white noise below half of it (a configuration, or the defaults of the IMU the file names,
+   that does not fit the device) is raised to it before the next stages (:func:`static_floor`).
 2. **Likelihood** (``likelihood``): the full-state EKF is run over the recording with the
    gyro and accelerometer white noise and the GNSS sigmas scaled; the scales that maximize
    the GNSS innovations' log-likelihood ``-1/2 sum (y^T S^-1 y + log det S)`` (coordinate
@@ -27,7 +29,7 @@ Three stages, each a source a tuned value can come from (written beside it in th
    reported. The withheld fixes never reach the filter (:func:`withhold`).
 
 The IMU-to-GNSS time offset, a car's residual mounting and the GNSS velocity latency are the
-processing's own estimates (``navcore.engine.engine``); the tune reports them.
+processing's own estimates (``navcore.engine.prepare``); the tune reports them.
 
 Default processing: ``insgps process`` without a configuration does not tune (a tune runs
 the filter some 50-80 times: ~20 s for 10 minutes of 100 Hz data); it takes the generic
@@ -314,6 +316,30 @@ def static_allan(prep) -> dict:
     return out
 
 
+#: stage 1: a starting white-noise value below 1/STATIC_FLOOR_FACTOR of the static Allan
+#: estimate is raised to it (the Allan white-noise term of a 20 s rest at 50-200 Hz is good to
+#: some 10-20 %, IEEE Std 952-1997 Annex C: a factor of two is no estimation error)
+STATIC_FLOOR_FACTOR = 2.0
+
+
+def static_floor(config, static: dict) -> dict:
+    """``{param: (raised per-axis values, factors)}`` for the white-noise terms of ``config``
+    that the rest stretch's Allan deviation (:func:`static_allan`) shows to be too small: on
+    an axis below ``1 / STATIC_FLOOR_FACTOR`` of the rest's white noise, the value is raised to
+    it (the floor: motion and vibration only add noise). {} when nothing is raised."""
+    out = {}
+    for p in ("gyro_white", "accel_white"):
+        fl = np.asarray(static.get(p, []), dtype=float)
+        if fl.shape != (3,) or not np.all(np.isfinite(fl) & (fl > 0)):
+            continue
+        cur = np.broadcast_to(np.asarray(getattr(config, _KEYS[p]), dtype=float), (3,))
+        low = fl > STATIC_FLOOR_FACTOR * cur
+        if np.any(low):
+            new = np.where(low, fl, cur)
+            out[p] = (new, (new / cur).tolist())
+    return out
+
+
 def tune_recording(path: str | Path, *, config_path: str | Path | None = None, budget_s: float | None = None,
                    progress: Callable[[str, float], None] | None = None, windows=None) -> TuneResult:
     """Tune the noise model of a recording (module docstring).
@@ -360,6 +386,10 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
     say("cross-validation (before)", 0.0)
     before = runner.held_out(scales, windows) if windows else {}
     before["log_likelihood"] = runner.likelihood(scales)
+    floor = static_floor(prep.config, static)
+    if floor:
+        # stage 1: a starting white noise the device exceeds at rest cannot be right
+        runner.base = prep.config.replace(**{_KEYS[p]: v for p, (v, _r) in floor.items()})
     timed_out = False
     at_edge: dict[str, bool] = {}
     gnss_estimate = None
@@ -458,12 +488,15 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
                              f"{CV_MIN_WINDOWS} needed: the recording is too short to cross-validate)")
     if static:
         for p in ("gyro_white", "accel_white"):
+            if p in floor:
+                sources[_KEYS[p]] = (f"static Allan: the starting value was below 1/{STATIC_FLOOR_FACTOR:g} of the "
+                                     f"rest's white noise (x{max(floor[p][1]):.3g}); " + sources[_KEYS[p]])
             sources[_KEYS[p]] += "; static Allan floor " + ", ".join(
                 f"{x:.3g}" for x in static[p])
     cfg = {"noise": {_KEYS[p]: np.asarray(getattr(tuned, _KEYS[p])).tolist() for p in
                      ("gyro_white", "accel_white", "gyro_bias", "accel_bias")},
            "filter": {"gps_sigma_scale": float(tuned.gps_sigma_scale)}}
-    if all(scales[p] == 1.0 for p in ("gyro_white", "accel_white")) and prep.config.noise_from_rest:
+    if all(scales[p] == 1.0 for p in ("gyro_white", "accel_white")) and prep.config.noise_from_rest and not floor:
         # the white noise stays what process measures at rest on each recording: written as
         # values, the rest detector would take them as its tolerances and find other rests
         for p in ("gyro_white", "accel_white"):
