@@ -8,7 +8,8 @@ written as raw captures, ingested as a user would, and tuned (:func:`pipeline.im
 starting from the defaults the recording gets). Printed per profile, the median over seeds:
 
 * tuned / true of each noise term the tune sets (gyro and accelerometer white noise,
-  gyro and accelerometer bias instability; the per-axis mean), against the target
+  gyro and accelerometer bias instability; the mean over the axes where the profile has the
+  term), against the target
   "within 30 %" (a ratio in 0.7-1.3); the true value is the profile's
   (:meth:`navcore.filters.config.FilterConfig.from_profile`), and where the tune left a term
   at its starting value the row says so (its source);
@@ -67,9 +68,12 @@ def one(profile: str, seed: int, duration: float, work: Path) -> dict:
     out = {"sources": {p: res.sources.get(tune._KEYS[p], "?") for p in TERMS}}
     for p in TERMS:
         key = tune._KEYS[p]
-        t = np.asarray(getattr(true, key), dtype=float)
-        out[p] = float(np.mean(np.asarray(getattr(tuned, key), dtype=float) / t)) if np.all(t > 0) else float("nan")
-        out[p + "_start"] = float(np.mean(np.asarray(getattr(start, key), dtype=float) / t)) if np.all(t > 0) else float("nan")
+        # over the axes where the profile has the term (the paper's Table II leaves some out)
+        t = np.broadcast_to(np.asarray(getattr(true, key), dtype=float), (3,))
+        has = t > 0
+        for label, cfg in (("", tuned), ("_start", start)):
+            v = np.broadcast_to(np.asarray(getattr(cfg, key), dtype=float), (3,))
+            out[p + label] = float(np.mean(v[has] / t[has])) if has.any() else float("nan")
     runner = tune._Runner(prep, None, lambda *a: None)
     for label, cfg in (("start", start), ("tuned", tuned), ("true", true)):
         runner.base = cfg
