@@ -193,3 +193,25 @@ def test_static_floor_raises_only_a_white_noise_the_rest_contradicts():
     np.testing.assert_allclose(factors, [5.0, 1.0, 3.0])
     assert static_floor(cfg, {}) == {}
     assert static_floor(cfg, {"gyro_white": list(g), "accel_white": list(a)}) == {}
+
+
+def test_static_floor_bias_instability_fills_unresolved_axes_with_the_smallest_resolved():
+    """Stage 1 for the bias instability: the rest's Allan floor, resolved on some axes of a
+    triad, is taken for the unresolved ones at the smallest resolved value; a term resolved
+    on no axis, or not above the factor, changes nothing; a white-noise term resolved on
+    only some axes is not used (spurious under a coarse quantizer)."""
+    from pipeline.imu.tune import STATIC_FLOOR_FACTOR, static_floor
+
+    cfg = FilterConfig.from_profile("table2")
+    b = np.broadcast_to(np.asarray(cfg.accel_bias_instability_m_per_s2, dtype=float), (3,))
+    a = np.broadcast_to(np.asarray(cfg.accel_white_noise_m_per_s_per_sqrt_s, dtype=float), (3,))
+    nan = float("nan")
+    out = static_floor(cfg, {"accel_bias": [b[0] * 40.0, b[1] * 20.0, nan],
+                             "accel_white": [a[0] * 50.0, a[1] * 50.0, nan]})
+    assert set(out) == {"accel_bias"}
+    new, factors = out["accel_bias"]
+    np.testing.assert_allclose(new, [b[0] * 40.0, b[1] * 20.0, b[1] * 20.0])
+    np.testing.assert_allclose(factors, [40.0, 20.0, b[1] * 20.0 / b[2]])
+    assert static_floor(cfg, {"accel_bias": [nan, nan, nan]}) == {}
+    within = [x * 0.9 * STATIC_FLOOR_FACTOR for x in b]
+    assert static_floor(cfg, {"accel_bias": within}) == {}

@@ -66,6 +66,10 @@ MAX_RESOLVED_FACTOR = 2.0
 LIKELIHOOD_PARAMS = ("gyro_white", "accel_white", "gnss_sigma")
 CV_PARAMS = ("gyro_bias", "accel_bias")
 CV_FACTORS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
+#: When the largest factor wins, up to CV_EXTENSIONS more candidates, each CV_EXTENSION_STEP
+#: times the last (8x -> 32x -> 128x).
+CV_EXTENSIONS = 2
+CV_EXTENSION_STEP = 4.0
 #: Fewest held-out windows with which cross-validation may change a value (with fewer, one
 #: lucky window would choose the noise model: the starting values stay).
 CV_MIN_WINDOWS = 3
@@ -320,23 +324,50 @@ def static_allan(prep) -> dict:
 #: estimate is raised to it (the Allan white-noise term of a 20 s rest at 50-200 Hz is good to
 #: some 10-20 %, IEEE Std 952-1997 Annex C: a factor of two is no estimation error)
 STATIC_FLOOR_FACTOR = 2.0
+#: the terms the rest's Allan deviation may raise: the white noise (stage 1) and the
+#: accelerometers' bias instability (a candidate of stage 3). Not the gyros' bias
+#: instability: a rest at power-on is the gyros' warm-up, whose drift the device does not
+#: show later (the UAV kit: a rest floor of 3590 deg/h on x, 72x the start, while the
+#: filter's in-flight estimate of that bias stays within 13 deg/h over 270 s).
+FLOOR_TERMS = ("gyro_white", "accel_white", "accel_bias")
+
+
+def _floor_values(static: dict, p: str) -> np.ndarray | None:
+    """The per-axis floor of term ``p`` from the rest's Allan fit, or None.
+
+    A white-noise term must be resolved on all three axes: under a coarse quantizer a
+    white-noise term found on some axes only has been spurious (the BP3010 accelerometers
+    of the ``table2`` drives: 46-63x the true value on two axes, none on the third). A bias
+    instability floor resolved on some axes is taken for the others at the smallest resolved
+    value (the axes of one triad share their process; the smallest is the conservative
+    floor): the gravity axis often shows none in a short rest."""
+    fl = np.asarray(static.get(p, []), dtype=float)
+    if fl.shape != (3,):
+        return None
+    ok = np.isfinite(fl) & (fl > 0)
+    if p.endswith("_white"):
+        return fl if ok.all() else None
+    if not ok.any():
+        return None
+    return np.where(ok, fl, float(np.min(fl[ok])))
 
 
 def static_floor(config, static: dict) -> dict:
-    """``{param: (raised per-axis values, factors)}`` for the white-noise terms of ``config``
-    that the rest stretch's Allan deviation (:func:`static_allan`) shows to be too small: on
-    an axis below ``1 / STATIC_FLOOR_FACTOR`` of the rest's white noise, the value is raised to
-    it (the floor: motion and vibration only add noise). {} when nothing is raised."""
+    """``{param: (raised per-axis values, factors)}`` for the white-noise and bias-instability
+    terms of ``config`` that the rest stretch's Allan deviation (:func:`static_allan`) shows to
+    be too small: on an axis below ``1 / STATIC_FLOOR_FACTOR`` of the rest's value
+    (:func:`_floor_values`), the value is raised to it (the floor: motion, vibration and
+    temperature only add noise). {} when nothing is raised."""
     out = {}
-    for p in ("gyro_white", "accel_white"):
-        fl = np.asarray(static.get(p, []), dtype=float)
-        if fl.shape != (3,) or not np.all(np.isfinite(fl) & (fl > 0)):
+    for p in FLOOR_TERMS:
+        fl = _floor_values(static, p)
+        if fl is None:
             continue
         cur = np.broadcast_to(np.asarray(getattr(config, _KEYS[p]), dtype=float), (3,))
         low = fl > STATIC_FLOOR_FACTOR * cur
         if np.any(low):
             new = np.where(low, fl, cur)
-            out[p] = (new, (new / cur).tolist())
+            out[p] = (new, (new / np.where(cur > 0, cur, np.nan)).tolist())
     return out
 
 
@@ -386,9 +417,14 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
     say("cross-validation (before)", 0.0)
     before = runner.held_out(scales, windows) if windows else {}
     before["log_likelihood"] = runner.likelihood(scales)
-    floor = static_floor(prep.config, static)
+    floor_all = static_floor(prep.config, static)
+    # stage 1: a starting white noise the device exceeds at rest cannot be right; a bias
+    # instability floor is only a candidate of stage 3 (a rest with small motions or a
+    # temperature transient shows a floor the device does not have in motion)
+    floor = {p: v for p, v in floor_all.items() if p.endswith("_white")}
+    bias_floor = {p: v for p, v in floor_all.items() if p in CV_PARAMS}
+    floor_kept: dict[str, bool] = {}
     if floor:
-        # stage 1: a starting white noise the device exceeds at rest cannot be right
         runner.base = prep.config.replace(**{_KEYS[p]: v for p, (v, _r) in floor.items()})
     timed_out = False
     at_edge: dict[str, bool] = {}
@@ -452,9 +488,31 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
             for i, p in enumerate(CV_PARAMS):
                 say(f"cross-validation: {p}", (n_steps + i) / (n_steps + len(CV_PARAMS)))
                 best_h, best_s = runner.held_out(scales, windows), scales[p]
+                if p in bias_floor:
+                    # the rest's Allan floor of the bias instability, against the start
+                    base0 = runner.base
+                    runner.base = base0.replace(**{_KEYS[p]: bias_floor[p][0] / scales[p]})
+                    h = runner.held_out(scales, windows)
+                    floor_kept[p] = _cv_better(h, best_h)
+                    if floor_kept[p]:
+                        best_h = h
+                    else:
+                        runner.base = base0
                 for f in CV_FACTORS:
                     if f == 1.0:
                         continue
+                    s = dict(scales)
+                    s[p] = scales[p] * f
+                    h = runner.held_out(s, windows)
+                    if _cv_better(h, best_h):
+                        best_h, best_s = h, s[p]
+                # the largest factor won: the search goes on upwards while candidates win
+                # (a start from another device's datasheet can be 30-100x too small)
+                f = CV_FACTORS[-1]
+                for _ext in range(CV_EXTENSIONS):
+                    if best_s != scales[p] * f:
+                        break
+                    f *= CV_EXTENSION_STEP
                     s = dict(scales)
                     s[p] = scales[p] * f
                     h = runner.held_out(s, windows)
@@ -487,12 +545,20 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
                              f"default ({len(windows)} window(s) to withhold GNSS in while moving, "
                              f"{CV_MIN_WINDOWS} needed: the recording is too short to cross-validate)")
     if static:
-        for p in ("gyro_white", "accel_white"):
-            if p in floor:
-                sources[_KEYS[p]] = (f"static Allan: the starting value was below 1/{STATIC_FLOOR_FACTOR:g} of the "
-                                     f"rest's white noise (x{max(floor[p][1]):.3g}); " + sources[_KEYS[p]])
-            sources[_KEYS[p]] += "; static Allan floor " + ", ".join(
-                f"{x:.3g}" for x in static[p])
+        for p in FLOOR_TERMS:
+            what = "white noise" if p.endswith("_white") else "bias instability"
+            if p in floor_all:
+                f = np.asarray(floor_all[p][1], dtype=float)
+                fac = float(np.max(f[np.isfinite(f)])) if np.isfinite(f).any() else float("inf")
+                if p in floor or floor_kept.get(p):
+                    sources[_KEYS[p]] = (f"static Allan: the starting value was below 1/{STATIC_FLOOR_FACTOR:g} of "
+                                         f"the rest's {what} (x{fac:.3g}); " + sources[_KEYS[p]])
+                else:
+                    sources[_KEYS[p]] += (f"; the rest's {what} (x{fac:.3g} the start) did not hold up on the "
+                                          "held-out windows" if p in floor_kept else
+                                          f"; the rest's {what} (x{fac:.3g} the start) not cross-checked")
+            sources[_KEYS[p]] += f"; static Allan {what} " + ", ".join(
+                f"{x:.3g}" for x in static.get(p, []))
     cfg = {"noise": {_KEYS[p]: np.asarray(getattr(tuned, _KEYS[p])).tolist() for p in
                      ("gyro_white", "accel_white", "gyro_bias", "accel_bias")},
            "filter": {"gps_sigma_scale": float(tuned.gps_sigma_scale)}}
