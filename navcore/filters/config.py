@@ -370,8 +370,13 @@ class FilterConfig:
           raised per axis to what the recording's own initial rest period shows
           (``noise_from_rest``: the scatter of its increments, :func:`navcore.engine.engine.
           rest_noise`);
-        - bias instability 50 deg/h and 2 mg (20 mm/s^2) over one hour: the generic
-          consumer-MEMS values of KF-GINS's example configurations (i2Nav-WHU);
+        - bias instability 50 deg/h and 2 mg (20 mm/s^2), the generic consumer-MEMS values
+          of KF-GINS's example configurations (i2Nav-WHU), with a correlation time of 5 min
+          (the ``datasheet`` and ``consumer`` profiles' 300 s) rather than KF-GINS's hour: the
+          filter's bias states are random walks of PSD ``2 B^2 / tau``, and a consumer part in
+          motion (temperature, vibration, g-sensitivity) moves its biases more than the
+          one-hour value lets them. Measured with ``benchmarks/real_data.py`` on both real kits
+          (1 h -> 5 min): the UAV's outage drift 36.3 -> 29.4 m, the walk's 1.79 -> 1.54 m;
         - turn-on biases up to 1 deg/s and 0.3 m/s^2, scale factors to 1 %,
           misalignments to 1 mrad (initial sigmas; the rest period measures the gyro bias);
           the scale factors carried as states by ``ekf15`` / ``smoother`` (21 states: a 1 %
@@ -405,7 +410,7 @@ class FilterConfig:
             accel_bias_instability_m_per_s2=np.full(3, 0.02),
             accel_random_walk_m_per_s2_per_sqrt_s=np.zeros(3),
             accel_rate_ramp_m_per_s3=np.zeros(3),
-            bias_correlation_time_s=3600.0,
+            bias_correlation_time_s=300.0,
             noise_from_rest=True,
             gyro_bias_sigma_rad_per_s=1.0 * deg,
             accel_bias_sigma_m_per_s2=0.3,
