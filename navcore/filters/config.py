@@ -55,6 +55,10 @@ __all__ = ["FilterConfig", "SECTIONS", "GPS_ERROR_STATES_CHOICES"]
 GPS_ERROR_STATES_CHOICES = ("none", "smoother", "all")
 #: ``platform``: the vehicle, for the constraints that hold for it ("auto": from the GNSS track).
 PLATFORMS = ("auto", "car", "pedestrian", "aircraft", "other")
+#: Generic consumer-MEMS bias instabilities (:meth:`FilterConfig.generic_mems`): KF-GINS's
+#: example 50 deg/h and 0.02 m/s^2 times sqrt(12) (their random walk over 5 min, not 1 h).
+GENERIC_GYRO_BIAS_INSTABILITY_DEG_PER_H = 50.0 * math.sqrt(12.0)
+GENERIC_ACCEL_BIAS_INSTABILITY_M_PER_S2 = 0.02 * math.sqrt(12.0)
 
 
 def _has_bool(v) -> bool:
@@ -370,13 +374,18 @@ class FilterConfig:
           raised per axis to what the recording's own initial rest period shows
           (``noise_from_rest``: the scatter of its increments, :func:`navcore.engine.engine.
           rest_noise`);
-        - bias instability 50 deg/h and 2 mg (20 mm/s^2), the generic consumer-MEMS values
-          of KF-GINS's example configurations (i2Nav-WHU), with a correlation time of 5 min
-          (the ``datasheet`` and ``consumer`` profiles' 300 s) rather than KF-GINS's hour: the
-          filter's bias states are random walks of PSD ``2 B^2 / tau``, and a consumer part in
-          motion (temperature, vibration, g-sensitivity) moves its biases more than the
-          one-hour value lets them. Measured with ``benchmarks/real_data.py`` on both real kits
-          (1 h -> 5 min): the UAV's outage drift 36.3 -> 29.4 m, the walk's 1.79 -> 1.54 m;
+        - bias instability 173 deg/h and 69 mm/s^2 (7.1 mg) over one hour: the generic
+          consumer-MEMS values of KF-GINS's example configurations (i2Nav-WHU), 50 deg/h and
+          20 mm/s^2, raised by ``sqrt(12)``, the bias random walk that these give over
+          5 minutes (the ``datasheet`` and ``consumer`` profiles' correlation time) rather
+          than over an hour. The filter's bias states are random walks of PSD
+          ``2 B^2 / tau``; a consumer part in motion (temperature, vibration,
+          g-sensitivity) moves its biases more than at rest. Measured with
+          ``benchmarks/real_data.py`` on both real kits (KF-GINS's values -> these): the
+          UAV's outage drift 36.3 -> 29.4 m, the walk's 1.79 -> 1.32 m. (Shortening ``tau`` to
+          5 min instead gives the full-state EKF the same random walk, but the paper's KF1/KF2
+          absorb the accelerometer bias as white noise of PSD ``2 tau B^2`` and then reject
+          7 % of the UAV's fixes.)
         - turn-on biases up to 1 deg/s and 0.3 m/s^2, scale factors to 1 %,
           misalignments to 1 mrad (initial sigmas; the rest period measures the gyro bias);
           the scale factors carried as states by ``ekf15`` / ``smoother`` (21 states: a 1 %
@@ -402,15 +411,15 @@ class FilterConfig:
         vals.update(
             gyro_quantization_rad=np.zeros(3),
             gyro_white_noise_rad_per_sqrt_s=np.full(3, 0.5 * deg / 60.0),
-            gyro_bias_instability_rad_per_s=np.full(3, 50.0 * deg / 3600.0),
+            gyro_bias_instability_rad_per_s=np.full(3, GENERIC_GYRO_BIAS_INSTABILITY_DEG_PER_H * deg / 3600.0),
             gyro_rate_random_walk_rad_per_s_per_sqrt_s=np.zeros(3),
             gyro_rate_ramp_rad_per_s2=np.zeros(3),
             accel_quantization_m_per_s=np.zeros(3),
             accel_white_noise_m_per_s_per_sqrt_s=np.full(3, 0.1 / 60.0),
-            accel_bias_instability_m_per_s2=np.full(3, 0.02),
+            accel_bias_instability_m_per_s2=np.full(3, GENERIC_ACCEL_BIAS_INSTABILITY_M_PER_S2),
             accel_random_walk_m_per_s2_per_sqrt_s=np.zeros(3),
             accel_rate_ramp_m_per_s3=np.zeros(3),
-            bias_correlation_time_s=300.0,
+            bias_correlation_time_s=3600.0,
             noise_from_rest=True,
             gyro_bias_sigma_rad_per_s=1.0 * deg,
             accel_bias_sigma_m_per_s2=0.3,
