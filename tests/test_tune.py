@@ -215,3 +215,37 @@ def test_static_floor_bias_instability_fills_unresolved_axes_with_the_smallest_r
     assert static_floor(cfg, {"accel_bias": [nan, nan, nan]}) == {}
     within = [x * 0.9 * STATIC_FLOOR_FACTOR for x in b]
     assert static_floor(cfg, {"accel_bias": within}) == {}
+
+
+class _FakeRunner:
+    """Held-out figures as a function of the scale of one term: every window's drift is
+    ``abs(log2(scale * base_factor / best))`` + 1 m (the best scale wins in every window)."""
+
+    def __init__(self, best: float, n_windows: int = 5):
+        self.best = best
+        self.n = n_windows
+        self.base = FilterConfig.from_profile("table2")
+        self.tried = []
+
+    def held_out(self, scales, windows):
+        s = scales["gyro_bias"]
+        self.tried.append(s)
+        d = abs(np.log2(s / self.best)) + 1.0
+        return {"cv_rms_max_h_m": d, "containment": 1.0, "max_h_per_window_m": [d] * self.n}
+
+
+def test_cv_search_goes_on_past_the_largest_factor_while_it_wins():
+    """Stage 3: a term 100x too small is found up to the last extension (128x), one 4x too
+    small at 4x without an extension, and one already right stays."""
+    from pipeline.imu.tune import CV_EXTENSION_STEP, CV_EXTENSIONS, CV_FACTORS, cv_search
+
+    top = CV_FACTORS[-1] * CV_EXTENSION_STEP ** CV_EXTENSIONS
+    r = _FakeRunner(best=100.0)
+    best, kept = cv_search(r, {"gyro_bias": 1.0}, "gyro_bias", [(0, 1)] * 5)
+    assert best == top and not kept
+    r = _FakeRunner(best=4.0)
+    best, _ = cv_search(r, {"gyro_bias": 1.0}, "gyro_bias", [(0, 1)] * 5)
+    assert best == 4.0 and max(r.tried) == CV_FACTORS[-1]
+    r = _FakeRunner(best=1.0)
+    best, _ = cv_search(r, {"gyro_bias": 1.0}, "gyro_bias", [(0, 1)] * 5)
+    assert best == 1.0

@@ -371,6 +371,47 @@ def static_floor(config, static: dict) -> dict:
     return out
 
 
+def cv_search(runner, scales: dict, p: str, windows, floor=None) -> tuple[float, bool]:
+    """Stage 3 for one bias term ``p``: ``(best scale, floor kept)``.
+
+    ``floor`` (per-axis values or None) is the rest's Allan floor, tried first against the
+    current values and, when it wins (:func:`_cv_better`), made the runner's base. Then the
+    factors :data:`CV_FACTORS` of the current scale; while the largest one wins, up to
+    :data:`CV_EXTENSIONS` more, each :data:`CV_EXTENSION_STEP` times the last (a start from
+    another device's datasheet can be 30-100x too small). A candidate replaces the best only
+    when it beats it (:func:`_cv_better`)."""
+    best_h, best_s = runner.held_out(scales, windows), scales[p]
+    kept = False
+    if floor is not None:
+        base0 = runner.base
+        runner.base = base0.replace(**{_KEYS[p]: np.asarray(floor, dtype=float) / scales[p]})
+        h = runner.held_out(scales, windows)
+        kept = _cv_better(h, best_h)
+        if kept:
+            best_h = h
+        else:
+            runner.base = base0
+
+    def trial(f):
+        nonlocal best_h, best_s
+        s = dict(scales)
+        s[p] = scales[p] * f
+        h = runner.held_out(s, windows)
+        if _cv_better(h, best_h):
+            best_h, best_s = h, s[p]
+
+    for f in CV_FACTORS:
+        if f != 1.0:
+            trial(f)
+    f = CV_FACTORS[-1]
+    for _ext in range(CV_EXTENSIONS):
+        if best_s != scales[p] * f:
+            break
+        f *= CV_EXTENSION_STEP
+        trial(f)
+    return best_s, kept
+
+
 def tune_recording(path: str | Path, *, config_path: str | Path | None = None, budget_s: float | None = None,
                    progress: Callable[[str, float], None] | None = None, windows=None) -> TuneResult:
     """Tune the noise model of a recording (module docstring).
@@ -487,37 +528,9 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
         if len(windows) >= CV_MIN_WINDOWS:
             for i, p in enumerate(CV_PARAMS):
                 say(f"cross-validation: {p}", (n_steps + i) / (n_steps + len(CV_PARAMS)))
-                best_h, best_s = runner.held_out(scales, windows), scales[p]
+                best_s, kept = cv_search(runner, scales, p, windows, bias_floor.get(p, (None,))[0])
                 if p in bias_floor:
-                    # the rest's Allan floor of the bias instability, against the start
-                    base0 = runner.base
-                    runner.base = base0.replace(**{_KEYS[p]: bias_floor[p][0] / scales[p]})
-                    h = runner.held_out(scales, windows)
-                    floor_kept[p] = _cv_better(h, best_h)
-                    if floor_kept[p]:
-                        best_h = h
-                    else:
-                        runner.base = base0
-                for f in CV_FACTORS:
-                    if f == 1.0:
-                        continue
-                    s = dict(scales)
-                    s[p] = scales[p] * f
-                    h = runner.held_out(s, windows)
-                    if _cv_better(h, best_h):
-                        best_h, best_s = h, s[p]
-                # the largest factor won: the search goes on upwards while candidates win
-                # (a start from another device's datasheet can be 30-100x too small)
-                f = CV_FACTORS[-1]
-                for _ext in range(CV_EXTENSIONS):
-                    if best_s != scales[p] * f:
-                        break
-                    f *= CV_EXTENSION_STEP
-                    s = dict(scales)
-                    s[p] = scales[p] * f
-                    h = runner.held_out(s, windows)
-                    if _cv_better(h, best_h):
-                        best_h, best_s = h, s[p]
+                    floor_kept[p] = kept
                 scales[p] = best_s
     except TimeoutError:
         timed_out = True
