@@ -8,6 +8,8 @@ Three stages, each a source a tuned value can come from (written beside it in th
    Vibration and motion in a moving vehicle raise the noise above this floor; a starting
    white noise below half of it (a configuration, or the defaults of the IMU the file names,
    that does not fit the device) is raised to it before the next stages (:func:`static_floor`).
+   A starting accelerometer bias instability below half of the rest's Allan floor is a
+   candidate of stage 3, kept where it wins there (:func:`cv_search`).
 2. **Likelihood** (``likelihood``): the full-state EKF is run over the recording with the
    gyro and accelerometer white noise and the GNSS sigmas scaled; the scales that maximize
    the GNSS innovations' log-likelihood ``-1/2 sum (y^T S^-1 y + log det S)`` (coordinate
@@ -24,7 +26,8 @@ Three stages, each a source a tuned value can come from (written beside it in th
    barely see) that minimize the RMS of the maximum horizontal error inside the windows
    against the withheld fixes (a candidate replaces the current values only when it beats
    them by 10 % and in more than half of the windows, and only with at least three windows:
-   a shorter recording keeps the starting values), with the withheld fixes inside the filter's 3-sigma at least
+   a shorter recording keeps the starting values; the search goes past the largest factor
+   while it wins, :func:`cv_search`), with the withheld fixes inside the filter's 3-sigma at least
    :data:`MIN_CONTAINMENT` of the time, are chosen. The held-out drift before and after is
    reported. The withheld fixes never reach the filter (:func:`withhold`).
 
@@ -32,7 +35,7 @@ The IMU-to-GNSS time offset, a car's residual mounting and the GNSS velocity lat
 processing's own estimates (``navcore.engine.prepare``); the tune reports them.
 
 Default processing: ``insgps process`` without a configuration does not tune (a tune runs
-the filter some 50-80 times: ~20 s for 10 minutes of 100 Hz data); it takes the generic
+the filter some 50-90 times: ~4 s for 10 minutes of 64 Hz data, ``benchmarks/bench_tune.py``); it takes the generic
 consumer-MEMS defaults with the white noise measured at rest. ``insgps tune run.mcap -o
 imu.toml`` once per IMU, then ``insgps process --config imu.toml`` on its recordings.
 """
@@ -528,7 +531,7 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
         if len(windows) >= CV_MIN_WINDOWS:
             for i, p in enumerate(CV_PARAMS):
                 say(f"cross-validation: {p}", (n_steps + i) / (n_steps + len(CV_PARAMS)))
-                best_s, kept = cv_search(runner, scales, p, windows, bias_floor.get(p, (None,))[0])
+                best_s, kept = cv_search(runner, scales, p, windows, bias_floor[p][0] if p in bias_floor else None)
                 if p in bias_floor:
                     floor_kept[p] = kept
                 scales[p] = best_s
