@@ -36,7 +36,9 @@ KF-GINS's, fixes rejected <= 1 %.
     uv run python benchmarks/real_data.py [--kits DIR] [--variants all] [--json] [--keep DIR] [--tune]
 
 ``--tune`` also runs ``insgps tune`` on each kit's recording with the outages (what a user
-has) and processes both runs with the tuned configuration: the rows "KIT (tuned)".
+has) and processes both runs with the tuned configuration, the rows "KIT (tuned)", and with
+the configuration from the static Allan alone (``insgps tune --static-config``: white noise
+and bias instability of the recording's longest rest), the rows "KIT (static Allan)".
 """
 
 from __future__ import annotations
@@ -104,7 +106,9 @@ def trajectory(nav_path: Path, variant: str, week: int) -> dict:
                 pitch=s["pitch_deg"].to_numpy(), yaw=s["yaw_deg"].to_numpy(), format="insgps")
 
 
-def run_kit(kit: Path, scorer, variants: str, work: Path, say, tune: bool = False) -> dict:
+def run_kit(kit: Path, scorer, variants: str, work: Path, say, tune: str | None = None) -> dict:
+    """Ingest, process and score one kit; ``tune`` = ``"tuned"`` processes with ``insgps tune``'s
+    configuration, ``"static"`` with its configuration from the static Allan alone."""
     from pipeline.formats.ingest import ingest_captures
     from pipeline.processing.process import process_recording
 
@@ -124,13 +128,16 @@ def run_kit(kit: Path, scorer, variants: str, work: Path, say, tune: bool = Fals
         ingest_captures(kit / "imu.csv", kit / gnss, rec, imu_rotation_deg=rpy, lever_arm_m=lever)
         if tune and name == "outage":
             # tuned on the recording a user has (the outage windows' fixes are not in it)
-            from pipeline.imu.tune import config_toml, tune_recording
+            from pipeline.imu.tune import STATIC_MIN_REST_S, config_toml, tune_recording
 
             tr = tune_recording(rec)
-            cfg_path = work / f"{kit.name}.tuned.toml"
-            cfg_path.write_text(config_toml(tr))
+            cfg_path = work / f"{kit.name}.{tune}.toml"
+            if tune == "static" and not tr.static_config:
+                say(f"{kit.name}: no rest of {STATIC_MIN_REST_S:g} s: no configuration from the static Allan alone")
+                return {}
+            cfg_path.write_text(config_toml(tr, static_only=tune == "static"))
             tune_info = {"scales": tr.scales, "cv_before": tr.before, "cv_after": tr.after, "seconds": tr.seconds,
-                         "runs": tr.runs}
+                         "runs": tr.runs, "cv_static_allan": tr.static_only, "config": cfg_path.read_text()}
             say(f"{kit.name}: tuned in {tr.seconds:.1f} s ({tr.runs} runs): {tr.scales}")
         t1 = time.perf_counter()
         res = process_recording(rec, nav, variants=variants, config_path=cfg_path)
@@ -292,6 +299,39 @@ def print_table(kits: dict) -> None:
             print(f"  {key}: {msg}")
 
 
+def tune_checks(kits: dict) -> dict:
+    """Issue targets of ``insgps tune`` per kit: the tuned default variant's RMS of max H
+    beside the static-Allan-alone configuration's and KF-GINS's."""
+    out = {}
+    for name, k in kits.items():
+        tk, sk = kits.get(name + " (tuned)"), kits.get(name + " (static Allan)")
+        if name.endswith(")") or tk is None:
+            continue
+        v = tk["default_variant"]
+        tuned = tk["variants"][v]["rms_of_max_h_m"]
+        static = sk["variants"][v]["rms_of_max_h_m"] if sk else None
+        kf = k["kfgins"].get("rms_of_max_h_m")
+        out[name] = {"variant": v, "tuned_m": tuned, "static_allan_m": static, "default_m": k["variants"][v]["rms_of_max_h_m"],
+                     "kfgins_m": kf,
+                     "tuned_beats_static_allan": None if static is None else bool(tuned < static),
+                     "tuned_within_half_kfgins": None if not kf else bool(tuned <= 0.5 * kf)}
+    return out
+
+
+def print_tune_checks(checks: dict) -> None:
+    if not checks:
+        return
+    print("\n== insgps tune: RMS of max H in the outages, default variant (m) ==")
+    print(f"{'kit':16s} {'variant':8s} {'static Allan':>12s} {'default':>8s} {'tuned':>8s} {'KF-GINS':>8s}  targets")
+    for name, c in checks.items():
+        t1 = ("n/a (no rest)" if c["tuned_beats_static_allan"] is None else
+              "met" if c["tuned_beats_static_allan"] else "NOT met")
+        t2 = "n/a" if c["tuned_within_half_kfgins"] is None else "met" if c["tuned_within_half_kfgins"] else "NOT met"
+        print(f"{name:16s} {c['variant']:8s} {_fmt(c['static_allan_m']):>12s} {_fmt(c['default_m']):>8s} "
+              f"{_fmt(c['tuned_m']):>8s} {_fmt(c['kfgins_m']):>8s}  tuned beats static Allan alone: {t1}; "
+              f"tuned <= 0.5 x KF-GINS: {t2}")
+
+
 def main(argv=None) -> int:
     from pipeline import runtime
 
@@ -304,7 +344,7 @@ def main(argv=None) -> int:
     ap.add_argument("--keep", type=Path, help="keep the recordings in this folder")
     ap.add_argument("--tune", action="store_true",
                     help="also tune each kit (insgps tune on its recording with the outages) and score the tuned "
-                         "configuration beside the default")
+                         "configuration and the one from the static Allan alone beside the default")
     a = ap.parse_args(argv)
     if not a.kits.is_dir():
         raise SystemExit(f"{a.kits}: no such folder (the real-data kits)")
@@ -321,11 +361,19 @@ def main(argv=None) -> int:
         for d in dirs:
             result[d.name] = run_kit(d, scorer, a.variants, work, say)
             if a.tune:
-                result[d.name + " (tuned)"] = run_kit(d, scorer, a.variants, work / "tuned", say, tune=True)
+                result[d.name + " (tuned)"] = run_kit(d, scorer, a.variants, work / "tuned", say, tune="tuned")
+                static = run_kit(d, scorer, a.variants, work / "tuned", say, tune="static")
+                if static:
+                    result[d.name + " (static Allan)"] = static
+    checks = tune_checks(result)
     if a.json:
-        print(json.dumps({"kits": result}, indent=1, default=float))
+        doc = {"kits": result}
+        if checks:
+            doc["tune_checks"] = checks
+        print(json.dumps(doc, indent=1, default=float))
     else:
         print_table(result)
+        print_tune_checks(checks)
     return 0
 
 

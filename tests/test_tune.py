@@ -249,3 +249,57 @@ def test_cv_search_goes_on_past_the_largest_factor_while_it_wins():
     r = _FakeRunner(best=1.0)
     best, _ = cv_search(r, {"gyro_bias": 1.0}, "gyro_bias", [(0, 1)] * 5)
     assert best == 1.0
+
+
+def test_static_allan_config_takes_the_rest_where_it_resolves_a_term():
+    """The configuration from the static Allan alone: each noise term of the rest's Allan fit
+    on the axes that resolve it, the starting value on the others (and says so); none without
+    a rest."""
+    from pipeline.imu.tune import static_allan_config
+
+    cfg = FilterConfig.generic_mems()
+    start_g = np.broadcast_to(np.asarray(cfg.gyro_bias_instability_rad_per_s, dtype=float), (3,))
+    static = {"gyro_white": [1e-4, 2e-4, 3e-4], "accel_white": [1e-3, float("nan"), 3e-3],
+              "gyro_bias": [float("nan")] * 3, "accel_bias": [0.01, 0.02, 0.03]}
+    doc, src = static_allan_config(cfg, static)
+    noise = doc["noise"]
+    np.testing.assert_allclose(noise["gyro_white_noise_rad_per_sqrt_s"], [1e-4, 2e-4, 3e-4])
+    a_start = np.broadcast_to(np.asarray(cfg.accel_white_noise_m_per_s_per_sqrt_s, dtype=float), (3,))
+    np.testing.assert_allclose(noise["accel_white_noise_m_per_s_per_sqrt_s"], [1e-3, a_start[1], 3e-3])
+    np.testing.assert_allclose(noise["gyro_bias_instability_rad_per_s"], start_g)
+    np.testing.assert_allclose(noise["accel_bias_instability_m_per_s2"], [0.01, 0.02, 0.03])
+    assert noise["noise_from_rest"] is False
+    assert src["gyro_white_noise_rad_per_sqrt_s"] == "static Allan"
+    assert "on xz" in src["accel_white_noise_m_per_s_per_sqrt_s"]
+    assert src["gyro_bias_instability_rad_per_s"].startswith("default")
+    # the document is a valid configuration with those values
+    fc = FilterConfig.from_dict(doc, base=cfg)
+    np.testing.assert_allclose(fc.accel_bias_instability_m_per_s2, [0.01, 0.02, 0.03])
+    assert static_allan_config(cfg, {}) == ({}, {})
+
+
+def test_tune_writes_the_static_allan_config_beside_the_tuned_one(sim_recording, tmp_path, capsys):
+    from pipeline.cli.app import main
+    from pipeline.processing.config import load_config
+    from pipeline.processing.process import process_recording
+
+    cfg, st = tmp_path / "imu.toml", tmp_path / "static.toml"
+    assert main(["tune", str(sim_recording), "-o", str(cfg), "--static-config", str(st), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["static"], "the simulated drive starts at rest"
+    doc, _ = load_config(st)
+    fc = FilterConfig.from_dict(doc)
+    for key, v in out["static_config"]["noise"].items():
+        if isinstance(v, list):
+            np.testing.assert_allclose(getattr(fc, key), v, rtol=1e-5)
+    # where the rest resolves a term, the static config holds the rest's value
+    for p, key in (("gyro_white", "gyro_white_noise_rad_per_sqrt_s"), ("accel_white", "accel_white_noise_m_per_s_per_sqrt_s"),
+                   ("gyro_bias", "gyro_bias_instability_rad_per_s"), ("accel_bias", "accel_bias_instability_m_per_s2")):
+        rest = np.asarray(out["static"][p], dtype=float)
+        ok = np.isfinite(rest)
+        np.testing.assert_allclose(np.asarray(out["static_config"]["noise"][key])[ok], rest[ok], rtol=1e-5)
+    assert np.isfinite(out["static_only"]["cv_rms_max_h_m"])
+    res = process_recording(sim_recording, tmp_path / "o.mcap", config_path=st, variants="ekf15")
+    assert res.variants[0].states > 0
+    assert main(["tune", str(sim_recording), "--static-config", str(sim_recording)]) != 0
+    assert "overwrite" in capsys.readouterr().err

@@ -19,6 +19,8 @@ def tune(
     budget_s: Optional[float] = typer.Option(None, "--budget-s", help="Stop searching after this many seconds (the best so far is kept)."),
     rrd: Optional[str] = typer.Option(None, "--rrd", help="Write the innovations and NIS before/after as a Rerun recording."),
     as_json: bool = typer.Option(False, "--json", help="Print a machine-readable summary."),
+    static_config: Optional[str] = typer.Option(
+        None, "--static-config", help="Also write the configuration from the static Allan alone (TOML), for comparison."),
 ) -> None:
     """Identify the IMU noise, bias instability and GNSS sigma scale from the recording:
     static Allan floor, innovation likelihood, cross-validation with GNSS withheld in windows."""
@@ -31,8 +33,13 @@ def tune(
     from pipeline.errors import ConfigError
     from pipeline.imu.tune import config_toml, tune_recording
 
-    if output is not None and Path(output).resolve() == Path(recording).resolve():
-        raise ConfigError("the configuration would overwrite the recording", path=output)
+    for opt, path in (("--output", output), ("--static-config", static_config)):
+        if path is not None and Path(path).resolve() == Path(recording).resolve():
+            raise ConfigError(f"{opt}: the configuration would overwrite the recording", path=path)
+        if path is not None and config is not None and Path(path).resolve() == Path(config).resolve():
+            raise ConfigError(f"{opt}: the configuration would overwrite the starting configuration", path=path)
+    if output is not None and static_config is not None and Path(output).resolve() == Path(static_config).resolve():
+        raise ConfigError("--output and --static-config name the same file", path=output)
     err = Console(stderr=True)
     with Progress(TextColumn("{task.description}"), BarColumn(), TaskProgressColumn(), TimeElapsedColumn(),
                   console=err, transient=True, disable=not err.is_terminal) as bar:
@@ -43,9 +50,17 @@ def tune(
 
         res = tune_recording(recording, config_path=config, budget_s=budget_s, progress=progress)
     text = config_toml(res)
+    if static_config is not None:
+        try:
+            static_text = config_toml(res, static_only=True)
+        except ValueError as e:
+            raise ConfigError(f"--static-config: {e}", path=recording) from e
     if output is not None:
         with atomic_output(output) as f:
             f.write(text.encode())
+    if static_config is not None:
+        with atomic_output(static_config) as f:
+            f.write(static_text.encode())
     if rrd is not None:
         from pipeline.view.tune_view import write_tune_rrd
 
@@ -71,7 +86,8 @@ def tune(
     tb = Table(title=f"held-out drift, ekf15 ({len(res.windows)} windows of GNSS withheld)")
     for col in ("", "RMS of max H (m)", "3-sigma containment", "log-likelihood"):
         tb.add_column(col)
-    for name, d in (("before", b), ("after", a)):
+    rows = [("before", b)] + ([("static Allan alone", res.static_only)] if res.static_only else []) + [("after", a)]
+    for name, d in rows:
         tb.add_row(name, f"{d.get('cv_rms_max_h_m', float('nan')):.3f}", f"{d.get('containment', float('nan')):.3f}",
                    f"{d.get('log_likelihood', float('nan')):.1f}")
     out.print(tb)
@@ -79,6 +95,8 @@ def tune(
     out.print(f"platform {est.get('platform')}, IMU time offset {1e3 * (est.get('imu_time_offset_s') or 0.0):+.1f} ms, "
               f"GNSS velocity lag {1e3 * (est.get('gps_velocity_lag_s') or 0.0):.0f} ms"
               + (" (budget reached: the best so far)" if est.get("timed_out") else ""))
+    if static_config is not None:
+        out.print(f"wrote {static_config}: the configuration from the static Allan alone")
     if output is not None:
         out.print(f"wrote {output}: insgps process {recording} --config {output}")
     else:

@@ -98,7 +98,10 @@ class TuneResult:
     where its value came from}; config : the tuned values ``{section: {key: value}}``;
     before / after : held-out figures (``cv_rms_max_h_m``, ``containment``, ``nis_mean``);
     windows : the cross-validation windows (s from the recording's start); estimated : the
-    time offset, mounting and velocity latency of the processing; runs, seconds.
+    time offset, mounting and velocity latency of the processing; runs, seconds;
+    static_config / static_sources / static_only : the configuration from the static Allan
+    alone (:func:`static_allan_config`), where each of its values came from, and its
+    held-out figures (the comparison a user of a static-log noise model makes).
     """
 
     scales: dict[str, float]
@@ -112,11 +115,15 @@ class TuneResult:
     estimated: dict = field(default_factory=dict)
     runs: int = 0
     seconds: float = 0.0
+    static_config: dict = field(default_factory=dict)
+    static_sources: dict = field(default_factory=dict)
+    static_only: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
         return {"scales": self.scales, "sigmas": self.sigmas, "sources": self.sources, "config": self.config,
                 "before": self.before, "after": self.after, "windows": [list(w) for w in self.windows],
-                "static": self.static, "estimated": self.estimated, "runs": self.runs, "seconds": self.seconds}
+                "static": self.static, "estimated": self.estimated, "runs": self.runs, "seconds": self.seconds,
+                "static_config": self.static_config, "static_only": self.static_only}
 
 
 # ------------------------------------------------------------------------------- pieces
@@ -241,10 +248,18 @@ class _Runner:
             return -np.inf
         return innovation_log_likelihood(r.innovations)[0]
 
-    def held_out(self, scales, windows) -> dict:
+    def held_out(self, scales, windows, config=None) -> dict:
+        """Drift and containment in the ``windows`` with GNSS withheld there (``config``
+        instead of the scaled base when given)."""
+        from navcore.engine.prepare import run_prepared_with
+
         g, mask = withhold(self.gps, windows)
         try:
-            r = self.run(scales, gps=g)
+            if config is None:
+                r = self.run(scales, gps=g)
+            else:
+                self.runs += 1
+                r = run_prepared_with("ekf15", self.prep, config=config, gps=g)
         except (ValueError, ZeroDivisionError):
             return {"cv_rms_max_h_m": float("inf"), "containment": 0.0}
         nav = r.nav
@@ -290,10 +305,15 @@ def _cv_objective(h: dict) -> float:
     return v * (1.0 + 4.0 * max(0.0, MIN_CONTAINMENT - c)) if np.isfinite(c) else v
 
 
+#: Shortest rest stretch the static Allan stage uses (s): the white noise at tau = 1 s from
+#: 15 s of data has ~15 independent clusters, good to ~20 % (IEEE Std 952-1997 Annex C).
+STATIC_MIN_REST_S = 15.0
+
+
 def static_allan(prep) -> dict:
     """White noise (and bias instability where resolved) per axis from the longest rest
     stretch of the prepared recording (Allan deviation, :mod:`navcore.imu.allan`); {} when the
-    recording has no stretch of at least 20 s."""
+    recording has no stretch of at least :data:`STATIC_MIN_REST_S`."""
     from navcore.imu.allan import AllanInputError, allan_deviation, fit_allan_terms
 
     rest = np.asarray(prep.rest_flag, dtype=bool)
@@ -304,7 +324,7 @@ def static_allan(prep) -> dict:
     j = int(np.argmax(ends - starts))
     i0, i1 = int(starts[j]), int(ends[j])
     dt = float(np.median(np.asarray(prep.imu.dt_s)[i0:i1]))
-    if (i1 - i0) * dt < 20.0:
+    if (i1 - i0) * dt < STATIC_MIN_REST_S:
         return {}
     out = {"stretch_s": [float(prep.imu.t_s[i0] - dt), float(prep.imu.t_s[i1 - 1])]}
     for sensor, arr in (("gyro", prep.imu.dtheta_b), ("accel", prep.imu.dv_b)):
@@ -372,6 +392,34 @@ def static_floor(config, static: dict) -> dict:
             new = np.where(low, fl, cur)
             out[p] = (new, (new / np.where(cur > 0, cur, np.nan)).tolist())
     return out
+
+
+def static_allan_config(config, static: dict) -> tuple[dict, dict]:
+    """The configuration a static Allan analysis alone gives (what users of INS/GNSS filters
+    are told to do: ARW / VRW and bias instability from the Allan deviation of a static
+    log, e.g. IEEE Std 952-1997 Annex C; KF-GINS's examples): the four noise terms of the
+    rest's Allan fit (:func:`static_allan`) on every axis that resolves them, the starting
+    ``config``'s value on the others; nothing else changes.
+
+    Returns ``({"noise": {key: [x, y, z], "noise_from_rest": False}}, {key: source})``;
+    ``({}, {})`` when the recording has no rest long enough.
+    """
+    if not static:
+        return {}, {}
+    noise: dict = {}
+    sources: dict = {}
+    for p in ("gyro_white", "accel_white", "gyro_bias", "accel_bias"):
+        start = np.asarray(getattr(config, _KEYS[p]), dtype=float).reshape(3)
+        fl = np.asarray(static.get(p, [np.nan] * 3), dtype=float).reshape(3)
+        ok = np.isfinite(fl) & (fl > 0.0)
+        noise[_KEYS[p]] = np.where(ok, fl, start).tolist()
+        axes = "".join(a for a, k in zip("xyz", ok) if k)
+        sources[_KEYS[p]] = ("static Allan" + ("" if ok.all() else f" on {axes}, default on the others")
+                             if ok.any() else "default (not resolved by the rest's Allan deviation)")
+    noise["noise_from_rest"] = False
+    sources["noise_from_rest"] = "the white noise is given explicitly"
+    noise["bias_correlation_time_s"] = float(config.bias_correlation_time_s)
+    return {"noise": noise}, sources
 
 
 def cv_search(runner, scales: dict, p: str, windows, floor=None) -> tuple[float, bool]:
@@ -543,6 +591,12 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
     say("cross-validation (after)", 1.0)
     after = runner.held_out(scales, windows) if windows else {}
     after["log_likelihood"] = runner.likelihood(scales)
+    static_cfg, static_src = static_allan_config(prep.config, static)
+    static_only: dict = {}
+    if static_cfg and windows:
+        sc = prep.config.replace(**{k: np.asarray(v, dtype=float) for k, v in static_cfg["noise"].items()
+                                    if isinstance(v, list)})
+        static_only = runner.held_out({}, windows, config=sc)
     tuned = runner.config(scales)
     sources = {}
     for p in LIKELIHOOD_PARAMS:
@@ -597,18 +651,25 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
                  "gnss_sigma_likelihood": gnss_estimate, "likelihood_not_kept": dict(rejected)}
     return TuneResult(scales=scales, sigmas=sigmas, sources=sources, config=cfg, before=before, after=after,
                       windows=[(float(a), float(b)) for a, b in windows], static=static, estimated=estimated,
-                      runs=runner.runs, seconds=time.monotonic() - t_start)
+                      runs=runner.runs, seconds=time.monotonic() - t_start, static_config=static_cfg,
+                      static_sources=static_src, static_only=static_only)
 
 
-def config_toml(res: TuneResult) -> str:
-    """The tuned configuration as TOML, each value with a comment saying where it came from."""
-    lines = ["# insgps tune: noise model identified from the recording", ""]
-    for section, body in res.config.items():
+def config_toml(res: TuneResult, static_only: bool = False) -> str:
+    """The tuned configuration as TOML, each value with a comment saying where it came from
+    (``static_only``: the configuration from the static Allan alone, :func:`static_allan_config`)."""
+    if static_only and not res.static_config:
+        raise ValueError(f"the recording has no rest of {STATIC_MIN_REST_S:g} s or more: no static Allan "
+                         "configuration")
+    config, sources = (res.static_config, res.static_sources) if static_only else (res.config, res.sources)
+    lines = ["# insgps tune: " + ("noise model from the static Allan deviation of the recording's longest rest"
+                                  if static_only else "noise model identified from the recording"), ""]
+    for section, body in config.items():
         lines.append(f"[{section}]")
         for key, v in body.items():
             val = ("[" + ", ".join(f"{x:.6g}" for x in v) + "]") if isinstance(v, list) else (
                 ("true" if v else "false") if isinstance(v, bool) else f"{v:.6g}")
-            src = res.sources.get(key)
+            src = sources.get(key)
             if key == "bias_correlation_time_s":
                 src = "default"
             lines.append(f"{key} = {val}" + (f"  # {src}" if src else ""))
