@@ -303,3 +303,32 @@ def test_tune_writes_the_static_allan_config_beside_the_tuned_one(sim_recording,
     assert res.variants[0].states > 0
     assert main(["tune", str(sim_recording), "--static-config", str(sim_recording)]) != 0
     assert "overwrite" in capsys.readouterr().err
+
+
+def test_tune_reads_a_ros2_bag_as_process_does(sim_recording, tmp_path, capsys):
+    """A ROS 2 bag (written by rosbags) of the simulated drive tunes to the same values as the
+    ingested recording; the bag is only read."""
+    from ros2_bags import write_bag
+
+    from navcore.filters.config import FilterConfig
+    from pipeline.cli.app import main
+    from pipeline.imu.calibrate import dump_config
+
+    cfg = tmp_path / "table2.toml"  # every key given: the BP3010 and the bag path run the same filters
+    cfg.write_text(dump_config(FilterConfig.from_profile("table2").to_dict()))
+    bag = write_bag(tmp_path / "bag", sim_recording, latency_ns=0)
+    before = {p.name: p.read_bytes() for p in bag.iterdir()}
+    assert main(["tune", str(sim_recording), "--config", str(cfg), "--json"]) == 0
+    ref = json.loads(capsys.readouterr().out)
+    assert main(["tune", str(bag), "--config", str(cfg), "--json", "-o", str(tmp_path / "bag.toml")]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert got["scales"] == pytest.approx(ref["scales"], rel=1e-6)
+    for key, v in ref["config"]["noise"].items():
+        if isinstance(v, list):
+            np.testing.assert_allclose(got["config"]["noise"][key], v, rtol=1e-6)
+    assert got["before"]["cv_rms_max_h_m"] == pytest.approx(ref["before"]["cv_rms_max_h_m"], rel=1e-3)
+    assert {p.name: p.read_bytes() for p in bag.iterdir()} == before
+    # the bag's own files are never overwritten by the configuration
+    assert main(["tune", str(bag), "-o", str(bag / "metadata.yaml")]) != 0
+    assert "overwrite" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in bag.iterdir()} == before

@@ -13,7 +13,7 @@ def register(app: typer.Typer) -> None:
 
 
 def tune(
-    recording: str = typer.Argument(..., help="Ingested recording (.mcap with /imu/raw and /gps/fix)."),
+    recording: str = typer.Argument(..., help="Ingested recording (.mcap with /imu/raw and /gps/fix), or a ROS 2 bag (folder or .mcap)."),
     output: Optional[str] = typer.Option(None, "--output", "-o", help="Write the tuned configuration (TOML) here."),
     config: Optional[str] = typer.Option(None, "--config", help="Starting configuration (TOML; default: the recording's defaults)."),
     budget_s: Optional[float] = typer.Option(None, "--budget-s", help="Stop searching after this many seconds (the best so far is kept)."),
@@ -21,6 +21,9 @@ def tune(
     as_json: bool = typer.Option(False, "--json", help="Print a machine-readable summary."),
     static_config: Optional[str] = typer.Option(
         None, "--static-config", help="Also write the configuration from the static Allan alone (TOML), for comparison."),
+    imu_topic: Optional[str] = typer.Option(None, "--imu-topic", help="ROS 2 bag input: the sensor_msgs/msg/Imu topic (when there are several)."),
+    gps_topic: Optional[str] = typer.Option(None, "--gps-topic", help="ROS 2 bag input: the sensor_msgs/msg/NavSatFix topic (when there are several)."),
+    velocity_topic: Optional[str] = typer.Option(None, "--velocity-topic", help="ROS 2 bag input: the TwistWithCovarianceStamped or Odometry velocity topic."),
 ) -> None:
     """Identify the IMU noise, bias instability and GNSS sigma scale from the recording:
     static Allan floor, innovation likelihood, cross-validation with GNSS withheld in windows."""
@@ -31,24 +34,43 @@ def tune(
 
     from pipeline.mcap.atomic import atomic_output
     from pipeline.errors import ConfigError
-    from pipeline.imu.tune import config_toml, tune_recording
+    from pipeline.imu.tune import config_toml, tune_input, tune_recording
 
+    from pipeline.ros2.bag import bag_files, is_ros2_bag
+
+    inputs = [Path(recording).resolve()]
+    if is_ros2_bag(recording):
+        inputs += [f.resolve() for f in bag_files(recording)]
+        if Path(recording).is_dir():
+            inputs.append((Path(recording) / "metadata.yaml").resolve())
     for opt, path in (("--output", output), ("--static-config", static_config)):
-        if path is not None and Path(path).resolve() == Path(recording).resolve():
+        if path is not None and Path(path).resolve() in inputs:
             raise ConfigError(f"{opt}: the configuration would overwrite the recording", path=path)
         if path is not None and config is not None and Path(path).resolve() == Path(config).resolve():
             raise ConfigError(f"{opt}: the configuration would overwrite the starting configuration", path=path)
     if output is not None and static_config is not None and Path(output).resolve() == Path(static_config).resolve():
         raise ConfigError("--output and --static-config name the same file", path=output)
     err = Console(stderr=True)
-    with Progress(TextColumn("{task.description}"), BarColumn(), TaskProgressColumn(), TimeElapsedColumn(),
-                  console=err, transient=True, disable=not err.is_terminal) as bar:
+    import contextlib
+
+    with contextlib.ExitStack() as stack:
+        bar = stack.enter_context(Progress(TextColumn("{task.description}"), BarColumn(), TaskProgressColumn(),
+                                           TimeElapsedColumn(), console=err, transient=True,
+                                           disable=not err.is_terminal))
         task = bar.add_task(recording, total=1.0)
 
         def progress(stage: str, frac: float) -> None:
             bar.update(task, description=f"{recording}: {stage}", completed=frac)
 
-        res = tune_recording(recording, config_path=config, budget_s=budget_s, progress=progress)
+        # a ROS 2 bag is converted once, for the tune and its Rerun view
+        progress("reading", 0.0)
+        rec, _report = stack.enter_context(tune_input(recording, imu_topic=imu_topic, gps_topic=gps_topic,
+                                                      velocity_topic=velocity_topic))
+        res = tune_recording(rec, config_path=config, budget_s=budget_s, progress=progress)
+        if rrd is not None:
+            from pipeline.view.tune_view import write_tune_rrd
+
+            write_tune_rrd(rec, res, rrd, config_path=config)
     text = config_toml(res)
     if static_config is not None:
         try:
@@ -61,10 +83,6 @@ def tune(
     if static_config is not None:
         with atomic_output(static_config) as f:
             f.write(static_text.encode())
-    if rrd is not None:
-        from pipeline.view.tune_view import write_tune_rrd
-
-        write_tune_rrd(recording, res, rrd, config_path=config)
     if as_json:
         d = res.to_dict()
         d["output"] = output

@@ -43,7 +43,9 @@ imu.toml`` once per IMU, then ``insgps process --config imu.toml`` on its record
 from __future__ import annotations
 
 import math
+import tempfile
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -463,25 +465,55 @@ def cv_search(runner, scales: dict, p: str, windows, floor=None) -> tuple[float,
     return best_s, kept
 
 
+@contextmanager
+def tune_input(path: str | Path, *, imu_topic: str | None = None, gps_topic: str | None = None,
+               velocity_topic: str | None = None):
+    """The recording to tune, as a context: ``(path, None)`` for an ingested recording; for a
+    ROS 2 bag (a rosbag2 folder or its lone ``.mcap``, :func:`pipeline.ros2.bag.is_ros2_bag`)
+    its IMU and GNSS converted into a temporary recording (the system's temporary folder,
+    removed on exit; the bag is only read) and the conversion report, as ``insgps process``
+    converts a bag."""
+    from pipeline.ros2.bag import bag_files, convert_bag, is_ros2_bag
+
+    if Path(path).is_dir():
+        bag_files(path)  # a folder is a bag or an error naming it (no metadata.yaml)
+    if not is_ros2_bag(path):
+        yield Path(path), None
+        return
+    with tempfile.TemporaryDirectory(prefix="insgps-tune-") as tmp:
+        conv = Path(tmp) / "converted.mcap"
+        report = convert_bag(path, conv, imu_topic=imu_topic, gps_topic=gps_topic, velocity_topic=velocity_topic)
+        yield conv, report
+
+
 def tune_recording(path: str | Path, *, config_path: str | Path | None = None, budget_s: float | None = None,
-                   progress: Callable[[str, float], None] | None = None, windows=None) -> TuneResult:
+                   progress: Callable[[str, float], None] | None = None, windows=None,
+                   imu_topic: str | None = None, gps_topic: str | None = None,
+                   velocity_topic: str | None = None) -> TuneResult:
     """Tune the noise model of a recording (module docstring).
 
     Parameters
     ----------
-    path : recording (ingested MCAP).
+    path : recording (ingested MCAP) or ROS 2 bag (:func:`tune_input`).
     config_path : a starting configuration (default: the recording's defaults).
     budget_s : stop searching after this many seconds (the best so far is kept).
     progress : ``progress(stage, fraction)``.
     windows : cross-validation windows (s from the start), default :func:`cv_windows`.
+    imu_topic, gps_topic, velocity_topic : a ROS 2 bag's topics, when it has several.
     """
+    t_start = time.monotonic()
+    with tune_input(path, imu_topic=imu_topic, gps_topic=gps_topic, velocity_topic=velocity_topic) as (rec, _r):
+        return _tune_mcap(rec, t_start, config_path=config_path, budget_s=budget_s, progress=progress,
+                          windows=windows)
+
+
+def _tune_mcap(path: Path, t_start: float, *, config_path, budget_s, progress, windows) -> TuneResult:
     from navcore.engine.prepare import prepare
 
     from pipeline.errors import RecordingError
     from pipeline.processing.config import _filter_config, load_config
     from pipeline.processing.inputs import read_engine_inputs
 
-    t_start = time.monotonic()
     doc, _text = load_config(config_path)
     inputs, recording = read_engine_inputs(path, doc)
     config = _filter_config(doc, config_path, recording.metadata)
