@@ -332,3 +332,30 @@ def test_tune_reads_a_ros2_bag_as_process_does(sim_recording, tmp_path, capsys):
     assert main(["tune", str(bag), "-o", str(bag / "metadata.yaml")]) != 0
     assert "overwrite" in capsys.readouterr().err
     assert {p.name: p.read_bytes() for p in bag.iterdir()} == before
+
+
+def test_nhc_sigma_is_cross_validated_on_a_car_only(sim_recording, tmp_path, capsys):
+    """The non-holonomic constraint acts in outages only: on a car its sigma is a
+    cross-validation term and is written to the config (round-tripping through process
+    --config); on another platform it is reported as not used and not written."""
+    from pipeline.cli.app import main
+    from pipeline.processing.config import load_config
+
+    cfg = tmp_path / "imu.toml"
+    assert main(["tune", str(sim_recording), "-o", str(cfg), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["estimated"]["platform"] == "car"
+    assert len(out["windows"]) >= 3
+    assert out["sources"]["nhc_sigma_m_per_s"] == "cross-validation"
+    doc, _ = load_config(cfg)
+    start = np.asarray(FilterConfig.from_profile("table2").nhc_sigma_m_per_s, dtype=float)
+    np.testing.assert_allclose(doc["filter"]["nhc_sigma_m_per_s"], start * out["scales"]["nhc_sigma"], rtol=1e-5)
+    np.testing.assert_allclose(FilterConfig.from_dict(doc).nhc_sigma_m_per_s, doc["filter"]["nhc_sigma_m_per_s"])
+    walker = tmp_path / "walker.toml"
+    walker.write_text('[filter]\nplatform = "pedestrian"\n')
+    assert main(["tune", str(sim_recording), "--config", str(walker), "--json", "-o", str(tmp_path / "w.toml")]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["estimated"]["platform"] == "pedestrian"
+    assert out["sources"]["nhc_sigma_m_per_s"].startswith("not used")
+    assert out["scales"]["nhc_sigma"] == 1.0
+    assert "nhc_sigma_m_per_s" not in out["config"]["filter"]

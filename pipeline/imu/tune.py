@@ -23,7 +23,7 @@ Three stages, each a source a tuned value can come from (written beside it in th
    likelihood's estimate is reported beside them.
 3. **Cross-validation** (``cross-validation``): GNSS is withheld in windows while moving, as a
    user's outages would; the bias-instability scales (which the innovations with GNSS
-   barely see) that minimize the RMS of the maximum horizontal error inside the windows
+   barely see), and on a car the non-holonomic constraint's sigma (applied in outages only), that minimize the RMS of the maximum horizontal error inside the windows
    against the withheld fixes (a candidate replaces the current values only when it beats
    them by 10 % and in more than half of the windows, and only with at least three windows:
    a shorter recording keeps the starting values; the search goes past the largest factor
@@ -70,6 +70,10 @@ MAX_RESOLVED_FACTOR = 2.0
 
 LIKELIHOOD_PARAMS = ("gyro_white", "accel_white", "gnss_sigma")
 CV_PARAMS = ("gyro_bias", "accel_bias")
+#: Cross-validated after the bias terms on a car (the platform whose constraint it is): the
+#: non-holonomic constraint's sigma. The constraint acts in outages only, where the GNSS
+#: innovations cannot see it and the held-out windows do.
+CV_PARAMS_CAR = ("nhc_sigma",)
 CV_FACTORS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)
 #: When the largest factor wins, up to CV_EXTENSIONS more candidates, each CV_EXTENSION_STEP
 #: times the last (8x -> 32x -> 128x).
@@ -88,6 +92,7 @@ _KEYS = {
     "gyro_bias": "gyro_bias_instability_rad_per_s",
     "accel_bias": "accel_bias_instability_m_per_s2",
     "gnss_sigma": "gps_sigma_scale",
+    "nhc_sigma": "nhc_sigma_m_per_s",
 }
 
 
@@ -228,7 +233,7 @@ class _Runner:
     def config(self, scales: dict[str, float]):
         c = self.base
         kw = {}
-        for p in ("gyro_white", "accel_white", "gyro_bias", "accel_bias"):
+        for p in ("gyro_white", "accel_white", "gyro_bias", "accel_bias", "nhc_sigma"):
             if scales.get(p, 1.0) != 1.0:
                 kw[_KEYS[p]] = np.asarray(getattr(c, _KEYS[p])) * scales[p]
         if scales.get("gnss_sigma", 1.0) != 1.0:
@@ -534,7 +539,9 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
     say = progress or (lambda stage, frac: None)
     deadline = None if budget_s is None else t_start + float(budget_s)
     runner = _Runner(prep, None, say)  # the budget bounds the search, not the before/after runs
-    scales = {p: 1.0 for p in LIKELIHOOD_PARAMS + CV_PARAMS}
+    is_car = prep.alignment.get("platform", "car") == "car"
+    cv_params = CV_PARAMS + (CV_PARAMS_CAR if is_car else ())
+    scales = {p: 1.0 for p in LIKELIHOOD_PARAMS + CV_PARAMS + CV_PARAMS_CAR}
     sigmas: dict[str, float | None] = {p: None for p in scales}
     static = static_allan(prep)
     windows = cv_windows(prep.gps) if windows is None else list(windows)
@@ -561,7 +568,7 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
         step = 0
         for _sweep in range(2):
             for p in LIKELIHOOD_PARAMS:
-                say(f"likelihood: {p}", step / (n_steps + len(CV_PARAMS)))
+                say(f"likelihood: {p}", step / (n_steps + len(cv_params)))
                 step += 1
 
                 def neg(l2, p=p):
@@ -609,8 +616,8 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
                         scales[p] = 1.0
         # stage 3: cross-validation of the bias terms on the held-out windows
         if len(windows) >= CV_MIN_WINDOWS:
-            for i, p in enumerate(CV_PARAMS):
-                say(f"cross-validation: {p}", (n_steps + i) / (n_steps + len(CV_PARAMS)))
+            for i, p in enumerate(cv_params):
+                say(f"cross-validation: {p}", (n_steps + i) / (n_steps + len(cv_params)))
                 best_s, kept = cv_search(runner, scales, p, windows, bias_floor[p][0] if p in bias_floor else None)
                 if p in bias_floor:
                     floor_kept[p] = kept
@@ -642,10 +649,13 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
     if gnss_estimate is not None and gnss_estimate < 1.0:
         sources[_KEYS["gnss_sigma"]] = (f"default: the likelihood's {gnss_estimate:.3g} is below the receiver's own "
                                         "sigmas, which are kept")
-    for p in CV_PARAMS:
+    for p in cv_params:
         sources[_KEYS[p]] = ("cross-validation" if len(windows) >= CV_MIN_WINDOWS else
                              f"default ({len(windows)} window(s) to withhold GNSS in while moving, "
                              f"{CV_MIN_WINDOWS} needed: the recording is too short to cross-validate)")
+    if not is_car:
+        sources[_KEYS["nhc_sigma"]] = (f"not used: platform {prep.alignment.get('platform')} (the non-holonomic "
+                                       "constraint holds for a car only)")
     if static:
         for p in FLOOR_TERMS:
             what = "white noise" if p.endswith("_white") else "bias instability"
@@ -664,6 +674,8 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
     cfg = {"noise": {_KEYS[p]: np.asarray(getattr(tuned, _KEYS[p])).tolist() for p in
                      ("gyro_white", "accel_white", "gyro_bias", "accel_bias")},
            "filter": {"gps_sigma_scale": float(tuned.gps_sigma_scale)}}
+    if is_car:
+        cfg["filter"]["nhc_sigma_m_per_s"] = np.asarray(tuned.nhc_sigma_m_per_s, dtype=float).tolist()
     if all(scales[p] == 1.0 for p in ("gyro_white", "accel_white")) and prep.config.noise_from_rest and not floor:
         # the white noise stays what process measures at rest on each recording: written as
         # values, the rest detector would take them as its tolerances and find other rests
