@@ -23,7 +23,8 @@ Three stages, each a source a tuned value can come from (written beside it in th
    likelihood's estimate is reported beside them.
 3. **Cross-validation** (``cross-validation``): GNSS is withheld in windows while moving, as a
    user's outages would; the bias-instability scales (which the innovations with GNSS
-   barely see), and on a car the non-holonomic constraint's sigma (applied in outages only), that minimize the RMS of the maximum horizontal error inside the windows
+   barely see), and on a car the non-holonomic constraint's sigma (applied in outages
+   only), that minimize the RMS of the maximum horizontal error inside the windows
    against the withheld fixes (a candidate replaces the current values only when it beats
    them by 10 % and in more than half of the windows, and only with at least three windows:
    a shorter recording keeps the starting values; the search goes past the largest factor
@@ -32,7 +33,10 @@ Three stages, each a source a tuned value can come from (written beside it in th
    reported. The withheld fixes never reach the filter (:func:`withhold`).
 
 The IMU-to-GNSS time offset, a car's residual mounting and the GNSS velocity latency are the
-processing's own estimates (``navcore.engine.prepare``); the tune reports them.
+processing's own estimates (``navcore.engine.prepare``); the tune reports them. Beside the
+tuned values it reports the configuration a static Allan analysis alone gives and that
+configuration's held-out drift (:func:`static_allan_config`). A ROS 2 bag is tuned as
+``insgps process`` reads it (:func:`tune_input`).
 
 Default processing: ``insgps process`` without a configuration does not tune (a tune runs
 the filter some 50-90 times: ~4 s for 10 minutes of 64 Hz data, ``benchmarks/bench_tune.py``); it takes the generic
@@ -240,13 +244,15 @@ class _Runner:
             kw["gps_sigma_scale"] = c.gps_sigma_scale * scales["gnss_sigma"]
         return c.replace(**kw) if kw else c
 
-    def run(self, scales: dict[str, float], gps=None):
+    def run(self, scales: dict[str, float], gps=None, config=None):
+        """``ekf15`` with the scaled base (or ``config`` when given) over ``gps`` (default all fixes)."""
         from navcore.engine.prepare import run_prepared_with
 
         if self.deadline is not None and time.monotonic() > self.deadline:
             raise TimeoutError
         self.runs += 1
-        return run_prepared_with("ekf15", self.prep, config=self.config(scales), gps=self.gps if gps is None else gps)
+        return run_prepared_with("ekf15", self.prep, config=self.config(scales) if config is None else config,
+                                 gps=self.gps if gps is None else gps)
 
     def likelihood(self, scales) -> float:
         try:
@@ -258,15 +264,9 @@ class _Runner:
     def held_out(self, scales, windows, config=None) -> dict:
         """Drift and containment in the ``windows`` with GNSS withheld there (``config``
         instead of the scaled base when given)."""
-        from navcore.engine.prepare import run_prepared_with
-
         g, mask = withhold(self.gps, windows)
         try:
-            if config is None:
-                r = self.run(scales, gps=g)
-            else:
-                self.runs += 1
-                r = run_prepared_with("ekf15", self.prep, config=config, gps=g)
+            r = self.run(scales, gps=g, config=config)
         except (ValueError, ZeroDivisionError):
             return {"cv_rms_max_h_m": float("inf"), "containment": 0.0}
         nav = r.nav
