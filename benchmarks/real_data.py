@@ -38,7 +38,8 @@ KF-GINS's, fixes rejected <= 1 %.
 ``--tune`` also runs ``insgps tune`` on each kit's recording with the outages (what a user
 has) and processes both runs with the tuned configuration, the rows "KIT (tuned)", and with
 the configuration from the static Allan alone (``insgps tune --static-config``: white noise
-and bias instability of the recording's longest rest), the rows "KIT (static Allan)".
+and bias instability of the recording's longest rest), the rows "KIT (static Allan)". The tune's targets per kit (tuned beats the static Allan
+alone; tuned <= 0.5 x KF-GINS) follow the table, and ``tune_checks`` in the JSON.
 """
 
 from __future__ import annotations
