@@ -13,6 +13,10 @@ starting from the defaults the recording gets). Printed per profile, the median 
   "within 30 %" (a ratio in 0.7-1.3); the true value is the profile's
   (:meth:`navcore.filters.config.FilterConfig.from_profile`), and where the tune left a term
   at its starting value the row says so (its source);
+* rest/true: the same ratio for the rest's own figure (:func:`pipeline.imu.tune.static_allan`:
+  the white noise from the PSD floor, the bias instability from the Allan fit; "n/r" where
+  the rest resolves the term on no axis): what the static stage identifies, before the
+  in-motion stages scale it;
 * the held-out drift (RMS over the tune's own cross-validation windows of the maximum
   horizontal error, GNSS withheld) with the starting, the tuned and the true configuration,
   and tuned / true against the target 1.2.
@@ -74,6 +78,12 @@ def one(profile: str, seed: int, duration: float, work: Path) -> dict:
         for label, cfg in (("", tuned), ("_start", start)):
             v = np.broadcast_to(np.asarray(getattr(cfg, key), dtype=float), (3,))
             out[p + label] = float(np.mean(v[has] / t[has])) if has.any() else float("nan")
+    static = tune.static_allan(prep)
+    for p in TERMS:
+        t = np.broadcast_to(np.asarray(getattr(true, tune._KEYS[p]), dtype=float), (3,))
+        v = np.asarray(static.get(p, [np.nan] * 3), dtype=float)
+        ok = (t > 0) & np.isfinite(v)
+        out[p + "_rest"] = float(np.mean(v[ok] / t[ok])) if ok.any() else float("nan")
     runner = tune._Runner(prep, None, lambda *a: None)
     for label, cfg in (("start", start), ("tuned", tuned), ("true", true)):
         runner.base = cfg
@@ -98,13 +108,16 @@ def main(argv=None) -> int:
             for s in seeds:
                 print(f"{profile} seed {s} ...", file=sys.stderr)
                 rows.append(one(profile, s, a.duration, Path(tmp)))
-            med = {k: statistics.median([r[k] for r in rows]) for k in rows[0] if k != "sources"}
+            med = {k: statistics.median([r[k] for r in rows]) for k in rows[0]
+                   if k != "sources" and not k.endswith("_rest")}
             report[profile] = {"median": med, "runs": rows}
             print(f"\n{profile} ({len(seeds)} seeds, {a.duration:.0f} s, median; {med['windows']:.0f} held-out windows)")
             for p in TERMS:
                 ok = RATIO_TARGET[0] <= med[p] <= RATIO_TARGET[1]
                 srcs = sorted({r["sources"][p] for r in rows})
-                print(f"  {p:12s} tuned/true {med[p]:6.3f}  (start/true {med[p + '_start']:6.3f})  "
+                rest = [r[p + "_rest"] for r in rows if np.isfinite(r[p + "_rest"])]
+                rest_s = f"{statistics.median(rest):6.3f}" if rest else "   n/r"
+                print(f"  {p:12s} tuned/true {med[p]:6.3f}  (start/true {med[p + '_start']:6.3f}, rest/true {rest_s})  "
                       f"{'met' if ok else 'NOT met'}  [{'; '.join(s[:60] for s in srcs)}]")
             ratio = med["drift_tuned"] / med["drift_true"] if med["drift_true"] > 0 else float("nan")
             print(f"  held-out drift: start {med['drift_start']:.2f} m, tuned {med['drift_tuned']:.2f} m, "

@@ -20,6 +20,7 @@ from navcore.imu.allan import (
     chi2_ppf,
     edf_overlapping,
     fit_allan_terms,
+    white_noise_floor,
 )
 from navcore.imu.profiles import TERM_NAMES, AllanCoeffs, get_profile
 from navcore.imu.noise import allan_noise, imu_noise
@@ -164,6 +165,56 @@ def test_table2_static_recovery():
                 )
                 assert 0.8 <= ratio <= 1.2, lines[-1]
     print("\n" + "\n".join(lines))
+
+
+def _rest_record(seed: int, seconds: float = 60.0, rate_hz: float = 100.0, line_hz: float = 25.0):
+    """A minute at rest of the ``datasheet`` accelerometer's terms (white 1.96e-3 m/s/sqrt(s),
+    bias instability 1 mg) plus an idling engine's 0.05 m/s^2 line, as velocity increments."""
+    dt = 1.0 / rate_hz
+    n = int(seconds * rate_hz)
+    q = 1.961e-3
+    d = allan_noise(n, dt, AllanCoeffs(Q=q, B=9.81e-3), np.random.default_rng(seed))
+    t = np.arange(n) * dt
+    d = d + 0.05 * dt * np.sin(2.0 * np.pi * line_hz * t + 0.3 * seed)
+    return d, dt, q
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_white_noise_floor_sees_through_vibration_and_bias_instability(seed):
+    """The PSD floor recovers the white noise that the Allan fit cannot separate here: a
+    25 Hz line reads as quantization and the bias instability is reached by tau ~ 0.1 s."""
+    d, dt, q = _rest_record(seed)
+    got = white_noise_floor(d, dt)
+    assert got is not None and 0.8 <= got / q <= 1.2, got / q if got else got
+    fit = fit_allan_terms(allan_deviation(d - d.mean(), dt))
+    assert fit.coeffs.Q is None or abs(fit.coeffs.Q / q - 1.0) > 0.3
+
+
+def test_white_noise_floor_fifteen_seconds_and_a_second_line():
+    d, dt, q = _rest_record(4, seconds=15.0)
+    d = d + 0.03 * dt * np.sin(2.0 * np.pi * 12.5 * np.arange(d.size) * dt)
+    got = white_noise_floor(d, dt)
+    assert got is not None and 0.7 <= got / q <= 1.3, got / q
+
+
+def test_white_noise_floor_ignores_an_anti_alias_roll_off_near_nyquist():
+    """An output filter that halves the amplitude above 0.3 x the sample rate must not read as
+    a lower white noise: the search stops at half the Nyquist frequency."""
+    d, dt, q = _rest_record(5, line_hz=10.0)
+    spec = np.fft.rfft(d)
+    f = np.fft.rfftfreq(d.size, dt)
+    spec[f > 0.3 / dt] *= 0.5
+    got = white_noise_floor(np.fft.irfft(spec, d.size), dt)
+    assert got is not None and 0.8 <= got / q <= 1.2, got / q
+
+
+def test_white_noise_floor_not_resolved_under_a_coarse_quantizer_or_short_record():
+    d, dt, _q = _rest_record(6)
+    lsb = 20.0 * float(np.std(d))  # mostly one value: the output shows the quantizer
+    assert white_noise_floor(np.round(d / lsb) * lsb, dt) is None
+    assert white_noise_floor(d[:200], dt) is None  # fewer than 8 segments of 64 samples
+    assert white_noise_floor(np.zeros(6000), dt) is None
+    assert white_noise_floor(np.full(6000, np.nan), dt) is None
 
 
 def test_too_short_input_is_a_clear_value_error():

@@ -112,6 +112,7 @@ __all__ = [
     "edf_overlapping",
     "chi2_cdf",
     "chi2_ppf",
+    "white_noise_floor",
 ]
 
 #: Fewest samples :func:`allan_deviation` accepts.
@@ -672,3 +673,90 @@ def fit_allan_terms(
         tau_s=tau,
         edf=edf,
     )
+
+
+#: The white-noise floor is searched at frequencies up to this fraction of the Nyquist
+#: frequency: an IMU's anti-alias or decimation filter rolls its output off towards Nyquist
+#: (a PSD attenuated there would read as a lower white noise), and below half of it most
+#: do not yet (e.g. the Bartlett/decimation filters of MEMS IMUs with an output rate at or
+#: below their bandwidth).
+PSD_FLOOR_MAX_NYQUIST_FRACTION = 0.5
+#: Fewest Welch segments (50 % overlap) and fewest frequency bins per band of the floor search.
+PSD_FLOOR_MIN_SEGMENTS = 8
+PSD_FLOOR_MIN_BINS = 8
+#: Width ratio of successive bands (log spacing above the narrowest bands).
+PSD_FLOOR_BAND_RATIO = 1.7
+
+
+def white_noise_floor(x, dt: float) -> float | None:
+    """White-noise coefficient ``Q`` (IEEE Std 952-1997: ``sigma^2(tau) = Q^2 / tau``) of a
+    static record of increments, from the floor of their power spectral density; None when
+    the record does not resolve it.
+
+    A rate white noise of coefficient ``Q`` has the flat one-sided PSD ``2 Q^2`` (IEEE Std
+    952-1997, Annex C: the rate PSD ``S(f) = N^2`` two-sided, with ``N = Q``). The other
+    terms raise the PSD in their own band only: bias instability and random walks at low
+    frequencies (``1/f``, ``1/f^2``), quantization at high ones (``f^2``), and a vehicle's
+    vibration (an idling engine, a fan) in narrow lines. The Allan deviation mixes them all
+    at each ``tau`` (a 25 Hz line shows as a ``1/tau`` slope, read as quantization, and hides
+    the white noise of a sensor whose bias instability is reached by ``tau = 0.1 s``); the
+    PSD separates them. So the floor is taken as the smallest band median of a Welch PSD
+    (Hann window, 50 % overlap; P. D. Welch, IEEE Trans. Audio Electroacoust. 15(2), 1967)
+    over log-spaced bands up to :data:`PSD_FLOOR_MAX_NYQUIST_FRACTION` of the Nyquist
+    frequency: a median ignores lines that fill less than half of a band, and motion or
+    vibration only ever add power, so the floor is an upper bound of ``Q`` that is reached
+    wherever the white noise dominates one band. The band medians are scaled to means by
+    the median of the chi-squared law of the Welch estimate.
+
+    Not resolved (None): fewer than :data:`PSD_FLOOR_MIN_SEGMENTS` segments of 64 samples;
+    fewer than two bands of :data:`PSD_FLOOR_MIN_BINS` bins below the search limit; or a record whose scatter is
+    below one step of its quantizer (the smallest difference between its distinct values):
+    there the output is mostly constant and its PSD shows the quantizer, not the noise.
+
+    Parameters
+    ----------
+    x : (N,) array
+        Per-sample increments of one axis at rest (rad or m/s); the mean is removed.
+    dt : float
+        Sample period, s.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim != 1 or not np.all(np.isfinite(x)) or not (dt > 0.0):
+        return None
+    n = x.size
+    seg = 1 << int(math.floor(math.log2(max(2.0 * n / (PSD_FLOOR_MIN_SEGMENTS + 1), 1.0))))
+    if seg < 64:
+        return None
+    u = np.unique(x)
+    if u.size < 2:
+        return None
+    steps = np.diff(u)
+    steps = steps[steps > 1e-9 * max(float(np.max(np.abs(u))), 1e-300)]
+    if steps.size == 0 or float(np.std(x)) < float(np.min(steps)):
+        return None
+    rate = (x - x.mean()) / dt
+    w = np.hanning(seg)
+    starts = np.arange(0, n - seg + 1, seg // 2)
+    acc = np.zeros(seg // 2 + 1)
+    for s0 in starts:
+        y = rate[s0:s0 + seg]
+        acc += np.abs(np.fft.rfft((y - y.mean()) * w)) ** 2
+    psd = acc / starts.size * (2.0 * dt / float(np.sum(w * w)))  # one-sided, units^2 / Hz
+    top = int(math.floor(PSD_FLOOR_MAX_NYQUIST_FRACTION * (seg // 2)))
+    # bands of >= PSD_FLOOR_MIN_BINS bins, each about PSD_FLOOR_BAND_RATIO times the last
+    edges = [1]
+    while edges[-1] < top + 1:
+        edges.append(min(top + 1, max(edges[-1] + PSD_FLOOR_MIN_BINS,
+                                      int(round(edges[-1] * PSD_FLOOR_BAND_RATIO)))))
+    if len(edges) > 2 and edges[-1] - edges[-2] < PSD_FLOOR_MIN_BINS:
+        del edges[-2]  # the last band is too narrow: merged into the one before
+    meds = [float(np.median(psd[a:b])) for a, b in zip(edges[:-1], edges[1:])]
+    if len(meds) < 2:
+        return None
+    # Welch's equivalent degrees of freedom (Hann, 50 % overlap: 2 K / (1 + 2 c^2), c = 0.167)
+    nu = 2.0 * starts.size / (1.0 + 2.0 * 0.167 ** 2)
+    median_over_mean = (1.0 - 2.0 / (9.0 * nu)) ** 3  # Wilson-Hilferty
+    floor = min(meds) / median_over_mean
+    if not (floor > 0.0):
+        return None
+    return math.sqrt(floor / 2.0)

@@ -3,8 +3,12 @@
 Three stages, each a source a tuned value can come from (written beside it in the config):
 
 1. **Static Allan** (``static Allan``): the longest stretch the rest detector calls quiet gives
-   the floor: the overlapping Allan deviation of each axis (:mod:`navcore.imu.allan`), its
-   white-noise term ``Q`` (and the bias instability ``B`` where the stretch resolves it).
+   the floor: the white-noise term ``Q`` of each axis from the floor of its power spectral
+   density (:func:`navcore.imu.allan.white_noise_floor`: an idling engine's vibration lines
+   and the bias instability, which the Allan deviation mixes into ``Q``, stay out of it), the
+   Allan fit's ``Q`` where the PSD does not resolve it (a coarse quantizer), and the bias
+   instability ``B`` of the overlapping Allan deviation (:mod:`navcore.imu.allan`) where the
+   stretch resolves it.
    Vibration and motion in a moving vehicle raise the noise above this floor; a starting
    white noise below half of it (a configuration, or the defaults of the IMU the file names,
    that does not fit the device) is raised to it before the next stages (:func:`static_floor`).
@@ -319,9 +323,17 @@ STATIC_MIN_REST_S = 15.0
 
 def static_allan(prep) -> dict:
     """White noise (and bias instability where resolved) per axis from the longest rest
-    stretch of the prepared recording (Allan deviation, :mod:`navcore.imu.allan`); {} when the
-    recording has no stretch of at least :data:`STATIC_MIN_REST_S`."""
-    from navcore.imu.allan import AllanInputError, allan_deviation, fit_allan_terms
+    stretch of the prepared recording; {} when the recording has no stretch of at least
+    :data:`STATIC_MIN_REST_S`.
+
+    The white noise is the PSD floor (:func:`navcore.imu.allan.white_noise_floor`) where it
+    is resolved, else the Allan fit's ``Q`` (``{sensor}_white_method``: "psd", "allan" or
+    "none" per axis); the bias instability is the Allan fit's ``B`` (:mod:`navcore.imu.allan`).
+    On the simulator's ``datasheet`` and ``consumer`` drives (an idling engine's 25 Hz line
+    at rest) the Allan fit resolved no accelerometer white noise; the PSD floor was 0.74-1.10
+    of the truth on every axis (seeds 0 and 1, the first 15, 20, 30 s and all 60 s of the
+    rest)."""
+    from navcore.imu.allan import AllanInputError, allan_deviation, fit_allan_terms, white_noise_floor
 
     rest = np.asarray(prep.rest_flag, dtype=bool)
     if rest.size == 0 or not rest.any():
@@ -335,17 +347,21 @@ def static_allan(prep) -> dict:
         return {}
     out = {"stretch_s": [float(prep.imu.t_s[i0] - dt), float(prep.imu.t_s[i1 - 1])]}
     for sensor, arr in (("gyro", prep.imu.dtheta_b), ("accel", prep.imu.dv_b)):
-        q, b = [], []
+        q, b, qsrc = [], [], []
         for axis in range(3):
             x = np.asarray(arr)[i0:i1, axis]
+            floor = white_noise_floor(x, dt)
             try:
                 fit = fit_allan_terms(allan_deviation(x - x.mean(), dt))
-                q.append(fit.coeffs.Q if fit.coeffs.Q is not None else float("nan"))
+                q_allan = fit.coeffs.Q if fit.coeffs.Q is not None else float("nan")
                 b.append(fit.coeffs.B if fit.coeffs.B is not None else float("nan"))
             except AllanInputError:
-                q.append(float("nan"))
+                q_allan = float("nan")
                 b.append(float("nan"))
+            q.append(floor if floor is not None else q_allan)
+            qsrc.append("psd" if floor is not None else ("allan" if np.isfinite(q_allan) else "none"))
         out[f"{sensor}_white"] = q
+        out[f"{sensor}_white_method"] = qsrc
         out[f"{sensor}_bias"] = b
     return out
 
@@ -563,6 +579,22 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
     rejected: dict[str, float] = {}
     runner.deadline = deadline
     try:
+        # stage 1b: a bias-instability floor of the rest is tried before the likelihood too,
+        # on the raised white noise: the likelihood scales the white noise with the bias terms
+        # held, and a white noise inflated to stand in for a too small bias instability would
+        # hide the floor's gain in stage 3 (the datasheet drives: accelerometer white noise
+        # x24 with the starting bias instability, x1 with the rest's)
+        if len(windows) >= CV_MIN_WINDOWS:
+            for p in list(bias_floor):
+                say(f"static floor: {p}", 0.0)
+                h_cur = runner.held_out(scales, windows)
+                base0 = runner.base
+                runner.base = base0.replace(**{_KEYS[p]: np.asarray(bias_floor[p][0], dtype=float)})
+                if _cv_better(runner.held_out(scales, windows), h_cur):
+                    floor_kept[p] = True
+                    del bias_floor[p]
+                else:
+                    runner.base = base0
         # stage 2: likelihood, coordinate search in log2 space, two sweeps
         n_steps = 2 * len(LIKELIHOOD_PARAMS)
         step = 0
@@ -620,7 +652,7 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
                 say(f"cross-validation: {p}", (n_steps + i) / (n_steps + len(cv_params)))
                 best_s, kept = cv_search(runner, scales, p, windows, bias_floor[p][0] if p in bias_floor else None)
                 if p in bias_floor:
-                    floor_kept[p] = kept
+                    floor_kept[p] = kept or floor_kept.get(p, False)
                 scales[p] = best_s
     except TimeoutError:
         timed_out = True
@@ -669,7 +701,12 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
                     sources[_KEYS[p]] += (f"; the rest's {what} (x{fac:.3g} the start) did not hold up on the "
                                           "held-out windows" if p in floor_kept else
                                           f"; the rest's {what} (x{fac:.3g} the start) not cross-checked")
-            sources[_KEYS[p]] += f"; static Allan {what} " + ", ".join(
+            how = ""
+            if p.endswith("_white"):
+                m = static.get(p + "_method", [])
+                how = " (" + ", ".join(f"{a}: {'PSD floor' if k == 'psd' else 'Allan fit' if k == 'allan' else 'none'}"
+                                       for a, k in zip("xyz", m)) + ")" if m else ""
+            sources[_KEYS[p]] += f"; static Allan {what}{how} " + ", ".join(
                 f"{x:.3g}" for x in static.get(p, []))
     cfg = {"noise": {_KEYS[p]: np.asarray(getattr(tuned, _KEYS[p])).tolist() for p in
                      ("gyro_white", "accel_white", "gyro_bias", "accel_bias")},
