@@ -359,3 +359,35 @@ def test_nhc_sigma_is_cross_validated_on_a_car_only(sim_recording, tmp_path, cap
     assert out["sources"]["nhc_sigma_m_per_s"].startswith("not used")
     assert out["scales"]["nhc_sigma"] == 1.0
     assert "nhc_sigma_m_per_s" not in out["config"]["filter"]
+
+
+def test_tune_identifies_a_vibrating_accelerometer_from_its_rest(tmp_path):
+    """The simulator's ``datasheet`` drive (an idling engine's 25 Hz line at rest, the
+    accelerometers' bias instability reached by tau = 0.07 s): the rest's PSD floor gives
+    the white noise that its Allan fit does not resolve, and the rest's bias-instability
+    floor, tried before the likelihood, keeps the likelihood from inflating the white noise
+    in its place (before: 0.026 x, then 24.6 x the true white noise)."""
+    from navcore.engine.prepare import prepare
+    from pipeline.formats.ingest import ingest_captures
+    from pipeline.imu import tune
+    from pipeline.processing.config import _filter_config, load_config
+    from pipeline.processing.inputs import read_engine_inputs
+    from pipeline.sim.simulate import simulate_capture, write_captures
+
+    sim = simulate_capture("paper-drive", duration_s=600.0, seed=0, imu_profile="datasheet", outages=[])
+    files = write_captures(sim, tmp_path / "cap")
+    rec = tmp_path / "ds.mcap"
+    ingest_captures(imu=files["imu"], gps=files["nmea"], output=rec)
+    doc, _ = load_config(None)
+    inputs, recording = read_engine_inputs(rec, doc)
+    prep = prepare(inputs.imu, inputs.gps, _filter_config(doc, None, recording.metadata), inputs.mounting)
+    static = tune.static_allan(prep)
+    assert static["accel_white_method"] == ["psd"] * 3
+    res = tune.tune_prepared(prep)
+    true = FilterConfig.from_profile("datasheet")
+    for p in ("gyro_white", "accel_white", "accel_bias"):
+        got = np.asarray(res.config["noise"][tune._KEYS[p]], dtype=float)
+        want = np.broadcast_to(np.asarray(getattr(true, tune._KEYS[p]), dtype=float), (3,))
+        ratio = got / want
+        assert np.all((ratio > 0.7) & (ratio < 1.3)), (p, ratio, res.sources[tune._KEYS[p]])
+    assert "PSD floor" in res.sources[tune._KEYS["accel_white"]]
