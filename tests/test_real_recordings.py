@@ -372,6 +372,66 @@ def test_car_mounting_residual_recovered(yaw_deg, pitch_deg):
     np.testing.assert_allclose(run.prep.mounting_residual @ C_bv, np.eye(3), atol=np.radians(0.3))
 
 
+@pytest.fixture(scope="module")
+def car_drive():
+    from navcore.engine.engine import run_variant
+
+    s = simulate("paper-drive", duration_s=400.0, seed=2)
+    ref = run_variant("ekf15", s.imu_data(), s.gps_data(), FilterConfig.generic_mems(platform="car"))
+    return s, _h_rms(s, ref)
+
+
+def _h_rms(s, res):
+    n = res.nav
+    k = np.clip(np.searchsorted(s.truth_t_s, n.t_s), 0, len(s.truth_t_s) - 1)
+    e = np.hypot((n.lat_rad - s.truth_lat[k]) * 6.371e6,
+                 (n.lon_rad - s.truth_lon[k]) * 6.371e6 * np.cos(s.truth_lat[k]))
+    return float(np.sqrt(np.mean(e**2)))
+
+
+@pytest.mark.parametrize("roll_deg, yaw_deg", [(0.0, 180.0), (90.0, 180.0), (0.0, 90.0)])
+def test_imu_turned_in_the_car_beyond_the_mounting_given(car_drive, roll_deg, yaw_deg):
+    """A board mounted backwards, or on its side, and nobody said so: the course gives the
+    car's heading, not the IMU's, so the heading comes from the accelerations and the
+    constraint's frame from the data. Before the check, backwards was 137 m rms (980 m max)."""
+    from navcore.engine.engine import run_variant
+    from navcore.ins.alignment import align
+    from navcore.ins.rotations import dcm_from_euler
+
+    s, h_ref = car_drive
+    imu = s.imu_data()
+    C_bv = dcm_from_euler(np.radians(roll_deg), 0.0, np.radians(yaw_deg)).T
+    rot = ImuData(t_s=imu.t_s, dtheta_b=np.asarray(imu.dtheta_b) @ C_bv.T, dv_b=np.asarray(imu.dv_b) @ C_bv.T,
+                  dt_s=imu.dt_s)
+    cfg = FilterConfig.generic_mems(platform="car")
+    first, ev = align(rot, s.gps_data(), cfg)  # as the first pass sees it: the mounting given (none)
+    assert first["heading_source"] == "acceleration_match"
+    assert (np.degrees(first["course_minus_imu_heading_rad"]) + yaw_deg + 180.0) % 360.0 - 180.0 == \
+        pytest.approx(0.0, abs=5.0)
+    assert "the IMU is turned" in ev.message
+    res = run_variant("ekf15", rot, s.gps_data(), cfg)
+    info = res.alignment["mounting_residual"]
+    assert info["applied"]
+    assert (info["yaw_deg"] + yaw_deg + 180.0) % 360.0 - 180.0 == pytest.approx(0.0, abs=0.5)
+    assert _h_rms(s, res) < 1.1 * h_ref
+
+
+def test_mounting_check_leaves_an_imu_mounted_as_given_alone(car_drive):
+    """A few degrees of mounting residual is the residual estimator's: the course's heading
+    is kept (the accelerations' agrees within the check)."""
+    from navcore.ins.alignment import align
+    from navcore.ins.rotations import dcm_from_euler
+
+    s, _h = car_drive
+    imu = s.imu_data()
+    C_bv = dcm_from_euler(0.0, 0.0, np.radians(3.0)).T
+    rot = ImuData(t_s=imu.t_s, dtheta_b=np.asarray(imu.dtheta_b) @ C_bv.T, dv_b=np.asarray(imu.dv_b) @ C_bv.T,
+                  dt_s=imu.dt_s)
+    al, _ev = align(rot, s.gps_data(), FilterConfig.generic_mems(platform="car"))
+    assert al["heading_source"] == "gps_course"
+    assert not np.isfinite(al["course_minus_imu_heading_rad"])
+
+
 def test_no_cascade_of_rejections_on_a_consumer_mems_drive():
     """The paper's drive with a consumer-grade IMU at the limits (1 deg/s, 0.3 m/s^2 turn-on
     biases, 1 % scale factors; ``consumer`` profile) and engine vibration: the generic

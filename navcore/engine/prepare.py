@@ -264,13 +264,15 @@ def mounting_residual(run, imu: ImuData) -> tuple[np.ndarray | None, dict]:
     v = np.asarray(nav.vel_n)[1:]
     q = np.asarray(nav.q_nb)[1:]
     dt = np.asarray(imu.dt_s)
-    wz = np.asarray(imu.dtheta_b)[:, 2] / dt
+    C_all = dcm_from_quat_batch(q)
+    # the yaw rate about the local vertical (the IMU's z need not be vertical: a board on its side)
+    wz = np.einsum("nj,nj->n", C_all[:, 2, :], np.asarray(imu.dtheta_b)) / dt
     sp = np.hypot(v[:, 0], v[:, 1])
     use = (sp > MOUNT_MIN_SPEED_M_PER_S) & (np.abs(wz) < MOUNT_MAX_YAW_RATE_RAD_PER_S)
     info["seconds"] = float(dt[use].sum())
     if info["seconds"] < MOUNT_MIN_TIME_S:
         return None, info
-    C = dcm_from_quat_batch(q[use])
+    C = C_all[use]
     vb = np.einsum("nji,nj->ni", C, v[use])  # C_bn v_n = C_nb^T v_n
     u = (vb / np.linalg.norm(vb, axis=1)[:, None] * dt[use, None]).sum(axis=0)
     u /= np.linalg.norm(u)

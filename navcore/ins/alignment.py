@@ -38,7 +38,11 @@ about 60 seconds in order to estimate the deterministic errors")
    ``COG_AGREEMENT_RAD``. The heading at the rest period is the course minus the heading
    change the gyros measured from the rest period to that fix (body rate integrated as a
    quaternion, Earth and transport rate neglected over those seconds), through the mounting
-   ``C_vb`` (the vehicle's forward axis moves along the course; no sideslip).
+   ``C_vb`` (the vehicle's forward axis moves along the course; no sideslip). After a rest
+   the course's heading is checked against the accelerations': where they differ by more
+   than :data:`MOUNT_YAW_CHECK_RAD` (and 3 sigma), the IMU is turned in the vehicle beyond
+   ``C_vb`` (mounted backwards or on its side) and the accelerations' heading, the IMU's
+   own, is used; the difference is reported (``course_minus_imu_heading_rad``).
 
 References
 ----------
@@ -377,6 +381,7 @@ def align(imu: ImuData, gps: GpsData | None, config, mounting: Mounting = Mounti
 
     yaw = np.nan
     yaw_sigma = np.nan
+    mount_check = np.nan
     source = "none"
     t_hdg = np.nan
     C_vb = np.asarray(mounting.C_vb, dtype=np.float64)
@@ -388,9 +393,19 @@ def align(imu: ImuData, gps: GpsData | None, config, mounting: Mounting = Mounti
                                           i1 if rest is not None else 0)
         if np.isfinite(yaw):
             source = "gps_course"
-        elif rest is not None:
-            yaw, t_hdg, yaw_sigma = _heading_from_acceleration(t, dt, dth, dv, b_g, gps, roll, pitch, i1, lat_e, h_e)
-            if np.isfinite(yaw):
+        if rest is not None:
+            ya, ta, sa = _heading_from_acceleration(t, dt, dth, dv, b_g, gps, roll, pitch, i1, lat_e, h_e)
+            if not np.isfinite(yaw):
+                yaw, t_hdg, yaw_sigma = ya, ta, sa
+                if np.isfinite(yaw):
+                    source = "acceleration_match"
+            elif np.isfinite(ya) and abs(wrap_pi(ya - yaw)) > max(MOUNT_YAW_CHECK_RAD, 3.0 * sa):
+                # the course gives the vehicle's heading through C_vb, the accelerations the
+                # IMU's own: an IMU turned in the vehicle beyond what C_vb says (mounted
+                # backwards, on its side) makes them disagree, and only the second is the
+                # attitude the strapdown needs
+                mount_check = float(wrap_pi(yaw - ya))
+                yaw, t_hdg, yaw_sigma = ya, ta, sa
                 source = "acceleration_match"
     if rest is not None and np.isfinite(yaw):
         C_nb = dcm_from_euler(roll, pitch, yaw)
@@ -410,6 +425,7 @@ def align(imu: ImuData, gps: GpsData | None, config, mounting: Mounting = Mounti
         heading_source=source,
         heading_time_s=t_hdg,
         heading_sigma_rad=float(yaw_sigma) if source == "acceleration_match" else np.nan,
+        course_minus_imu_heading_rad=mount_check,
         lat_rad=lat,
         lon_rad=lon,
         h_m=h,
@@ -425,6 +441,9 @@ def align(imu: ImuData, gps: GpsData | None, config, mounting: Mounting = Mounti
         msg = f"no initial rest period found; heading {source}"
     if np.isfinite(yaw):
         msg += f" {np.degrees(yaw):.2f} deg"
+    if np.isfinite(mount_check):
+        msg += (f" (the course says {np.degrees(wrap_pi(yaw + mount_check)):.1f} deg: the IMU is turned "
+                f"{np.degrees(mount_check):.1f} deg in yaw from the mounting given)")
     return out, Event(t_s=t_ev, kind="alignment", message=msg)
 
 
@@ -457,6 +476,14 @@ def _heading_from_course(t, dt, dth, b_g, gps: GpsData, config, C_vb, roll, pitc
             return float(wrap_pi(ref + d.mean())), float(gps.t_s[cand[j]])
     return np.nan, np.nan
 
+
+#: The heading from the course is checked against the acceleration-matching heading: beyond
+#: this (and 3 sigma of the latter) the IMU is turned in the vehicle from the mounting given
+#: (a board mounted backwards or on its side), the course does not give the IMU's heading
+#: and the accelerations' is used (the mounting itself then comes from the data,
+#: :func:`navcore.engine.prepare.mounting_residual`). Far above a car's side slip (a few deg)
+#: and an aircraft's crab on the ground run.
+MOUNT_YAW_CHECK_RAD = np.deg2rad(30.0)
 
 #: Acceleration-matching heading: fixes per window, step between windows (fixes), and the
 #: largest ratio of the fit's residual to the GNSS acceleration signal for a window to count.
