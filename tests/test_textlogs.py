@@ -124,3 +124,27 @@ def test_csv_non_finite_rows_are_errors_with_line():
         parse_imu_csv(b"t,a,b,c,d,e,f\n1,0,0,0,0,0,0\ninf,0,0,0,0,0,0\n")
     with pytest.raises(InputFormatError, match="line 2"):
         parse_imu_csv(b"t,a,b,c,d,e,f\n1,nan,0,0,0,0,0\n")
+
+
+@pytest.mark.parametrize("scale, kind, want", [(1.0, "rates", "g"), (9.80665, "rates", "m/s2"),
+                                               (0.01, "increments", "g"), (0.0980665, "increments", "m/s2")])
+def test_csv_accel_unit_from_the_values_when_the_names_are_silent(scale, kind, want):
+    """Columns ``ax, ay, az`` name no unit: the specific force's median magnitude (gravity's)
+    says g or m/s^2; the report says it came from the values."""
+    rows = "".join(f"{10 + 0.01 * k:.2f},0,0,0,{0.02 * scale},{-0.01 * scale},{-1.0 * scale}\n" for k in range(50))
+    d = parse_imu_csv(("t,gx,gy,gz,ax,ay,az\n" + rows).encode(), options={"kind": kind, "time_base": "s"})
+    assert d.report["options"]["accel_unit"] == want
+    assert "from the values" in d.report["options_detected"]["accel_unit"]
+    g = np.linalg.norm(d.dv[1:], axis=1) / (d.dt_s[1:] if kind == "rates" else 0.01)
+    np.testing.assert_allclose(g, 9.80665 * np.hypot(1.0, np.hypot(0.02, 0.01)), rtol=1e-6)
+
+
+def test_csv_accel_unit_names_win_and_silent_nonsense_is_noted():
+    rows = "".join(f"{10 + 0.01 * k:.2f},0,0,0,0,0,-1\n" for k in range(20))
+    named = parse_imu_csv(("t,gx,gy,gz,ax_mps2,ay_mps2,az_mps2\n" + rows).encode(), options={"time_base": "s"})
+    assert named.report["options"]["accel_unit"] == "m/s2"
+    assert "column names" in named.report["options_detected"]["accel_unit"]
+    zeros = parse_imu_csv(("t,gx,gy,gz,ax,ay,az\n" + rows.replace(",-1\n", ",0\n")).encode(),
+                          options={"time_base": "s"})
+    assert zeros.report["options"]["accel_unit"] == "m/s2"
+    assert "neither g nor m/s^2" in zeros.report["options_detected"]["accel_unit"]

@@ -292,6 +292,37 @@ def _unit_from(names: list[str], kind: str) -> str:
     return "m/s2"
 
 
+def _names_say_accel_unit(names: list[str]) -> bool:
+    return all(_G_NAME.search(n) and not _MPS2_NAME.search(n) for n in names) or \
+        all(_MPS2_NAME.search(n) for n in names)
+
+
+#: The median specific-force magnitude of a recording is gravity's (a vehicle's accelerations
+#: average out): within these bounds it says g (about 1) or m/s^2 (about 9.8).
+ACCEL_G_RANGE = (0.5, 2.0)
+ACCEL_MPS2_RANGE = (4.9, 19.6)
+
+
+def _accel_unit_from_values(f: np.ndarray, kind: str, t: np.ndarray, names: list[str]) -> tuple[str, str]:
+    """The accelerometer unit of columns whose names do not say it, from the median magnitude
+    of the specific force (gravity's: about 1 in g, 9.8 in m/s^2). Increments are divided by
+    the median sample period first (``t`` in s). Neither: m/s^2, and the reason says so."""
+    mag = np.linalg.norm(f, axis=1)
+    if kind == "increments":
+        steps = np.diff(t)
+        steps = steps[steps > 0]
+        period = float(np.median(steps)) if steps.size else float("nan")
+        mag = mag / period if period > 0 else np.full_like(mag, np.nan)
+    med = float(np.median(mag)) if mag.size else float("nan")
+    if ACCEL_G_RANGE[0] <= med <= ACCEL_G_RANGE[1]:
+        return "g", f"from the values: the columns {names} do not name a unit, their median |f| is {med:.3g} (g)"
+    if ACCEL_MPS2_RANGE[0] <= med <= ACCEL_MPS2_RANGE[1]:
+        return "m/s2", (f"from the values: the columns {names} do not name a unit, their median |f| is "
+                        f"{med:.3g} (m/s^2)")
+    return "m/s2", (f"default: the columns {names} do not name a unit and their median |f| {med:.3g} is gravity in "
+                    "neither g nor m/s^2 (read as m/s^2; set the csv option accel_unit)")
+
+
 def parse_imu_csv(data: bytes, *, path=None, options: dict | None = None, gps_week: int | None = None) -> TextImu:
     """Generic IMU CSV with a header row.
 
@@ -307,7 +338,9 @@ def parse_imu_csv(data: bytes, *, path=None, options: dict | None = None, gps_we
         a column ``t_gps_s``, ``sow``, ``gps_tow`` ... holds GPS seconds of week, whose week comes
         from ``--gps-week`` or the GPS log's dates). ``gyro_unit`` / ``accel_unit`` ``auto``
         read the units from the column names (``gx_dps``, ``gyro_x_deg_s`` -> deg/s; ``ax_g`` ->
-        g; otherwise rad/s and m/s^2). The report says what was chosen and why. See
+        g, ``ax_mps2`` -> m/s^2; otherwise rad/s, and for the accelerometer the values decide:
+        a median specific-force magnitude near 1 is g, near 9.8 m/s^2, anything else m/s^2
+        with a note). The report says what was chosen and why. See
         :data:`CSV_DEFAULTS`.
     """
     opt = dict(CSV_DEFAULTS)
@@ -366,8 +399,13 @@ def parse_imu_csv(data: bytes, *, path=None, options: dict | None = None, gps_we
         opt["gyro_unit"] = _unit_from([header[i] for i in gi], "gyro")
         chosen["gyro_unit"] = f"from the column names {[header[i] for i in gi]}"
     if opt["accel_unit"] == "auto":
-        opt["accel_unit"] = _unit_from([header[i] for i in ai], "accel")
-        chosen["accel_unit"] = f"from the column names {[header[i] for i in ai]}"
+        names = [header[i] for i in ai]
+        if _names_say_accel_unit(names):
+            opt["accel_unit"] = _unit_from(names, "accel")
+            chosen["accel_unit"] = f"from the column names {names}"
+        else:
+            opt["accel_unit"], chosen["accel_unit"] = _accel_unit_from_values(
+                a[:, 3:], opt["kind"], t_f * {"ns": 1e-9, "us": 1e-6, "ms": 1e-3}.get(opt["time_base"], 1.0), names)
     if opt["time_base"] == "ns":
         ints = [int(float(x)) if ("." in x or "e" in x.lower()) else int(x) for x in t_raw]
         big = next((k for k, v in enumerate(ints) if not -(1 << 63) <= v < (1 << 63)), None)
