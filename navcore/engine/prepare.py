@@ -182,7 +182,7 @@ def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, ini
             run = _first_pass(prep0)
             if run is None:
                 break
-            C_step, info_step = mounting_residual(run, prep0.imu)
+            C_step, info_step = mounting_residual(_smoothed(run), prep0.imu)
             m_info = info_step if m_info is None else dict(info_step, applied=m_info["applied"] or info_step["applied"])
             if C_step is None:
                 break
@@ -249,7 +249,8 @@ MOUNT_PASSES = 3
 
 def mounting_residual(run, imu: ImuData) -> tuple[np.ndarray | None, dict]:
     """The rotation ``C_res`` (3, 3) from the processing frame to the frame in which a car's
-    velocity is along x (the non-holonomic constraint's frame), from a filter pass: the mean
+    velocity is along x (the non-holonomic constraint's frame), from a filter pass (smoothed,
+    :func:`_smoothed`; anything with a ``nav``): the mean
     direction ``u`` of the body-frame velocity ``C_bn v_n`` while driving straight
     (speed above :data:`MOUNT_MIN_SPEED_M_PER_S`, yaw rate below
     :data:`MOUNT_MAX_YAW_RATE_RAD_PER_S`) is the vehicle's forward axis; its yaw
@@ -288,6 +289,29 @@ def mounting_residual(run, imu: ImuData) -> tuple[np.ndarray | None, dict]:
     z = np.cross(x, y)
     info["applied"] = True
     return np.stack([x, y, z]), info  # rows: C_res maps processing-frame vectors to vehicle axes
+
+
+class _SmoothedPass:
+    """A first pass with its navigation replaced by the RTS-smoothed one (``nav``)."""
+
+    def __init__(self, nav) -> None:
+        self.nav = nav
+
+
+def _smoothed(run):
+    """The first pass, its attitude smoothed (:func:`navcore.filters.smoother.smooth_run`):
+    the mounting is a constant of the installation, so it is estimated from the whole
+    recording's best attitude. The filter's heading wanders by its own uncertainty (a few
+    tenths of a degree under a consumer gyro's bias instability), and the straight stretches
+    do not average that out; the smoothed heading has a fraction of it. Falls back to the
+    filter's attitude where the smoother cannot run."""
+    from navcore.filters.smoother import smooth_run
+
+    try:
+        nav_s, _s, _P = smooth_run(run)
+    except (ValueError, ZeroDivisionError, np.linalg.LinAlgError):
+        return run
+    return _SmoothedPass(nav_s)
 
 
 def _estimate_time_offset(prep0: Prepared) -> tuple[float, dict]:

@@ -56,8 +56,15 @@ GPS_ERROR_STATES_CHOICES = ("none", "smoother", "all")
 #: ``platform``: the vehicle, for the constraints that hold for it ("auto": from the GNSS track).
 PLATFORMS = ("auto", "car", "pedestrian", "aircraft", "other")
 #: Generic consumer-MEMS bias instabilities (:meth:`FilterConfig.generic_mems`): KF-GINS's
-#: example 50 deg/h and 0.02 m/s^2 times sqrt(12) (their random walk over 5 min, not 1 h).
-GENERIC_GYRO_BIAS_INSTABILITY_DEG_PER_H = 50.0 * math.sqrt(12.0)
+#: example 50 deg/h and 0.02 m/s^2 times sqrt(12) (their random walk over 5 min, not 1 h),
+#: the gyros' 2.5 times more again. A consumer board's gyro bias moves in motion far more than
+#: its Allan floor says (temperature, g-sensitivity, vibration, warm-up); on both real kits
+#: of ``benchmarks/real_data.py`` the outage drift fell as the gyro term rose from 0.25 to 2-3
+#: times the sqrt(12) value (the UAV: 34.5 -> 27.7 m, worse again from 4 times; the walk:
+#: 1.65 -> 0.96 m, still falling beyond). The simulator's IMUs, whose bias instability is
+#: what they are told (20 and 50 deg/h), drift further with it: the consumer car 9.55 ->
+#: 12.71 m, the datasheet car 31.3 -> 33.6 m (RMS of max H, 5 x 30 s outages, 3 seeds).
+GENERIC_GYRO_BIAS_INSTABILITY_DEG_PER_H = 2.5 * 50.0 * math.sqrt(12.0)
 GENERIC_ACCEL_BIAS_INSTABILITY_M_PER_S2 = 0.02 * math.sqrt(12.0)
 
 
