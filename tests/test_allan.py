@@ -285,6 +285,13 @@ def test_cli_allan_json_config_plot(tmp_path, capsys):
             assert doc[sensor][axis]["Q"]["value"] == pytest.approx(coeffs[i].Q, rel=0.05)
     # gyro x has no flicker term in Table II
     assert doc["gyro"]["x"]["B"] is None
+    # the PSD floor cross-check agrees with the fit where the white noise dominates a band
+    # (gyros); the BP3010 accelerometers' scatter at rest is below one LSB: not resolved
+    for i, axis in enumerate("xyz"):
+        fl = doc["meta"]["white_noise_psd_floor"]["gyro"][axis]
+        assert fl is not None and fl == pytest.approx(p.gyro[i].Q, rel=0.2), (axis, fl)
+        assert doc["meta"]["white_noise_psd_floor"]["accel"][axis] is None
+    assert "PSD floor [" in cfg.read_text()
     # the noise config is what `insgps process --config` reads
     toml_doc = tomllib.loads(cfg.read_text())
     assert toml_doc["noise"]["gyro_white_noise_rad_per_sqrt_s"][0] == pytest.approx(doc["gyro"]["x"]["Q"]["value"], rel=1e-6)

@@ -82,6 +82,10 @@ def allan(
                 cells.append(("x" if v is None else f"{v:.3e}±{getattr(fit.sigmas, n):.1e}").rjust(22))
             print(f"   {axis}  " + "  ".join(cells))
     print("x = unresolvable (never dominant or not significant at 3 sigma)")
+    for sensor in ("gyro", "accel"):
+        fl = [report.get(sensor, axis).q_psd_floor for axis in ("x", "y", "z")]
+        print(f"{sensor} white noise from the PSD floor [{UNITS[sensor]['Q']}]: "
+              + "  ".join(f"{a} {'x' if f is None else f'{f:.3e}'}" for a, f in zip("xyz", fl)))
     for w in written:
         print(f"wrote {printable(w)}")
 

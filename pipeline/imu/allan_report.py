@@ -24,8 +24,11 @@ JSON (``--json``)
 "R": ...}, "y": ..., "z": ...}, "accel": {...}, "meta": {...}}`` in the units of Table II
 (gyro rad, rad/sqrt(s), rad/s, rad/s/sqrt(s), rad/s^2; accel m/s, m/s/sqrt(s), m/s^2,
 m/s^2/sqrt(s), m/s^3), ``null`` where the term is unresolvable (the paper's "x").
-``meta`` holds the source, sample period, duration, segment, and per axis the Allan
-deviation curve (``tau_s``, ``adev``, ``adev_lo``, ``adev_hi``, ``edf``).
+``meta`` holds the source, sample period, duration, segment, per axis the Allan
+deviation curve (``tau_s``, ``adev``, ``adev_lo``, ``adev_hi``, ``edf``), and
+``white_noise_psd_floor`` (``{sensor: {axis: Q | null}}``): the white noise from the floor of
+the power spectral density (:func:`navcore.imu.allan.white_noise_floor`), a cross-check of
+the fit's ``Q`` that an idling engine's or a fan's vibration lines do not bias.
 
 Noise configuration (``--config-out``)
 --------------------------------------
@@ -55,7 +58,14 @@ from pathlib import Path
 
 import numpy as np
 
-from navcore.imu.allan import AllanDeviation, AllanFit, AllanInputError, allan_deviation, fit_allan_terms
+from navcore.imu.allan import (
+    AllanDeviation,
+    AllanFit,
+    AllanInputError,
+    allan_deviation,
+    fit_allan_terms,
+    white_noise_floor,
+)
 from navcore.imu.profiles import TERM_NAMES
 from navcore.ins.units import DEG_TO_RAD
 
@@ -258,6 +268,9 @@ class AxisResult:
     axis: str
     adev: AllanDeviation
     fit: AllanFit
+    #: white noise from the PSD floor (:func:`navcore.imu.allan.white_noise_floor`), None where
+    #: not resolved: a cross-check of the fit's ``Q`` that vibration lines do not bias
+    q_psd_floor: float | None = None
 
 
 @dataclass(frozen=True)
@@ -302,7 +315,7 @@ def analyze(series: ImuSeries, taus="decade", confidence: float = 0.683, check: 
                 fit = fit_allan_terms(ad)
             except AllanInputError as e:
                 raise AnalysisError(str(e), path=series.source) from None
-            out.append(AxisResult(sensor, axis, ad, fit))
+            out.append(AxisResult(sensor, axis, ad, fit, white_noise_floor(data[:, i], series.dt_s)))
             if progress is not None:
                 progress()
     return AllanReport(series=series, axes=tuple(out))
@@ -334,6 +347,8 @@ def report_dict(report: AllanReport, curves: bool = True) -> dict:
         "segment": list(s.segment),
         "units": {k: {t: u for t, u in v.items() if t != "adev"} for k, v in UNITS.items()},
         "confidence": report.axes[0].adev.confidence if report.axes else None,
+        "white_noise_psd_floor": {sensor: {axis: report.get(sensor, axis).q_psd_floor for axis in AXES}
+                                  for sensor in SENSORS},
     }
     if curves:
         meta["curves"] = {
@@ -372,7 +387,11 @@ def noise_config_toml(report: AllanReport) -> str:
                 s = getattr(fit.sigmas, name)
                 sigs.append("x" if s is None else f"{s:.3e}")
             key = NOISE_KEYS[(sensor, name)]
-            lines.append(f"{key} = [{', '.join(f'{v:.6e}' for v in vals)}]  # sigma [{', '.join(sigs)}]")
+            note = ""
+            if name == "Q":
+                fl = [report.get(sensor, axis).q_psd_floor for axis in AXES]
+                note = "; PSD floor [" + ", ".join("x" if f is None else f"{f:.3e}" for f in fl) + "]"
+            lines.append(f"{key} = [{', '.join(f'{v:.6e}' for v in vals)}]  # sigma [{', '.join(sigs)}]{note}")
     return "\n".join(lines) + "\n"
 
 
