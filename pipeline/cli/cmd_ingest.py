@@ -79,6 +79,11 @@ def _summary(report: dict) -> str:
     lines.append(f"GPS  {gs.get('count', 0)} epochs, {_fmt_time(gs.get('time_start_ns'))} .. "
                  f"{_fmt_time(gs.get('time_end_ns'))}, gaps {gs.get('n_gaps', 0)} "
                  f"(longest {gs.get('max_gap_s', 0.0):.1f} s)")
+    clock = report.get("imu_clock")
+    if clock is not None and clock.get("applied"):
+        lines.append(f"IMU clock: {clock['shift_s']:+.3f} s added to the IMU's stamps ({clock['reason']})")
+    elif clock is not None and "shift_s" in clock and not report.get("overlap", True):
+        lines.append(f"IMU clock: not matched to the GNSS's ({clock['reason']})")
     if not report.get("overlap", True):
         lines.append("warning: the IMU and GPS time spans do not overlap")
     m = report["messages"]
@@ -128,6 +133,7 @@ def ingest(
     imu_topic: Optional[str] = typer.Option(None, "--imu-topic", help="ROS 2 bag: the sensor_msgs/msg/Imu topic (when there are several)."),
     gps_topic: Optional[str] = typer.Option(None, "--gps-topic", help="ROS 2 bag: the sensor_msgs/msg/NavSatFix topic (when there are several)."),
     velocity_topic: Optional[str] = typer.Option(None, "--velocity-topic", help="ROS 2 bag: the TwistWithCovarianceStamped or Odometry velocity topic."),
+    imu_clock: str = typer.Option("auto", "--imu-clock", help="auto: an IMU stamped on another clock than the GNSS is put on the GNSS clock by the turns both see; keep: the stamps as read."),
     as_json: bool = typer.Option(False, "--json", help="Print the integrity report as JSON."),
 ) -> None:
     """Turn raw IMU and GPS captures (or a ROS 2 bag) into an MCAP recording and print the
@@ -167,7 +173,7 @@ def ingest(
         report = ingest_captures(
             imu=imu, gps=gps, output=output, imu_format=imu_format, gps_format=gps_format,
             start_time=start_time, gps_week=gps_week, date=date, imu_rotation_deg=imu_rotation,
-            lever_arm_m=lever_arm, csv_options=_csv_options(csv),
+            lever_arm_m=lever_arm, csv_options=_csv_options(csv), imu_clock=imu_clock,
             progress=lambda s: status.update(s),
         )
     if as_json:

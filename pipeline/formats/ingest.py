@@ -30,6 +30,8 @@ NAV-PVT ``fixType`` as is; KF-GINS text 3.
 
 from __future__ import annotations
 
+import dataclasses
+
 import hashlib
 import json
 import os
@@ -367,6 +369,7 @@ def ingest_captures(
     imu_rotation_deg=None,
     lever_arm_m=None,
     csv_options: dict | None = None,
+    imu_clock: str = "auto",
     progress: Callable[[str], None] | None = None,
 ) -> dict:
     """Ingest an IMU capture and GPS logs into an MCAP recording.
@@ -393,6 +396,11 @@ def ingest_captures(
         IMU-to-antenna lever arm in body axes, m (metadata only).
     csv_options : dict, optional
         Options of the generic CSV reader (:func:`pipeline.formats.textlogs.parse_imu_csv`).
+    imu_clock : ``auto`` | ``keep``
+        ``auto``: an IMU stamped on another clock than the GNSS (time since boot, GPS time
+        against UTC ...) is put on the GNSS clock by the turns both see
+        (:func:`pipeline.formats.clock.align_imu_clock`; report ``imu_clock``); ``keep``: the
+        stamps as read.
     progress : callable, optional
         Called with a short stage name.
 
@@ -436,6 +444,19 @@ def ingest_captures(
     sources.insert(0, imu_src)
     if imu_s.t_ns.size == 0:
         raise InputFormatError("no IMU samples", path=imu)
+    clock = None
+    if imu_clock not in ("auto", "keep"):
+        raise ConfigError(f"--imu-clock {imu_clock!r}: expected auto or keep")
+    if imu_clock == "auto" and g.t_ns.size:
+        say("matching the IMU's clock to the GNSS's")
+        from pipeline.formats.clock import align_imu_clock
+
+        shift_ns, clock = align_imu_clock(imu_s.t_ns, imu_s.dtheta, imu_s.dv, imu_s.dt_s, g.t_ns, g.lat_deg,
+                                          g.lon_deg, g.vel_ned)
+        clock["stamps_as_read"] = {"time_start_ns": int(imu_s.t_ns[0]), "time_end_ns": int(imu_s.t_ns[-1])}
+        if shift_ns:
+            imu_s = dataclasses.replace(imu_s, t_ns=imu_s.t_ns + np.int64(shift_ns))
+            imu_src["clock_shift_ns"] = int(shift_ns)
 
     report = {
         "imu": {"format": imu_src["format"], **imu_rep, "stream": _stream_report(imu_s.t_ns)},
@@ -443,6 +464,8 @@ def ingest_captures(
         "gps_stream": _stream_report(g.t_ns),
         "output": str(output),
     }
+    if clock is not None:
+        report["imu_clock"] = clock
     say("writing MCAP")
     write_recording(output, imu_s, g, report, sources, rot=rot, lever=lever,
                     start_time_source=str(imu_src.get("start_time_source", "")))

@@ -1,0 +1,237 @@
+"""The IMU's clock put on the GNSS clock when a logger stamped them differently.
+
+Loggers stamp an IMU with the time since boot, a phone's monotonic clock, or GPS time where
+the receiver's log is in UTC (the 18 leap seconds of 2017 on); the fine IMU-to-GNSS time
+offset of the processing (:mod:`navcore.engine.timing`) searches half a second only. This
+module finds a clock offset of any size from the motion both sensors see: the vehicle's turn
+rate. The GNSS course (from the receiver's velocity, or the fixes' position differences)
+changes by what the gyros measure about the local vertical; the vertical is the direction of
+the specific force averaged over a second, so no mounting is needed.
+
+Method (:func:`align_imu_clock`):
+
+1. IMU: the rate about the vertical ``w_d = -w . f_hat`` (``f_hat`` the unit specific force,
+   averaged over :data:`VERTICAL_WINDOW_S`), in 1 s bins on the IMU's clock.
+2. GNSS: the course change between consecutive fixes above :data:`MIN_SPEED_M_PER_S`, as a
+   rate on a 1 s grid (other seconds masked).
+3. Coarse: the normalized cross-correlation of the two over every relative placement that
+   overlaps by :data:`MIN_OVERLAP_S` of usable GNSS seconds (FFT, masked), its peak ``rho``.
+4. Fine: around the peak, the IMU's integrated vertical rate is compared with each GNSS
+   interval's course change at shifts :data:`FINE_STEP_S` apart; the shift of least squared
+   difference.
+
+The shift is applied only when the motion says so beyond doubt: a peak ``rho`` of at least
+:data:`MIN_RHO`, a second peak (more than :data:`PEAK_EXCLUSION_S` away) below it by
+:data:`MIN_PEAK_MARGIN`, at least :data:`MIN_TURN_DEG` of turning in the overlap, a shift
+beyond :data:`MIN_SHIFT_S` (smaller offsets are the fine estimator's), and, where the clocks
+as stamped already overlap, a correlation at zero shift below :data:`MAX_RHO_AT_ZERO` (a
+recording whose turns already match is never moved). Everything is reported.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["align_imu_clock", "MIN_RHO", "MIN_SHIFT_S"]
+
+#: Averaging window of the specific force that gives the vertical (s).
+VERTICAL_WINDOW_S = 1.0
+#: GNSS speed above which the course is used (m/s).
+MIN_SPEED_M_PER_S = 1.0
+#: Least overlap of usable GNSS seconds for a placement to count (s).
+MIN_OVERLAP_S = 60.0
+#: Least correlation of the turn rates at the chosen shift.
+MIN_RHO = 0.7
+#: Least margin of the peak over the best other peak.
+MIN_PEAK_MARGIN = 0.2
+#: A second peak must be this far from the first to count as another (s).
+PEAK_EXCLUSION_S = 5.0
+#: Least turning (sum of |course change|) in the overlap (deg).
+MIN_TURN_DEG = 180.0
+#: Shifts up to this are left to the processing's fine estimator (s).
+MIN_SHIFT_S = 0.4
+#: Where the stamps already overlap: the correlation at zero shift must be below this.
+MAX_RHO_AT_ZERO = 0.5
+#: Fine search: half-width (s) and step (s).
+FINE_HALF_WIDTH_S = 1.5
+FINE_STEP_S = 0.01
+
+_NS = 1_000_000_000
+
+
+def _imu_vertical_rate(t_s: np.ndarray, dtheta: np.ndarray, dv: np.ndarray, dt: np.ndarray) -> np.ndarray:
+    """Rate about the local down direction (rad/s) per sample."""
+    dt = np.where(dt > 0, dt, np.median(dt[dt > 0]) if np.any(dt > 0) else 1.0)
+    f = dv / dt[:, None]
+    n = max(1, int(round(VERTICAL_WINDOW_S / float(np.median(dt)))))
+    c = np.cumsum(np.vstack([np.zeros((1, 3)), f]), axis=0)
+    k = np.arange(f.shape[0])
+    lo = np.clip(k - n // 2, 0, f.shape[0])
+    hi = np.clip(k + n // 2 + 1, 0, f.shape[0])
+    fm = (c[hi] - c[lo]) / (hi - lo)[:, None]
+    norm = np.linalg.norm(fm, axis=1)
+    fh = fm / np.where(norm > 0, norm, 1.0)[:, None]
+    return -np.einsum("ij,ij->i", dtheta / dt[:, None], fh)
+
+
+#: Without the receiver's velocity, the course comes from position differences over
+#: +-POSITION_HALF_BASELINE fixes and is compared over POSITION_SPAN fixes (the noise of a
+#: course from two fixes 1 s apart is metres over the distance driven in a second).
+POSITION_HALF_BASELINE = 3
+POSITION_SPAN = 3
+
+
+def _gnss_course_changes(t_s, lat_deg, lon_deg, vel_ned):
+    """(t0, t1, course change rad) over intervals of usable fixes: consecutive fixes with the
+    receiver's velocity, :data:`POSITION_SPAN` fixes apart with courses from the positions."""
+    t_s = np.asarray(t_s, dtype=np.float64)
+    h = POSITION_HALF_BASELINE
+    if t_s.size < 2 * h + 2:
+        return np.empty(0), np.empty(0), np.empty(0)
+    vn = np.asarray(vel_ned[:, 0], dtype=np.float64)
+    ve = np.asarray(vel_ned[:, 1], dtype=np.float64)
+    have = np.isfinite(vn) & np.isfinite(ve)
+    lat = np.radians(np.asarray(lat_deg, dtype=np.float64))
+    lon = np.radians(np.asarray(lon_deg, dtype=np.float64))
+    ok = np.isfinite(lat) & np.isfinite(lon)
+    pn, pe = np.full(t_s.size, np.nan), np.full(t_s.size, np.nan)
+    if np.any(ok):
+        lat0 = float(lat[ok][0])
+        n = (lat - lat0) * 6_371_000.0
+        e = (lon - float(lon[ok][0])) * 6_371_000.0 * math.cos(lat0)
+        dtc = t_s[2 * h:] - t_s[:-2 * h]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            pn[h:-h] = (n[2 * h:] - n[:-2 * h]) / dtc
+            pe[h:-h] = (e[2 * h:] - e[:-2 * h]) / dtc
+    # the receiver's velocity where it gives one while moving (a receiver may leave the
+    # course out at a standstill), else the positions'
+    moving = np.hypot(pn, pe) > MIN_SPEED_M_PER_S
+    span = 1
+    if not (np.any(moving) and np.count_nonzero(have & moving) >= 0.8 * np.count_nonzero(moving)):
+        if not np.any(ok):
+            return np.empty(0), np.empty(0), np.empty(0)
+        vn, ve = pn, pe
+        span = POSITION_SPAN
+    sp = np.hypot(vn, ve)
+    psi = np.arctan2(ve, vn)
+    steps = np.diff(t_s)
+    med = float(np.median(steps[steps > 0])) if np.any(steps > 0) else 1.0
+    regular = (steps > 0) & (steps <= 1.5 * med)
+    # every step inside the interval regular
+    reg = np.concatenate([[0], np.cumsum(~regular)])
+    i0 = np.arange(t_s.size - span)
+    i1 = i0 + span
+    good = (reg[i1] - reg[i0] == 0) & (sp[i0] > MIN_SPEED_M_PER_S) & (sp[i1] > MIN_SPEED_M_PER_S)
+    good &= np.isfinite(psi[i0]) & np.isfinite(psi[i1])
+    if span > 1:
+        i0, i1, good = i0[::span], i1[::span], good[::span]
+    d = np.angle(np.exp(1j * (psi[i1] - psi[i0])))
+    return t_s[i0][good], t_s[i1][good], d[good]
+
+
+def _xcorr_valid(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """c[j] = sum_n a[n] b[n + j - (len(a) - 1)] for every j (full cross-correlation)."""
+    n = a.size + b.size - 1
+    m = 1 << int(math.ceil(math.log2(max(n, 1))))
+    fa = np.fft.rfft(a[::-1], m)
+    fb = np.fft.rfft(b, m)
+    return np.fft.irfft(fa * fb, m)[:n]
+
+
+def align_imu_clock(imu_t_ns, dtheta, dv, dt_s, gps_t_ns, lat_deg, lon_deg, vel_ned) -> tuple[int, dict]:
+    """The offset (ns) to add to the IMU's stamps to put them on the GNSS clock, and the
+    report; 0 when it is not applied (module docstring: the method and the rules).
+
+    Returns ``(shift_ns, info)``; ``info`` has ``applied``, ``reason`` and, where found,
+    ``shift_s``, ``rho``, ``rho_second``, ``rho_at_zero``, ``turn_deg``, ``gnss_intervals``."""
+    info: dict = {"applied": False}
+    it = np.asarray(imu_t_ns, dtype=np.int64)
+    gt = np.asarray(gps_t_ns, dtype=np.int64)
+    if it.size < 100 or gt.size < 10:
+        info["reason"] = "too few samples"
+        return 0, info
+    t_ref = int(it[0])
+    ti = (it - t_ref).astype(np.float64) / _NS
+    g_ref = int(gt[0])
+    tg = (gt - g_ref).astype(np.float64) / _NS
+    w = _imu_vertical_rate(ti, np.asarray(dtheta, float), np.asarray(dv, float), np.asarray(dt_s, float))
+    g0, g1, dpsi = _gnss_course_changes(tg, lat_deg, lon_deg, np.asarray(vel_ned, float))
+    if dpsi.size < MIN_OVERLAP_S:
+        info["reason"] = f"{dpsi.size} GNSS intervals in motion (above {MIN_SPEED_M_PER_S:g} m/s), {MIN_OVERLAP_S:g} needed"
+        return 0, info
+    # 1 s grids on each clock
+    ni = int(math.floor(ti[-1])) + 1
+    bi = np.clip(np.floor(ti).astype(np.int64), 0, ni - 1)
+    wsum = np.bincount(bi, weights=w * np.asarray(dt_s, float), minlength=ni)
+    ri = wsum  # rad turned in each IMU second
+    ng = int(math.floor(g1[-1])) + 1
+    rg = np.zeros(ng)
+    mg = np.zeros(ng)
+    for a, b, d in zip(g0, g1, dpsi):
+        k0, k1 = int(math.floor(a)), max(int(math.floor(a)) + 1, int(math.floor(b)))
+        rg[k0:k1] += d / (k1 - k0)
+        mg[k0:k1] = 1.0
+    rg *= mg
+    num = _xcorr_valid(ri, rg)
+    d1 = _xcorr_valid(ri * ri, mg)
+    d2 = _xcorr_valid(np.ones(ni), rg * rg)
+    cnt = _xcorr_valid(np.ones(ni), mg)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rho = num / np.sqrt(d1 * d2)
+    rho = np.where((cnt >= MIN_OVERLAP_S) & np.isfinite(rho), rho, -np.inf)
+    if not np.isfinite(rho).any() or np.max(rho) == -np.inf:
+        info["reason"] = f"no placement of the clocks overlaps by {MIN_OVERLAP_S:g} s of motion"
+        return 0, info
+    # lag j: IMU second n meets GNSS second n + j - (ni - 1): shift (GNSS - IMU clock) in s
+    lags = np.arange(rho.size) - (ni - 1)
+    off = (g_ref - t_ref) / _NS  # shift = off + lag: GNSS second n + lag meets IMU second n
+    j = int(np.argmax(rho))
+    far = np.abs(lags - lags[j]) > PEAK_EXCLUSION_S
+    second = float(np.max(rho[far])) if np.any(far & np.isfinite(rho)) else -1.0
+    # fine: the integrated vertical rate over each GNSS interval, the interval put on the
+    # IMU's time axis by the candidate lag
+    yaw = np.concatenate([[0.0], np.cumsum(w * np.asarray(dt_s, float))])
+    ty = np.concatenate([[ti[0] - float(dt_s[0])], ti])
+    best = (np.inf, float(lags[j]), 0)
+    for lag in np.arange(lags[j] - FINE_HALF_WIDTH_S, lags[j] + FINE_HALF_WIDTH_S + 1e-9, FINE_STEP_S):
+        a, b = g0 - lag, g1 - lag
+        inside = (a >= ty[0]) & (b <= ty[-1])
+        if np.count_nonzero(inside) < MIN_OVERLAP_S:
+            continue
+        pred = np.interp(b[inside], ty, yaw) - np.interp(a[inside], ty, yaw)
+        r = np.angle(np.exp(1j * (pred - dpsi[inside])))
+        cost = float(np.mean(r * r))
+        if cost < best[0]:
+            best = (cost, float(lag), int(np.count_nonzero(inside)))
+    cost, lag, used = best
+    shift_ns = (g_ref - t_ref) + int(round(lag * _NS))
+    shift = off + lag
+    inside = (g0 - lag >= ty[0]) & (g1 - lag <= ty[-1])
+    turn = float(np.degrees(np.sum(np.abs(dpsi[inside]))))
+    zero_j = int(round(-off)) + (ni - 1) if abs(off) < 1e12 else -1
+    rho0 = float(rho[zero_j]) if 0 <= zero_j < rho.size and np.isfinite(rho[zero_j]) else float("nan")
+    info.update(shift_s=round(shift, 3), rho=float(rho[j]), rho_second=second, rho_at_zero=rho0,
+                turn_deg=turn, gnss_intervals=used,
+                rms_course_residual_deg=float(np.degrees(math.sqrt(cost))) if np.isfinite(cost) else float("nan"))
+    reasons = []
+    if rho[j] < MIN_RHO:
+        reasons.append(f"turn-rate correlation {rho[j]:.2f} < {MIN_RHO:g}")
+    if rho[j] - second < MIN_PEAK_MARGIN:
+        reasons.append(f"a second placement correlates {second:.2f} (peak {rho[j]:.2f})")
+    if turn < MIN_TURN_DEG:
+        reasons.append(f"{turn:.0f} deg of turning < {MIN_TURN_DEG:g}")
+    if abs(shift) <= MIN_SHIFT_S:
+        reasons.append(f"|shift| {abs(shift):.3f} s <= {MIN_SHIFT_S:g} s (the processing's fine estimate)")
+    if np.isfinite(rho0) and rho0 >= MAX_RHO_AT_ZERO:
+        reasons.append(f"the turns already match as stamped (correlation {rho0:.2f})")
+    if not np.isfinite(cost):
+        reasons.append("no fine placement overlaps")
+    if reasons:
+        info["reason"] = "; ".join(reasons)
+        return 0, info
+    info["applied"] = True
+    info["reason"] = (f"turn rates correlate {rho[j]:.2f} at {shift:+.3f} s (next best placement {second:.2f}), "
+                      f"{turn:.0f} deg of turning over {used} GNSS intervals")
+    return shift_ns, info
