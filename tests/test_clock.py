@@ -118,3 +118,43 @@ def test_real_kits_are_left_as_stamped(kit, tmp_path):
     rep = ingest_captures(imu=k / "imu.csv", gps=k / "gnss.nmea", output=tmp_path / "r.mcap")
     clock = rep["imu_clock"]
     assert not clock["applied"], json.dumps(clock)
+
+
+def _write_csv(c, path, *, gyro_scale=1.0, names=("gx", "gy", "gz")):
+    t0 = int(c["t_ns"][0])
+    rows = ["t_unix_s," + ",".join(names) + ",ax_mps2,ay_mps2,az_mps2"]
+    for t, w, f, d in zip(c["t_ns"], c["dtheta"], c["dv"], c["dt"]):
+        rows.append(f"{int(t) / NS:.6f},{gyro_scale * w[0] / d:.9g},{gyro_scale * w[1] / d:.9g},"
+                    f"{gyro_scale * w[2] / d:.9g},{f[0] / d:.9g},{f[1] / d:.9g},{f[2] / d:.9g}")
+    path.write_text("\n".join(rows) + "\n")
+    return t0
+
+
+@pytest.mark.parametrize("imu_clock", ["auto", "keep"])
+def test_a_gyro_in_degrees_under_names_that_say_no_unit(car, tmp_path, imu_clock):
+    """``gx, gy, gz`` in deg/s: read as rad/s they turn 57.3 x the GNSS course, so ingest
+    reads them as deg/s (the report says why); with rad/s values they stay."""
+    from pipeline.formats.ingest import ingest_captures
+    from pipeline.tables.frames import read_frame
+
+    for scale, want in ((180.0 / np.pi, "deg/s"), (1.0, "rad/s")):
+        csv = tmp_path / f"imu{scale:.0f}.csv"
+        _write_csv(car, csv, gyro_scale=scale)
+        out = tmp_path / f"r{scale:.0f}{imu_clock}.mcap"
+        rep = ingest_captures(imu=csv, gps=car["nmea"], output=out, csv_options={"time_base": "s"},
+                              imu_clock=imu_clock)
+        assert rep["imu"]["options"]["gyro_unit"] == want
+        got = read_frame(str(out), "/imu/raw").select(["dtheta_x_rad", "dtheta_y_rad", "dtheta_z_rad"]).to_numpy()
+        np.testing.assert_allclose(got, car["dtheta"], rtol=1e-4, atol=1e-9)  # the CSV rounds the stamps to 1 us
+        if want == "deg/s":
+            assert "GNSS turns" in rep["imu"]["options_detected"]["gyro_unit"]
+
+
+def test_gyro_names_that_say_rad_are_not_second_guessed(car, tmp_path):
+    from pipeline.formats.ingest import ingest_captures
+
+    csv = tmp_path / "imu.csv"
+    _write_csv(car, csv, gyro_scale=180.0 / np.pi, names=("gx_radps", "gy_radps", "gz_radps"))
+    rep = ingest_captures(imu=csv, gps=car["nmea"], output=tmp_path / "r.mcap", csv_options={"time_base": "s"})
+    assert rep["imu"]["options"]["gyro_unit"] == "rad/s"
+    assert not rep["imu"]["gyro_unit_silent"]

@@ -34,7 +34,7 @@ import math
 
 import numpy as np
 
-__all__ = ["align_imu_clock", "MIN_RHO", "MIN_SHIFT_S"]
+__all__ = ["align_imu_clock", "gyro_in_degrees", "MIN_RHO", "MIN_SHIFT_S"]
 
 #: Averaging window of the specific force that gives the vertical (s).
 VERTICAL_WINDOW_S = 1.0
@@ -212,6 +212,15 @@ def align_imu_clock(imu_t_ns, dtheta, dv, dt_s, gps_t_ns, lat_deg, lon_deg, vel_
     turn = float(np.degrees(np.sum(np.abs(dpsi[inside]))))
     zero_j = int(round(-off)) + (ni - 1) if abs(off) < 1e12 else -1
     rho0 = float(rho[zero_j]) if 0 <= zero_j < rho.size and np.isfinite(rho[zero_j]) else float("nan")
+    # IMU turn against GNSS turn at the coarse peak: about 1 (scale factors, course against
+    # heading); 1/57.3 for a gyro in deg/s read as rad/s
+    o = np.arange(ni) + int(lags[j])
+    inn = (o >= 0) & (o < ng)
+    m_ = np.zeros(ni)
+    r_ = np.zeros(ni)
+    m_[inn], r_[inn] = mg[o[inn]], rg[o[inn]]
+    den = float(np.sum((ri * m_) ** 2))
+    info["turn_ratio_gnss_over_imu"] = float(np.sum(ri * m_ * r_) / den) if den > 0 else float("nan")
     info.update(shift_s=round(shift, 3), rho=float(rho[j]), rho_second=second, rho_at_zero=rho0,
                 turn_deg=turn, gnss_intervals=used,
                 rms_course_residual_deg=float(np.degrees(math.sqrt(cost))) if np.isfinite(cost) else float("nan"))
@@ -235,3 +244,24 @@ def align_imu_clock(imu_t_ns, dtheta, dv, dt_s, gps_t_ns, lat_deg, lon_deg, vel_
     info["reason"] = (f"turn rates correlate {rho[j]:.2f} at {shift:+.3f} s (next best placement {second:.2f}), "
                       f"{turn:.0f} deg of turning over {used} GNSS intervals")
     return shift_ns, info
+
+
+#: A gyro read as rad/s whose turns are this factor (within DEG_RATIO_TOLERANCE) of the GNSS's
+#: was in deg/s.
+DEG_RATIO = math.pi / 180.0
+DEG_RATIO_TOLERANCE = 0.25
+
+
+def gyro_in_degrees(info: dict) -> bool:
+    """Whether an alignment report (:func:`align_imu_clock`) shows a gyro read as rad/s that
+    was in deg/s: the turns match clearly (correlation at least :data:`MIN_RHO`, above any
+    other placement by :data:`MIN_PEAK_MARGIN`, :data:`MIN_TURN_DEG` of turning; the
+    correlation does not see the scale) and the GNSS turns are ``pi / 180`` of the IMU's,
+    within :data:`DEG_RATIO_TOLERANCE` (a consumer gyro's scale factor and the course's
+    difference from the heading are percent)."""
+    r = info.get("turn_ratio_gnss_over_imu", float("nan"))
+    if not np.isfinite(r) or info.get("rho", 0.0) < MIN_RHO or info.get("turn_deg", 0.0) < MIN_TURN_DEG:
+        return False
+    if info.get("rho", 0.0) - info.get("rho_second", 1.0) < MIN_PEAK_MARGIN:
+        return False
+    return abs(r / DEG_RATIO - 1.0) <= DEG_RATIO_TOLERANCE

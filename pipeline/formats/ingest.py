@@ -447,14 +447,29 @@ def ingest_captures(
     clock = None
     if imu_clock not in ("auto", "keep"):
         raise ConfigError(f"--imu-clock {imu_clock!r}: expected auto or keep")
-    if imu_clock == "auto" and g.t_ns.size:
-        say("matching the IMU's clock to the GNSS's")
-        from pipeline.formats.clock import align_imu_clock
+    silent_gyro = bool(imu_rep.get("gyro_unit_silent"))
+    if (imu_clock == "auto" or silent_gyro) and g.t_ns.size:
+        say("matching the IMU's turns to the GNSS's")
+        from pipeline.formats.clock import align_imu_clock, gyro_in_degrees
 
-        shift_ns, clock = align_imu_clock(imu_s.t_ns, imu_s.dtheta, imu_s.dv, imu_s.dt_s, g.t_ns, g.lat_deg,
-                                          g.lon_deg, g.vel_ned)
+        def match():
+            return align_imu_clock(imu_s.t_ns, imu_s.dtheta, imu_s.dv, imu_s.dt_s, g.t_ns, g.lat_deg, g.lon_deg,
+                                   g.vel_ned)
+
+        shift_ns, clock = match()
+        if silent_gyro and gyro_in_degrees(clock):
+            # CSV gyro columns that name no unit, read as rad/s, turned 57.3 x the GNSS course
+            ratio = clock["turn_ratio_gnss_over_imu"]
+            imu_s = dataclasses.replace(imu_s, dtheta=imu_s.dtheta * (np.pi / 180.0))
+            imu_rep["options"]["gyro_unit"] = "deg/s"
+            imu_rep["options_detected"]["gyro_unit"] = (
+                f"from the GNSS turns: the gyro columns name no unit, and read as rad/s they turned "
+                f"{1.0 / ratio:.1f} x the GNSS course (deg/s: 57.3)")
+            shift_ns, clock = match()
         clock["stamps_as_read"] = {"time_start_ns": int(imu_s.t_ns[0]), "time_end_ns": int(imu_s.t_ns[-1])}
-        if shift_ns:
+        if imu_clock == "keep":
+            clock.update(applied=False, reason="--imu-clock keep: the stamps as read")
+        elif shift_ns:
             imu_s = dataclasses.replace(imu_s, t_ns=imu_s.t_ns + np.int64(shift_ns))
             imu_src["clock_shift_ns"] = int(shift_ns)
 

@@ -395,9 +395,13 @@ def parse_imu_csv(data: bytes, *, path=None, options: dict | None = None, gps_we
     chosen = {}
     if opt["time_base"] == "auto":
         opt["time_base"], chosen["time_base"] = _time_base_from(header[ti], t_f, gps_week)
+    gyro_silent = False
     if opt["gyro_unit"] == "auto":
-        opt["gyro_unit"] = _unit_from([header[i] for i in gi], "gyro")
-        chosen["gyro_unit"] = f"from the column names {[header[i] for i in gi]}"
+        names = [header[i] for i in gi]
+        opt["gyro_unit"] = _unit_from(names, "gyro")
+        gyro_silent = not (all(_DEG_NAME.search(n) for n in names) or all(_RAD_NAME.search(n) for n in names))
+        chosen["gyro_unit"] = (f"default rad/s: the column names {names} do not name a unit (ingest checks it "
+                               "against the GNSS turns)" if gyro_silent else f"from the column names {names}")
     if opt["accel_unit"] == "auto":
         names = [header[i] for i in ai]
         if _names_say_accel_unit(names):
@@ -431,5 +435,5 @@ def parse_imu_csv(data: bytes, *, path=None, options: dict | None = None, gps_we
     if opt["kind"] == "rates":
         g, f = g * dt[:, None], f * dt[:, None]
     rep.update(format="csv", options={k: (list(v) if isinstance(v, tuple) else v) for k, v in opt.items()},
-               options_detected=chosen)
+               options_detected=chosen, gyro_unit_silent=gyro_silent)
     return TextImu(t_ns=t_ns, dtheta=g, dv=f, dt_s=dt, report=rep)
