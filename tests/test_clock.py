@@ -158,3 +158,11 @@ def test_gyro_names_that_say_rad_are_not_second_guessed(car, tmp_path):
     rep = ingest_captures(imu=csv, gps=car["nmea"], output=tmp_path / "r.mcap", csv_options={"time_base": "s"})
     assert rep["imu"]["options"]["gyro_unit"] == "rad/s"
     assert not rep["imu"]["gyro_unit_silent"]
+
+
+def test_a_stray_stamp_a_year_later_is_not_a_span_to_grid(car):
+    """One IMU stamp a year after the rest: no 1 s grid of a year is built; the reason says so."""
+    c = dict(car, t_ns=car["t_ns"].copy())
+    c["t_ns"][-1] += 365 * 86400 * NS
+    shift_ns, info = _align(c, 0.0)
+    assert shift_ns == 0 and "days" in info["reason"]

@@ -54,6 +54,8 @@ MIN_TURN_DEG = 180.0
 MIN_SHIFT_S = 0.4
 #: Where the stamps already overlap: the correlation at zero shift must be below this.
 MAX_RHO_AT_ZERO = 0.5
+#: Longest IMU or GNSS span matched (s): the 1 s grids stay small whatever the stamps say.
+MAX_SPAN_S = 2 * 86400.0
 #: Fine search: half-width (s) and step (s).
 FINE_HALF_WIDTH_S = 1.5
 FINE_STEP_S = 0.01
@@ -61,7 +63,7 @@ FINE_STEP_S = 0.01
 _NS = 1_000_000_000
 
 
-def _imu_vertical_rate(t_s: np.ndarray, dtheta: np.ndarray, dv: np.ndarray, dt: np.ndarray) -> np.ndarray:
+def _imu_vertical_rate(dtheta: np.ndarray, dv: np.ndarray, dt: np.ndarray) -> np.ndarray:
     """Rate about the local down direction (rad/s) per sample."""
     dt = np.where(dt > 0, dt, np.median(dt[dt > 0]) if np.any(dt > 0) else 1.0)
     f = dv / dt[:, None]
@@ -156,7 +158,10 @@ def align_imu_clock(imu_t_ns, dtheta, dv, dt_s, gps_t_ns, lat_deg, lon_deg, vel_
     ti = (it - t_ref).astype(np.float64) / _NS
     g_ref = int(gt[0])
     tg = (gt - g_ref).astype(np.float64) / _NS
-    w = _imu_vertical_rate(ti, np.asarray(dtheta, float), np.asarray(dv, float), np.asarray(dt_s, float))
+    if ti[-1] > MAX_SPAN_S or tg[-1] > MAX_SPAN_S:
+        info["reason"] = f"a span longer than {MAX_SPAN_S / 86400:g} days (IMU {ti[-1]:.0f} s, GNSS {tg[-1]:.0f} s)"
+        return 0, info
+    w = _imu_vertical_rate(np.asarray(dtheta, float), np.asarray(dv, float), np.asarray(dt_s, float))
     g0, g1, dpsi = _gnss_course_changes(tg, lat_deg, lon_deg, np.asarray(vel_ned, float))
     if dpsi.size < MIN_OVERLAP_S:
         info["reason"] = f"{dpsi.size} GNSS intervals in motion (above {MIN_SPEED_M_PER_S:g} m/s), {MIN_OVERLAP_S:g} needed"
