@@ -19,7 +19,9 @@ starting from the defaults the recording gets). Printed per profile, the median 
   in-motion stages scale it;
 * the held-out drift (RMS over the tune's own cross-validation windows of the maximum
   horizontal error, GNSS withheld) with the starting, the tuned and the true configuration,
-  and tuned / true against the target 1.2.
+  and tuned / true against the target 1.2: the ratio of the medians over the seeds, and the
+  ratio on each drive (the tuned and the true configuration on the same recording) with
+  its median.
 
 Run: ``uv run python benchmarks/tune_identification.py [--profiles table2,datasheet,consumer]
 [--seeds 0,1,2] [--duration 900] [--json]``.
@@ -120,9 +122,14 @@ def main(argv=None) -> int:
                 print(f"  {p:12s} tuned/true {med[p]:6.3f}  (start/true {med[p + '_start']:6.3f}, rest/true {rest_s})  "
                       f"{'met' if ok else 'NOT met'}  [{'; '.join(s[:60] for s in srcs)}]")
             ratio = med["drift_tuned"] / med["drift_true"] if med["drift_true"] > 0 else float("nan")
+            paired = [r["drift_tuned"] / r["drift_true"] for r in rows if r["drift_true"] > 0]
+            pr = statistics.median(paired) if paired else float("nan")
+            report[profile]["paired_drift_ratios"] = paired
             print(f"  held-out drift: start {med['drift_start']:.2f} m, tuned {med['drift_tuned']:.2f} m, "
-                  f"true {med['drift_true']:.2f} m; tuned/true {ratio:.2f} "
-                  f"({'met' if ratio <= DRIFT_TARGET else 'NOT met'}, target <= {DRIFT_TARGET})")
+                  f"true {med['drift_true']:.2f} m; tuned/true of the medians {ratio:.2f} "
+                  f"({'met' if ratio <= DRIFT_TARGET else 'NOT met'}, target <= {DRIFT_TARGET}); "
+                  f"per drive {', '.join(f'{x:.2f}' for x in paired)}, median {pr:.2f} "
+                  f"({'met' if pr <= DRIFT_TARGET else 'NOT met'})")
     if a.json:
         print(json.dumps(report, indent=2))
     return 0
