@@ -432,6 +432,53 @@ def test_mounting_check_leaves_an_imu_mounted_as_given_alone(car_drive):
     assert not np.isfinite(al["course_minus_imu_heading_rad"])
 
 
+@pytest.mark.parametrize("cut_s", [70.0, 150.0])
+def test_a_recording_that_starts_moving(cut_s):
+    """A consumer-MEMS car whose recording begins at speed (no rest: the logger started
+    mid-drive, the IMU a second before the first fix): the start position is backed up along
+    the first fix's velocity with sigmas that cover the unknown acceleration. Before: 403 of
+    610 fixes rejected and 1.2 km rms."""
+    from navcore.engine.engine import run_variant
+    from navcore.engine.nav_types import MEAS_GPS_POS
+
+    s = simulate("paper-drive", duration_s=500.0, seed=2, imu_profile="consumer")
+    imu, g = s.imu_data(), s.gps_data()
+    m = np.asarray(imu.t_s) > cut_s
+    im = ImuData(t_s=np.asarray(imu.t_s)[m], dtheta_b=np.asarray(imu.dtheta_b)[m], dv_b=np.asarray(imu.dv_b)[m],
+                 dt_s=np.asarray(imu.dt_s)[m])
+    mg = np.asarray(g.t_s) > cut_s
+    gg = GpsData(**{f.name: np.asarray(getattr(g, f.name))[mg] for f in dataclasses.fields(g)})
+    res = run_variant("ekf15", im, gg, FilterConfig.generic_mems(platform="car"))
+    assert not res.alignment["rest_found"]
+    assert res.alignment["moving_start_backed_up"]
+    assert any(ev.kind == "moving_start" for ev in res.events)
+    k = np.asarray(res.innovations.kind) == MEAS_GPS_POS
+    assert np.count_nonzero(k & ~np.asarray(res.innovations.accepted)) <= 0.01 * np.count_nonzero(k)
+    n = res.nav
+    j = np.clip(np.searchsorted(s.truth_t_s, n.t_s), 0, len(s.truth_t_s) - 1)
+    e = np.hypot((n.lat_rad - s.truth_lat[j]) * 6.371e6, (n.lon_rad - s.truth_lon[j]) * 6.371e6 * np.cos(s.truth_lat[j]))
+    assert float(np.sqrt(np.mean(e**2))) < 5.0
+
+
+def test_mounting_not_taken_from_a_first_pass_that_lost_the_gnss(car_drive, monkeypatch):
+    """The mounting comes from a first pass that kept the fixes; one that rejected more than
+    MOUNT_MAX_REJECTED shows no mounting, and the event says why."""
+    import navcore.engine.prepare as prep_mod
+    from navcore.engine.engine import run_variant
+    from navcore.ins.rotations import dcm_from_euler
+
+    s, _h = car_drive
+    imu = s.imu_data()
+    C_bv = dcm_from_euler(0.0, 0.0, np.radians(3.0)).T
+    rot = ImuData(t_s=imu.t_s, dtheta_b=np.asarray(imu.dtheta_b) @ C_bv.T, dv_b=np.asarray(imu.dv_b) @ C_bv.T,
+                  dt_s=imu.dt_s)
+    monkeypatch.setattr(prep_mod, "MOUNT_MAX_REJECTED", -1.0)  # every pass counts as one that lost the GNSS
+    res = run_variant("ekf15", rot, s.gps_data(), FilterConfig.generic_mems(platform="car"))
+    info = res.alignment["mounting_residual"]
+    assert not info["applied"] and "rejected" in info["not_estimated"]
+    assert any(ev.kind == "mounting" and "not estimated" in ev.message for ev in res.events)
+
+
 def test_no_cascade_of_rejections_on_a_consumer_mems_drive():
     """The paper's drive with a consumer-grade IMU at the limits (1 deg/s, 0.3 m/s^2 turn-on
     biases, 1 % scale factors; ``consumer`` profile) and engine vibration: the generic

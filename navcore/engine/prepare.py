@@ -182,6 +182,12 @@ def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, ini
             run = _first_pass(prep0)
             if run is None:
                 break
+            rejected = _rejected_fraction(run)
+            if rejected > MOUNT_MAX_REJECTED:
+                # a pass that lost the GNSS shows no mounting, only its own failure
+                m_info = dict(m_info or {"applied": False, "seconds": 0.0},
+                              not_estimated=f"the first pass rejected {rejected:.0%} of the fixes")
+                break
             C_step, info_step = mounting_residual(_smoothed(run), prep0.imu)
             m_info = info_step if m_info is None else dict(info_step, applied=m_info["applied"] or info_step["applied"])
             if C_step is None:
@@ -203,6 +209,7 @@ def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, ini
             t_s=float(head_c.t_s[0]), kind="mounting",
             message=(f"residual mounting yaw {m_info['yaw_deg']:+.2f} deg, pitch {m_info['pitch_deg']:+.2f} deg "
                      f"from {m_info['seconds']:.0f} s of straight driving: applied" if m_info["applied"] else
+                     f"residual mounting: not estimated ({m_info['not_estimated']})" if "not_estimated" in m_info else
                      f"residual mounting: none applied ({m_info['seconds']:.0f} s of straight driving"
                      + (f", yaw {m_info['yaw_deg']:+.2f} deg, pitch {m_info['pitch_deg']:+.2f} deg)"
                         if "yaw_deg" in m_info else ")"))))
@@ -289,6 +296,21 @@ def mounting_residual(run, imu: ImuData) -> tuple[np.ndarray | None, dict]:
     z = np.cross(x, y)
     info["applied"] = True
     return np.stack([x, y, z]), info  # rows: C_res maps processing-frame vectors to vehicle axes
+
+
+#: The mounting is estimated from a first pass that kept at least this share of the fixes.
+MOUNT_MAX_REJECTED = 0.1
+
+
+def _rejected_fraction(run) -> float:
+    """Share of the GNSS position updates a filter pass rejected."""
+    from navcore.engine.nav_types import MEAS_GPS_POS
+
+    k = np.asarray(run.innovations.kind)
+    pos = k == MEAS_GPS_POS
+    if not np.any(pos):
+        return 0.0
+    return float(np.count_nonzero(pos & ~np.asarray(run.innovations.accepted, dtype=bool)) / np.count_nonzero(pos))
 
 
 class _SmoothedPass:
@@ -403,6 +425,9 @@ def _setup_once(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting
         v0 = np.zeros(3)
     else:
         v0 = np.asarray(gps.vel_n[0], dtype=np.float64)
+    moving = _moving_start(head_c, gps, al, initial, config)
+    if moving is not None:
+        lat, lon, h, v0, start_sigmas = moving
     init = dict(
         lat=float(lat), lon=float(lon), h=float(h), v_n=v0,
         roll=float(al["roll_rad"]), pitch=float(al["pitch_rad"]), yaw=float(yaw),
@@ -423,6 +448,17 @@ def _setup_once(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting
     for key in ("gyro_bias_sigma_rad_per_s", "tilt_sigma_rad"):
         if key in initial:
             init[key] = initial[key]
+    if moving is not None:
+        sig = dict(init.get("sigmas", {}) or {})
+        for k, v in start_sigmas.items():
+            sig.setdefault(k, v)
+        init["sigmas"] = sig
+        events.append(Event(t_s=float(head_c.t_s[0]), kind="moving_start",
+                            message=f"moving at the start ({np.hypot(v0[0], v0[1]):.1f} m/s at the first fix, "
+                                    f"{al['moving_start_lag_s']:.2f} s after the first IMU sample): the start "
+                                    f"position {'backed up along its velocity' if al['moving_start_backed_up'] else 'given its sigma'}"
+                                    f", 1-sigma {np.max(start_sigmas['pos_m']):.1f} m and "
+                                    f"{np.max(start_sigmas['vel_m_per_s']):.1f} m/s"))
     prep = Prepared(head_c, gps, config, C_vb, lever, al, events, None, init, dt0=dt0)
     if al["rest_found"]:
         sb = gyro_bias_sigma(prep)
@@ -432,6 +468,51 @@ def _setup_once(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting
                                     f"{np.array2string(np.degrees(sb) * 3600.0, precision=1)} deg/h (1-sigma), "
                                     f"levelling to {np.degrees(init.get('tilt_sigma_rad', INITIAL_TILT_SIGMA_RAD)):.3f} deg"))
     return prep
+
+
+#: A start in motion: the acceleration the first fix's velocity may be off by over the time
+#: from the first IMU sample to that fix (m/s^2; a car's hard braking is ~8, its driving ~2),
+#: and the longest such time over which the position is backed up along that velocity (s).
+MOVING_START_ACCEL_M_PER_S2 = 3.0
+MOVING_START_BACKUP_MAX_S = 5.0
+
+
+def _moving_start(head_c: ImuData, gps: GpsData | None, al: dict, initial: dict, config):
+    """``(lat, lon, h, v0, sigmas)`` for a recording that starts moving (no rest, a first fix
+    with a velocity above the heading speed threshold), or None.
+
+    The navigation starts at the first IMU sample; the start position is the first fix's,
+    which a vehicle reached ``dt`` later. Up to :data:`MOVING_START_BACKUP_MAX_S` it is
+    backed up along the fix's velocity; beyond, it stays and its sigma covers the distance.
+    The position and velocity sigmas cover an acceleration of
+    :data:`MOVING_START_ACCEL_M_PER_S2` over ``dt`` (else the first fixes fall outside the
+    gates: a simulated consumer-MEMS car whose recording began at 10 m/s lost 403 of 610
+    fixes and diverged by kilometres)."""
+    from navcore.ins.earth import meridian_radius, transverse_radius
+
+    if al["rest_found"] or gps is None or len(gps.t_s) == 0 or "lat" in initial or "v_n" in initial:
+        return None
+    v = np.asarray(gps.vel_n[0], dtype=np.float64)
+    if not np.all(np.isfinite(v[:2])) or np.hypot(v[0], v[1]) < config.heading_speed_threshold_m_per_s:
+        return None
+    lag = max(float(gps.t_s[0]) - float(head_c.t_s[0] - head_c.dt_s[0]), 0.0)
+    lat, lon, h = float(al["lat_rad"]), float(al["lon_rad"]), float(al["h_m"])
+    vd = float(v[2]) if np.isfinite(v[2]) else 0.0
+    a = MOVING_START_ACCEL_M_PER_S2
+    backed = lag <= MOVING_START_BACKUP_MAX_S
+    if backed:
+        lat -= float(v[0]) * lag / (float(meridian_radius(lat)) + h)
+        lon -= float(v[1]) * lag / ((float(transverse_radius(lat)) + h) * np.cos(lat))
+        h += vd * lag
+        d = 0.5 * a * lag * lag
+    else:
+        d = np.hypot(v[0], v[1]) * lag
+    gp = np.asarray(gps.sigma_pos_ned_m[0], dtype=np.float64)
+    gp = np.where(np.isfinite(gp), gp, np.asarray(config.gps_pos_sigma_m, dtype=np.float64))
+    sig = {"pos_m": np.hypot(gp, d), "vel_m_per_s": np.full(3, max(0.1, a * lag))}
+    al["moving_start_lag_s"] = lag
+    al["moving_start_backed_up"] = backed
+    return lat, lon, h, np.array([v[0], v[1], vd]), sig
 
 
 class RestDetector:
