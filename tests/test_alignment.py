@@ -95,3 +95,22 @@ def test_heading_from_gps_course_on_the_straight_drive():
     # roll and pitch: the leveling error is the horizontal accel residual over g (~1.5 mrad)
     assert abs(al["roll_rad"] - s.truth_roll[0]) < 3e-3
     assert abs(al["pitch_rad"] - s.truth_pitch[0]) < 3e-3
+
+
+def test_window_gps_slow_reads_a_position_only_receiver():
+    """Fixes without a velocity: their positions' speed says "moving" at 8 m/s (SPS sigmas),
+    but never "slow" (noise), and a fix standing still stays unknown."""
+    from navcore.engine.nav_types import GpsData
+    from navcore.ins.alignment import window_gps_slow
+
+    n = 30
+    t = np.arange(n, dtype=float)
+    lat0 = np.radians(45.0)
+    north = np.where(t < 15, 0.0, 8.0 * (t - 15))  # standing 15 s, then 8 m/s north
+    g = GpsData(t_s=t, lat_rad=lat0 + north / 6.36e6, lon_rad=np.full(n, 0.1), height_m=np.zeros(n),
+                vel_n=np.full((n, 3), np.nan), sigma_pos_ned_m=np.full((n, 3), 2.5),
+                sigma_vel_ned_m_per_s=np.full((n, 3), np.nan))
+    edges = np.arange(0.0, 31.0, 1.0) - 0.5
+    w = window_gps_slow(edges, g)
+    assert np.all(w[20:28] == 0)  # moving
+    assert np.all(w[:12] == -1)  # still: unknown, not "slow" (the positions cannot say)

@@ -432,12 +432,14 @@ def test_mounting_check_leaves_an_imu_mounted_as_given_alone(car_drive):
     assert not np.isfinite(al["course_minus_imu_heading_rad"])
 
 
-@pytest.mark.parametrize("cut_s", [70.0, 150.0])
-def test_a_recording_that_starts_moving(cut_s):
+@pytest.mark.parametrize("cut_s, position_only", [(70.0, False), (150.0, False), (70.0, True)])
+def test_a_recording_that_starts_moving(cut_s, position_only):
     """A consumer-MEMS car whose recording begins at speed (no rest: the logger started
     mid-drive, the IMU a second before the first fix): the start position is backed up along
     the first fix's velocity with sigmas that cover the unknown acceleration. Before: 403 of
-    610 fixes rejected and 1.2 km rms."""
+    610 fixes rejected and 1.2 km rms. A position-only receiver: the fixes' own speed keeps
+    the straight drive from being taken for a rest, and the heading comes from the course of
+    the positions (before: a false rest, then, without it, no heading and 201 m rms)."""
     from navcore.engine.engine import run_variant
     from navcore.engine.nav_types import MEAS_GPS_POS
 
@@ -447,17 +449,22 @@ def test_a_recording_that_starts_moving(cut_s):
     im = ImuData(t_s=np.asarray(imu.t_s)[m], dtheta_b=np.asarray(imu.dtheta_b)[m], dv_b=np.asarray(imu.dv_b)[m],
                  dt_s=np.asarray(imu.dt_s)[m])
     mg = np.asarray(g.t_s) > cut_s
-    gg = GpsData(**{f.name: np.asarray(getattr(g, f.name))[mg] for f in dataclasses.fields(g)})
+    cols = {f.name: np.asarray(getattr(g, f.name))[mg] for f in dataclasses.fields(g)}
+    if position_only:  # no velocity: straight at constant speed, no rest, no accelerations to match
+        cols["vel_n"] = np.full_like(cols["vel_n"], np.nan)
+    gg = GpsData(**cols)
     res = run_variant("ekf15", im, gg, FilterConfig.generic_mems(platform="car"))
-    assert not res.alignment["rest_found"]
+    assert not res.alignment["rest_found"]  # 8 m/s in a straight line is no rest, velocity or not
     assert res.alignment["moving_start_backed_up"]
+    if position_only:
+        assert res.alignment["heading_source"] == "position_course"
     assert any(ev.kind == "moving_start" for ev in res.events)
     k = np.asarray(res.innovations.kind) == MEAS_GPS_POS
     assert np.count_nonzero(k & ~np.asarray(res.innovations.accepted)) <= 0.01 * np.count_nonzero(k)
     n = res.nav
     j = np.clip(np.searchsorted(s.truth_t_s, n.t_s), 0, len(s.truth_t_s) - 1)
     e = np.hypot((n.lat_rad - s.truth_lat[j]) * 6.371e6, (n.lon_rad - s.truth_lon[j]) * 6.371e6 * np.cos(s.truth_lat[j]))
-    assert float(np.sqrt(np.mean(e**2))) < 5.0
+    assert float(np.sqrt(np.mean(e**2))) < (10.0 if position_only else 5.0)  # with its rest: 6.7 / 2.1 m
 
 
 def test_mounting_not_taken_from_a_first_pass_that_lost_the_gnss(car_drive, monkeypatch):

@@ -412,13 +412,19 @@ def _setup_once(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting
     heading_known = bool(np.isfinite(yaw))
     if al["heading_source"] == "given":
         hdg_sigma = config.heading_sigma_rad
-    elif al["heading_source"] == "acceleration_match":
+    elif al["heading_source"] in ("acceleration_match", "position_course"):
         hdg_sigma = float(al["heading_sigma_rad"])
     elif heading_known:
         hdg_sigma = float(np.max(config.gps_vel_sigma_m_per_s[:2])) / config.heading_speed_threshold_m_per_s
     else:
         hdg_sigma = np.pi
         yaw = 0.0
+    if heading_known and not al["rest_found"] and al["heading_source"] != "given" and np.isfinite(al["heading_time_s"]):
+        # without a rest the gyros that carried the heading back to the start have their
+        # turn-on bias in it
+        back = max(float(al["heading_time_s"]) - float(head_c.t_s[0] - head_c.dt_s[0]), 0.0)
+        hdg_sigma = float(np.hypot(hdg_sigma, max(config.gyro_bias_sigma_rad_per_s, UNKNOWN_GYRO_BIAS_SIGMA_RAD_PER_S)
+                                   * back))
     if "v_n" in initial:
         v0 = np.asarray(initial["v_n"], dtype=np.float64)
     elif al["rest_found"] or gps is None or len(gps.t_s) == 0 or not np.all(np.isfinite(gps.vel_n[0])):
@@ -475,6 +481,8 @@ def _setup_once(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting
 #: and the longest such time over which the position is backed up along that velocity (s).
 MOVING_START_ACCEL_M_PER_S2 = 3.0
 MOVING_START_BACKUP_MAX_S = 5.0
+#: A position-only receiver's start velocity: from the first fix to this many fixes later.
+MOVING_START_POSITION_FIXES = 2
 
 
 def _moving_start(head_c: ImuData, gps: GpsData | None, al: dict, initial: dict, config):
@@ -493,10 +501,22 @@ def _moving_start(head_c: ImuData, gps: GpsData | None, al: dict, initial: dict,
     if al["rest_found"] or gps is None or len(gps.t_s) == 0 or "lat" in initial or "v_n" in initial:
         return None
     v = np.asarray(gps.vel_n[0], dtype=np.float64)
-    if not np.all(np.isfinite(v[:2])) or np.hypot(v[0], v[1]) < config.heading_speed_threshold_m_per_s:
+    lat, lon, h = float(al["lat_rad"]), float(al["lon_rad"]), float(al["h_m"])
+    gp = np.asarray(gps.sigma_pos_ned_m[0], dtype=np.float64)
+    gp = np.where(np.isfinite(gp), gp, np.asarray(config.gps_pos_sigma_m, dtype=np.float64))
+    v_noise = 0.0
+    if not np.all(np.isfinite(v[:2])):
+        # a position-only receiver: the velocity of the first fixes' positions
+        k = min(MOVING_START_POSITION_FIXES, len(gps.t_s) - 1)
+        T = float(gps.t_s[k] - gps.t_s[0]) if k > 0 else 0.0
+        if not T > 0 or not np.all(np.isfinite([gps.lat_rad[k], gps.lon_rad[k]])):
+            return None
+        v = np.array([(float(gps.lat_rad[k]) - lat) * (float(meridian_radius(lat)) + h) / T,
+                      (float(gps.lon_rad[k]) - lon) * (float(transverse_radius(lat)) + h) * np.cos(lat) / T, np.nan])
+        v_noise = float(np.sqrt(2.0) * np.max(gp[:2]) / T)
+    if np.hypot(v[0], v[1]) < config.heading_speed_threshold_m_per_s + 3.0 * v_noise:
         return None
     lag = max(float(gps.t_s[0]) - float(head_c.t_s[0] - head_c.dt_s[0]), 0.0)
-    lat, lon, h = float(al["lat_rad"]), float(al["lon_rad"]), float(al["h_m"])
     vd = float(v[2]) if np.isfinite(v[2]) else 0.0
     a = MOVING_START_ACCEL_M_PER_S2
     backed = lag <= MOVING_START_BACKUP_MAX_S
@@ -507,9 +527,10 @@ def _moving_start(head_c: ImuData, gps: GpsData | None, al: dict, initial: dict,
         d = 0.5 * a * lag * lag
     else:
         d = np.hypot(v[0], v[1]) * lag
-    gp = np.asarray(gps.sigma_pos_ned_m[0], dtype=np.float64)
-    gp = np.where(np.isfinite(gp), gp, np.asarray(config.gps_pos_sigma_m, dtype=np.float64))
-    sig = {"pos_m": np.hypot(gp, d), "vel_m_per_s": np.full(3, max(0.1, a * lag))}
+    if v_noise > 0.0:  # and the positions' velocity is a mean over the first fixes
+        d = np.hypot(d, v_noise * lag)
+    sig = {"pos_m": np.hypot(gp, d), "vel_m_per_s": np.full(3, max(0.1, a * lag, np.hypot(v_noise, a * 0.5 * T)
+                                                                   if v_noise > 0.0 else 0.0))}
     al["moving_start_lag_s"] = lag
     al["moving_start_backed_up"] = backed
     return lat, lon, h, np.array([v[0], v[1], vd]), sig

@@ -149,10 +149,46 @@ def window_rest_stats(imu: ImuData, config, n_w: int, dt0: float, k_sigma: float
     return dict(w_mean=w_mean, f_mean=f_mean, tol_w=tol_w, tol_f=tol_f, T=T)
 
 
+#: Half-baseline (fixes) of the speed from positions where a receiver gives no velocity.
+POSITION_SPEED_HALF_BASELINE = 2
+
+
+def _position_speed(gps: GpsData, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+    """Horizontal speed (m/s) of fixes ``a:b`` from the positions ``POSITION_SPEED_HALF_BASELINE``
+    fixes either side (fewer at the ends of the log, at least two fixes apart), and its 1-sigma noise (``sqrt(2)`` times the fixes' horizontal sigma
+    over the baseline; the config's is unknown here, so a fix without one counts as 2.5 m);
+    NaN where the neighbours are missing."""
+    from navcore.ins.earth import meridian_radius, transverse_radius
+
+    h = POSITION_SPEED_HALF_BASELINE
+    n_all = len(gps.t_s)
+    b = min(b, n_all)
+    idx = np.arange(a, b)
+    lo, hi = np.clip(idx - h, 0, n_all - 1), np.clip(idx + h, 0, n_all - 1)
+    good = hi - lo >= 2  # at the ends of the log a one-sided baseline of 2+ fixes
+    t = np.asarray(gps.t_s, dtype=np.float64)
+    lat = np.asarray(gps.lat_rad, dtype=np.float64)
+    lon = np.asarray(gps.lon_rad, dtype=np.float64)
+    lat0 = float(lat[a]) if np.isfinite(lat[a]) else 0.0
+    rn, re = float(meridian_radius(lat0)), float(transverse_radius(lat0)) * np.cos(lat0)
+    T = t[hi] - t[lo]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sp = np.hypot((lat[hi] - lat[lo]) * rn, (lon[hi] - lon[lo]) * re) / T
+    sp = np.where(good & (T > 0), sp, np.nan)
+    sig = np.asarray(gps.sigma_pos_ned_m, dtype=np.float64)[a:b, :2]
+    sh = np.where(np.all(np.isfinite(sig), axis=1), np.max(sig, axis=1), 2.5)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        noise = np.where(T > 0, np.sqrt(2.0) * sh / T, np.inf)
+    return sp, noise
+
+
 def window_gps_slow(edges: np.ndarray, gps: GpsData | None) -> np.ndarray:
     """Per window ``[edges[w], edges[w + 1])`` (s): 1 when it holds fixes and all are slower
-    than :data:`REST_GPS_SPEED_M_PER_S`, 0 when one moves, -1 when none (fixes without a
-    horizontal velocity are ignored). Returns (W,) int8, ``W = len(edges) - 1``."""
+    than :data:`REST_GPS_SPEED_M_PER_S`, 0 when one moves, -1 when none. A fix without a
+    horizontal velocity counts through the speed of its positions (:func:`_position_speed`):
+    as moving when that is above the threshold plus 3 sigma of its noise, never as slow (a
+    position-only receiver's fixes could not tell the IMU's smooth straight driving at
+    8 m/s from a rest). Returns (W,) int8, ``W = len(edges) - 1``."""
     W = len(edges) - 1
     out = np.full(max(W, 0), -1, dtype=np.int8)
     if gps is None or len(gps.t_s) == 0 or W <= 0:
@@ -163,9 +199,17 @@ def window_gps_slow(edges: np.ndarray, gps: GpsData | None) -> np.ndarray:
     widx = np.searchsorted(edges, gt[a:b + 1], side="right") - 1
     v = np.asarray(gps.vel_n)[a:b + 1]
     sp = np.hypot(v[:, 0], v[:, 1])
+    thr = np.full(sp.shape, REST_GPS_SPEED_M_PER_S)
+    miss = ~np.isfinite(sp)
+    if np.any(miss):
+        # no receiver velocity (a position-only receiver): the speed over +-2 fixes, counted
+        # as moving only above the threshold plus 3 sigma of its noise
+        ps, noise = _position_speed(gps, a, b + 1)
+        sp = np.where(miss, ps, sp)
+        thr = np.where(miss, REST_GPS_SPEED_M_PER_S + 3.0 * noise, thr)
     ok = (widx >= 0) & (widx < W) & np.isfinite(sp)
-    has = np.bincount(widx[ok], minlength=W) > 0
-    moving = np.bincount(widx[ok & (sp >= REST_GPS_SPEED_M_PER_S)], minlength=W) > 0
+    has = np.bincount(widx[ok & ~miss], minlength=W) > 0
+    moving = np.bincount(widx[ok & (sp >= thr)], minlength=W) > 0
     out[has] = 1
     out[moving] = 0
     return out
@@ -368,7 +412,14 @@ def align(imu: ImuData, gps: GpsData | None, config, mounting: Mounting = Mounti
     else:
         i0 = i1 = 0
         w_mean = np.zeros(3)
+        # no rest: level on the mean specific force of the first MOVING_LEVEL_S (a vehicle's
+        # accelerations average out; an IMU mounted tilted is not taken as level)
+        n_l = int(np.searchsorted(t - t[0], MOVING_LEVEL_S))
         roll = pitch = 0.0
+        if n_l >= 2:
+            f_mean = dv[:n_l].sum(axis=0) / dt[:n_l].sum()
+            if np.linalg.norm(f_mean) > 0.5 * float(normal_gravity(lat_e, h_e)):
+                roll, pitch = level(f_mean)
         b_a = np.zeros(3)
         rest_start = rest_end = np.nan
     roll = float(initial.get("roll", roll))
@@ -393,7 +444,7 @@ def align(imu: ImuData, gps: GpsData | None, config, mounting: Mounting = Mounti
                                           i1 if rest is not None else 0)
         if np.isfinite(yaw):
             source = "gps_course"
-        if rest is not None:
+        if rest is not None or not np.isfinite(yaw):
             ya, ta, sa = _heading_from_acceleration(t, dt, dth, dv, b_g, gps, roll, pitch, i1, lat_e, h_e)
             if not np.isfinite(yaw):
                 yaw, t_hdg, yaw_sigma = ya, ta, sa
@@ -407,6 +458,17 @@ def align(imu: ImuData, gps: GpsData | None, config, mounting: Mounting = Mounti
                 mount_check = float(wrap_pi(yaw - ya))
                 yaw, t_hdg, yaw_sigma = ya, ta, sa
                 source = "acceleration_match"
+        if not np.isfinite(yaw):
+            # a position-only receiver without a rest or the accelerations to match: the
+            # course of its positions (a car's heading; a first guess for others)
+            gp, sig_c = _position_course_gps(gps)
+            if gp is not None:
+                yaw, t_hdg = _heading_from_course(t, dt, dth, b_g, gp, config, C_vb, roll, pitch,
+                                                  i1 if rest is not None else 0,
+                                                  agreement_rad=max(COG_AGREEMENT_RAD, 3.0 * sig_c))
+                if np.isfinite(yaw):
+                    source = "position_course"
+                    yaw_sigma = sig_c
     if rest is not None and np.isfinite(yaw):
         C_nb = dcm_from_euler(roll, pitch, yaw)
         b_g = w_mean - C_nb.T @ w_ie
@@ -424,7 +486,7 @@ def align(imu: ImuData, gps: GpsData | None, config, mounting: Mounting = Mounti
         rest_found=rest is not None,
         heading_source=source,
         heading_time_s=t_hdg,
-        heading_sigma_rad=float(yaw_sigma) if source == "acceleration_match" else np.nan,
+        heading_sigma_rad=float(yaw_sigma) if source in ("acceleration_match", "position_course") else np.nan,
         course_minus_imu_heading_rad=mount_check,
         lat_rad=lat,
         lon_rad=lon,
@@ -447,7 +509,49 @@ def align(imu: ImuData, gps: GpsData | None, config, mounting: Mounting = Mounti
     return out, Event(t_s=t_ev, kind="alignment", message=msg)
 
 
-def _heading_from_course(t, dt, dth, b_g, gps: GpsData, config, C_vb, roll, pitch, i_from):
+#: Position-only courses: the velocity from positions +-POSITION_COURSE_HALF_BASELINE fixes
+#: apart, used at fixes faster than POSITION_COURSE_MIN_SPEED_M_PER_S.
+POSITION_COURSE_HALF_BASELINE = 3
+POSITION_COURSE_MIN_SPEED_M_PER_S = 5.0
+
+
+def _position_course_gps(gps: GpsData | None):
+    """``(gps with the velocity of its positions, 1-sigma of that course at the speed floor)``
+    for a receiver that reports no velocity, or ``(None, nan)``. The positions' velocity is
+    only used for the heading (it is not a measurement: the positions are)."""
+    import dataclasses
+
+    if gps is None or len(gps.t_s) < 2 * POSITION_COURSE_HALF_BASELINE + 1:
+        return None, np.nan
+    v = np.asarray(gps.vel_n, dtype=np.float64)
+    if np.any(np.isfinite(v[:, 0]) & np.isfinite(v[:, 1])):
+        return None, np.nan
+    from navcore.ins.earth import meridian_radius, transverse_radius
+
+    h = POSITION_COURSE_HALF_BASELINE
+    t = np.asarray(gps.t_s, dtype=np.float64)
+    lat = np.asarray(gps.lat_rad, dtype=np.float64)
+    lon = np.asarray(gps.lon_rad, dtype=np.float64)
+    lat0 = float(lat[np.isfinite(lat)][0]) if np.isfinite(lat).any() else 0.0
+    rn, re = float(meridian_radius(lat0)), float(transverse_radius(lat0)) * np.cos(lat0)
+    vn, ve = np.full(t.size, np.nan), np.full(t.size, np.nan)
+    T = t[2 * h:] - t[:-2 * h]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        vn[h:-h] = (lat[2 * h:] - lat[:-2 * h]) * rn / T
+        ve[h:-h] = (lon[2 * h:] - lon[:-2 * h]) * re / T
+    sp = np.hypot(vn, ve)
+    slow = ~(sp >= POSITION_COURSE_MIN_SPEED_M_PER_S)
+    vn[slow] = ve[slow] = np.nan
+    sig = np.asarray(gps.sigma_pos_ned_m, dtype=np.float64)[:, :2]
+    s_pos = float(np.nanmedian(sig)) if np.isfinite(sig).any() else 2.5
+    T0 = float(np.median(T)) if T.size else 1.0
+    sig_c = float(np.sqrt(2.0) * s_pos / (T0 * POSITION_COURSE_MIN_SPEED_M_PER_S))
+    out = dataclasses.replace(gps, vel_n=np.stack([vn, ve, np.full(t.size, np.nan)], axis=1))
+    return out, sig_c
+
+
+def _heading_from_course(t, dt, dth, b_g, gps: GpsData, config, C_vb, roll, pitch, i_from,
+                         agreement_rad: float = COG_AGREEMENT_RAD):
     """Heading (rad) at the rest period from the first reliable course; ``(nan, nan)`` if
     none. See the module docstring, step 4."""
     v = np.asarray(gps.vel_n, dtype=np.float64)
@@ -472,10 +576,13 @@ def _heading_from_course(t, dt, dth, b_g, gps: GpsData, config, C_vb, roll, pitc
             continue
         ref = y0[j]
         d = np.array([wrap_pi(y0[j + k] - ref) for k in range(REQUIRED_COG_FIXES)])
-        if np.all(np.abs(d) < COG_AGREEMENT_RAD):
+        if np.all(np.abs(d) < agreement_rad):
             return float(wrap_pi(ref + d.mean())), float(gps.t_s[cand[j]])
     return np.nan, np.nan
 
+
+#: Without a rest, the levelling's mean specific force is taken over this much of the start (s).
+MOVING_LEVEL_S = 30.0
 
 #: The heading from the course is checked against the acceleration-matching heading: beyond
 #: this (and 3 sigma of the latter) the IMU is turned in the vehicle from the mounting given
