@@ -507,12 +507,13 @@ def _moving_start(head_c: ImuData, gps: GpsData | None, al: dict, initial: dict,
     v_noise = 0.0
     if not np.all(np.isfinite(v[:2])):
         # a position-only receiver: the velocity of the first fixes' positions
-        k = min(MOVING_START_POSITION_FIXES, len(gps.t_s) - 1)
-        T = float(gps.t_s[k] - gps.t_s[0]) if k > 0 else 0.0
-        if not T > 0 or not np.all(np.isfinite([gps.lat_rad[k], gps.lon_rad[k]])):
+        from navcore.ins.alignment import position_velocity
+
+        pv, Ts = position_velocity(gps, MOVING_START_POSITION_FIXES, np.array([0]))
+        T = float(Ts[0])
+        if not (T > 0) or not np.all(np.isfinite(pv[0])):
             return None
-        v = np.array([(float(gps.lat_rad[k]) - lat) * (float(meridian_radius(lat)) + h) / T,
-                      (float(gps.lon_rad[k]) - lon) * (float(transverse_radius(lat)) + h) * np.cos(lat) / T, np.nan])
+        v = np.array([pv[0, 0], pv[0, 1], np.nan])
         v_noise = float(np.sqrt(2.0) * np.max(gp[:2]) / T)
     if np.hypot(v[0], v[1]) < config.heading_speed_threshold_m_per_s + 3.0 * v_noise:
         return None

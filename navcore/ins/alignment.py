@@ -74,6 +74,7 @@ __all__ = [
     "rest_window_samples",
     "window_rest_stats",
     "window_gps_slow",
+    "position_velocity",
     "initial_rest_period",
     "level",
     "align",
@@ -153,33 +154,42 @@ def window_rest_stats(imu: ImuData, config, n_w: int, dt0: float, k_sigma: float
 POSITION_SPEED_HALF_BASELINE = 2
 
 
-def _position_speed(gps: GpsData, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
-    """Horizontal speed (m/s) of fixes ``a:b`` from the positions ``POSITION_SPEED_HALF_BASELINE``
-    fixes either side (fewer at the ends of the log, at least two fixes apart), and its 1-sigma noise (``sqrt(2)`` times the fixes' horizontal sigma
-    over the baseline; the config's is unknown here, so a fix without one counts as 2.5 m);
-    NaN where the neighbours are missing."""
+def position_velocity(gps: GpsData, half_baseline: int, idx: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """North and east velocity (m/s) of fixes ``idx`` (default all) from the positions
+    ``half_baseline`` fixes either side (fewer at the ends of the log, at least two fixes
+    apart; NaN where not), and the time between those two fixes (s). A receiver that reports
+    no velocity has this one; its noise is ``sqrt(2)`` times the position sigma over that time."""
     from navcore.ins.earth import meridian_radius, transverse_radius
 
-    h = POSITION_SPEED_HALF_BASELINE
     n_all = len(gps.t_s)
-    b = min(b, n_all)
-    idx = np.arange(a, b)
-    lo, hi = np.clip(idx - h, 0, n_all - 1), np.clip(idx + h, 0, n_all - 1)
-    good = hi - lo >= 2  # at the ends of the log a one-sided baseline of 2+ fixes
+    idx = np.arange(n_all) if idx is None else np.asarray(idx)
+    lo = np.clip(idx - half_baseline, 0, n_all - 1)
+    hi = np.clip(idx + half_baseline, 0, n_all - 1)
     t = np.asarray(gps.t_s, dtype=np.float64)
     lat = np.asarray(gps.lat_rad, dtype=np.float64)
     lon = np.asarray(gps.lon_rad, dtype=np.float64)
-    lat0 = float(lat[a]) if np.isfinite(lat[a]) else 0.0
+    fin = np.isfinite(lat)
+    lat0 = float(lat[fin][0]) if fin.any() else 0.0
     rn, re = float(meridian_radius(lat0)), float(transverse_radius(lat0)) * np.cos(lat0)
     T = t[hi] - t[lo]
+    good = (hi - lo >= 2) & (T > 0)
     with np.errstate(invalid="ignore", divide="ignore"):
-        sp = np.hypot((lat[hi] - lat[lo]) * rn, (lon[hi] - lon[lo]) * re) / T
-    sp = np.where(good & (T > 0), sp, np.nan)
+        vn = np.where(good, (lat[hi] - lat[lo]) * rn / T, np.nan)
+        ve = np.where(good, (lon[hi] - lon[lo]) * re / T, np.nan)
+    return np.stack([vn, ve], axis=1), np.where(good, T, np.nan)
+
+
+def _position_speed(gps: GpsData, a: int, b: int) -> tuple[np.ndarray, np.ndarray]:
+    """Horizontal speed (m/s) of fixes ``a:b`` from their positions (:func:`position_velocity`,
+    ``POSITION_SPEED_HALF_BASELINE``) and its 1-sigma noise (a fix without a sigma counts as
+    2.5 m: the config's is unknown here); NaN where the neighbours are missing."""
+    b = min(b, len(gps.t_s))
+    v, T = position_velocity(gps, POSITION_SPEED_HALF_BASELINE, np.arange(a, b))
     sig = np.asarray(gps.sigma_pos_ned_m, dtype=np.float64)[a:b, :2]
     sh = np.where(np.all(np.isfinite(sig), axis=1), np.max(sig, axis=1), 2.5)
     with np.errstate(invalid="ignore", divide="ignore"):
-        noise = np.where(T > 0, np.sqrt(2.0) * sh / T, np.inf)
-    return sp, noise
+        noise = np.where(np.isfinite(T), np.sqrt(2.0) * sh / T, np.inf)
+    return np.hypot(v[:, 0], v[:, 1]), noise
 
 
 def window_gps_slow(edges: np.ndarray, gps: GpsData | None) -> np.ndarray:
@@ -526,25 +536,15 @@ def _position_course_gps(gps: GpsData | None):
     v = np.asarray(gps.vel_n, dtype=np.float64)
     if np.any(np.isfinite(v[:, 0]) & np.isfinite(v[:, 1])):
         return None, np.nan
-    from navcore.ins.earth import meridian_radius, transverse_radius
-
-    h = POSITION_COURSE_HALF_BASELINE
-    t = np.asarray(gps.t_s, dtype=np.float64)
-    lat = np.asarray(gps.lat_rad, dtype=np.float64)
-    lon = np.asarray(gps.lon_rad, dtype=np.float64)
-    lat0 = float(lat[np.isfinite(lat)][0]) if np.isfinite(lat).any() else 0.0
-    rn, re = float(meridian_radius(lat0)), float(transverse_radius(lat0)) * np.cos(lat0)
-    vn, ve = np.full(t.size, np.nan), np.full(t.size, np.nan)
-    T = t[2 * h:] - t[:-2 * h]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        vn[h:-h] = (lat[2 * h:] - lat[:-2 * h]) * rn / T
-        ve[h:-h] = (lon[2 * h:] - lon[:-2 * h]) * re / T
+    pv, T = position_velocity(gps, POSITION_COURSE_HALF_BASELINE)
+    vn, ve = pv[:, 0].copy(), pv[:, 1].copy()
     sp = np.hypot(vn, ve)
     slow = ~(sp >= POSITION_COURSE_MIN_SPEED_M_PER_S)
     vn[slow] = ve[slow] = np.nan
+    t = np.asarray(gps.t_s, dtype=np.float64)
     sig = np.asarray(gps.sigma_pos_ned_m, dtype=np.float64)[:, :2]
     s_pos = float(np.nanmedian(sig)) if np.isfinite(sig).any() else 2.5
-    T0 = float(np.median(T)) if T.size else 1.0
+    T0 = float(np.nanmedian(T)) if np.isfinite(T).any() else 1.0
     sig_c = float(np.sqrt(2.0) * s_pos / (T0 * POSITION_COURSE_MIN_SPEED_M_PER_S))
     out = dataclasses.replace(gps, vel_n=np.stack([vn, ve, np.full(t.size, np.nan)], axis=1))
     return out, sig_c
