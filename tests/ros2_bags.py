@@ -76,11 +76,12 @@ def recording_arrays(path) -> dict:
 
 def write_bag(bag: Path, recording, *, latency_ns: int = 3_000_000, imu_topics=("/imu/data",),
               gps_topic="/gnss/fix", vel_topic="/gnss/vel", imu_order=None, extra_topics=(),
-              with_twist=True, gyro_cov=(1e-6, 0, 0, 0, 1e-6, 0, 0, 0, 1e-6)) -> Path:
+              with_twist=True, gyro_cov=(1e-6, 0, 0, 0, 1e-6, 0, 0, 0, 1e-6), imu_stamp_shift_ns: int = 0) -> Path:
     """A rosbag2 bag (folder, MCAP storage) holding a recording's IMU as Imu messages (rates =
     increments / dt_s), its fixes as NavSatFix and its velocities as
     TwistWithCovarianceStamped (ENU), log time = stamp + ``latency_ns``. ``imu_order`` writes
-    the IMU messages in that order."""
+    the IMU messages in that order; ``imu_stamp_shift_ns`` is added to the IMU's header stamps
+    only (a driver stamping with its device's clock; the log times stay on the ROS clock)."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     ts = typestore()
@@ -96,7 +97,7 @@ def write_bag(bag: Path, recording, *, latency_ns: int = 3_000_000, imu_topics=(
     for topic in imu_topics:
         for i in order.tolist():
             msgs.append((int(t_imu[i]) + latency_ns, topic, "sensor_msgs/msg/Imu",
-                         imu_msg(ts, int(t_imu[i]), omega[i], acc[i], gyro_cov=gyro_cov)))
+                         imu_msg(ts, int(t_imu[i]) + imu_stamp_shift_ns, omega[i], acc[i], gyro_cov=gyro_cov)))
     cov = np.asarray(f["position_covariance"]).reshape(-1, 9)
     for i in range(t_fix.size):
         msgs.append((int(t_fix[i]) + latency_ns, gps_topic, "sensor_msgs/msg/NavSatFix",

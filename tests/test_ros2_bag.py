@@ -107,6 +107,38 @@ def test_ingest_ros2_gives_the_bp3010_channels(drive, tmp_path, capsys):
     assert json.loads(md["angular_velocity_covariance"])[0] == pytest.approx(1e-6)
 
 
+def test_imu_stamped_on_a_device_clock_is_put_on_the_gnss_clock(tmp_path, capsys):
+    """An IMU driver that stamps its messages with the device's time since boot (the
+    NavSatFix on the ROS clock): the conversion puts the IMU back on the GNSS clock by the
+    turns both see, to 20 ms, and says so; a bag with both topics on one clock is left as
+    stamped; ``--imu-clock keep`` keeps the device stamps."""
+    from pipeline.cli.app import main
+    from pipeline.formats.ingest import ingest_captures
+    from pipeline.ros2.bag import convert_bag
+    from pipeline.sim.simulate import simulate_capture, write_captures
+
+    files = write_captures(simulate_capture("paper-drive", duration_s=240.0, seed=3, imu_profile="consumer",
+                                            outages=[]), tmp_path / "cap")
+    rec = tmp_path / "drive.mcap"
+    ingest_captures(files["imu"], [files["nmea"]], rec, imu_clock="keep")
+    bag = write_bag(tmp_path / "drive_bag", rec, latency_ns=LATENCY_NS)
+    t_ref = _frame(str(rec), "/imu/raw")["t_ns"].to_numpy()
+    boot = 7_654_321_000 - int(t_ref[0])  # the first sample at 7.65 s after boot
+    shifted = write_bag(tmp_path / "boot_bag", rec, latency_ns=LATENCY_NS, imu_stamp_shift_ns=boot)
+    rep = convert_bag(shifted, tmp_path / "boot.mcap")
+    clock = rep["imu_clock"]
+    assert clock["applied"], clock
+    assert clock["shift_ns"] / 1e9 == pytest.approx(-boot / 1e9, abs=0.02)
+    t = _frame(str(tmp_path / "boot.mcap"), "/imu/raw")["t_ns"].to_numpy()
+    assert np.max(np.abs(t - t_ref)) < 20_000_000
+    same = convert_bag(bag, tmp_path / "same.mcap")["imu_clock"]
+    assert not same["applied"] and "already match" in same["reason"], same
+    assert main(["ingest", "--ros2", str(shifted), "-o", str(tmp_path / "kept.mcap"), "--imu-clock", "keep"]) == 0
+    capsys.readouterr()
+    kept = _frame(str(tmp_path / "kept.mcap"), "/imu/raw")["t_ns"].to_numpy()
+    assert kept[0] == t_ref[0] + boot
+
+
 def test_process_bag_same_navigation_as_bp3010_and_bag_copied(drive, config, tmp_path):
     from pipeline.processing.process import process_recording
 

@@ -79,16 +79,21 @@ def _summary(report: dict) -> str:
     lines.append(f"GPS  {gs.get('count', 0)} epochs, {_fmt_time(gs.get('time_start_ns'))} .. "
                  f"{_fmt_time(gs.get('time_end_ns'))}, gaps {gs.get('n_gaps', 0)} "
                  f"(longest {gs.get('max_gap_s', 0.0):.1f} s)")
-    clock = report.get("imu_clock")
-    if clock is not None and clock.get("applied"):
-        lines.append(f"IMU clock: {clock['shift_s']:+.3f} s added to the IMU's stamps ({clock['reason']})")
-    elif clock is not None and "shift_s" in clock and not report.get("overlap", True):
-        lines.append(f"IMU clock: not matched to the GNSS's ({clock['reason']})")
+    lines += _clock_lines(report)
     if not report.get("overlap", True):
         lines.append("warning: the IMU and GPS time spans do not overlap")
     m = report["messages"]
     lines.append("channels: " + ", ".join(f"{k} {v}" for k, v in m.items()))
     return "\n".join(lines)
+
+
+def _clock_lines(report: dict) -> list[str]:
+    clock = report.get("imu_clock")
+    if clock is not None and clock.get("applied"):
+        return [f"IMU clock: {clock['shift_s']:+.3f} s added to the IMU's stamps ({clock['reason']})"]
+    if clock is not None and "shift_s" in clock and not report.get("overlap", True):
+        return [f"IMU clock: not matched to the GNSS's ({clock['reason']})"]
+    return []
 
 
 def _ros2_summary(report: dict) -> str:
@@ -110,6 +115,7 @@ def _ros2_summary(report: dict) -> str:
         lines.append("not used: " + ", ".join(r["unused_topics"]))
     for rep in r["repairs"]:
         lines.append(f"repair: {rep}")
+    lines += _clock_lines(report)
     if not report.get("overlap", True):
         lines.append("warning: the IMU and GPS time spans do not overlap")
     m = report["messages"]
@@ -162,7 +168,8 @@ def ingest(
         with err.status("ingesting") as status:
             report = convert_bag(ros2, output, imu_topic=imu_topic, gps_topic=gps_topic,
                                  velocity_topic=velocity_topic, imu_rotation_deg=imu_rotation,
-                                 lever_arm_m=lever_arm, progress=lambda s: status.update(s))
+                                 lever_arm_m=lever_arm, imu_clock=imu_clock,
+                                 progress=lambda s: status.update(s))
         sys.stdout.write((json.dumps(report, default=_json_default) if as_json else _ros2_summary(report)) + "\n")
         return
     if imu is None or not gps:

@@ -444,34 +444,9 @@ def ingest_captures(
     sources.insert(0, imu_src)
     if imu_s.t_ns.size == 0:
         raise InputFormatError("no IMU samples", path=imu)
-    clock = None
-    if imu_clock not in ("auto", "keep"):
-        raise ConfigError(f"--imu-clock {imu_clock!r}: expected auto or keep")
-    silent_gyro = bool(imu_rep.get("gyro_unit_silent"))
-    if (imu_clock == "auto" or silent_gyro) and g.t_ns.size:
-        say("matching the IMU's turns to the GNSS's")
-        from pipeline.formats.clock import align_imu_clock, gyro_in_degrees
-
-        def match():
-            return align_imu_clock(imu_s.t_ns, imu_s.dtheta, imu_s.dv, imu_s.dt_s, g.t_ns, g.lat_deg, g.lon_deg,
-                                   g.vel_ned)
-
-        shift_ns, clock = match()
-        if silent_gyro and gyro_in_degrees(clock):
-            # CSV gyro columns that name no unit, read as rad/s, turned 57.3 x the GNSS course
-            ratio = clock["turn_ratio_gnss_over_imu"]
-            imu_s = dataclasses.replace(imu_s, dtheta=imu_s.dtheta * (np.pi / 180.0))
-            imu_rep["options"]["gyro_unit"] = "deg/s"
-            imu_rep["options_detected"]["gyro_unit"] = (
-                f"from the GNSS turns: the gyro columns name no unit, and read as rad/s they turned "
-                f"{1.0 / ratio:.1f} x the GNSS course (deg/s: 57.3)")
-            shift_ns, clock = match()
-        clock["stamps_as_read"] = {"time_start_ns": int(imu_s.t_ns[0]), "time_end_ns": int(imu_s.t_ns[-1])}
-        if imu_clock == "keep":
-            clock.update(applied=False, reason="--imu-clock keep: the stamps as read")
-        elif shift_ns:
-            imu_s = dataclasses.replace(imu_s, t_ns=imu_s.t_ns + np.int64(shift_ns))
-            imu_src["clock_shift_ns"] = int(shift_ns)
+    imu_s, clock = match_imu_clock(imu_s, g, imu_clock, imu_rep=imu_rep, progress=say)
+    if clock is not None and clock.get("applied"):
+        imu_src["clock_shift_ns"] = int(clock["shift_ns"])
 
     report = {
         "imu": {"format": imu_src["format"], **imu_rep, "stream": _stream_report(imu_s.t_ns)},
@@ -486,6 +461,50 @@ def ingest_captures(
                     start_time_source=str(imu_src.get("start_time_source", "")))
     report["sources"] = sources
     return report
+
+
+def match_imu_clock(imu_s: ImuStream, g: GpsStream, imu_clock: str = "auto", *, imu_rep: dict | None = None,
+                    progress: Callable[[str], None] | None = None) -> tuple[ImuStream, dict | None]:
+    """Put an IMU stamped on another clock than the GNSS on the GNSS clock (``imu_clock``
+    ``auto``; ``keep``: report only) by the turns both see
+    (:func:`pipeline.formats.clock.align_imu_clock`).
+
+    ``imu_rep`` (a reader's report, changed in place) with ``gyro_unit_silent`` also has the
+    gyro unit decided from the GNSS turns: columns that name no unit and turned 57.3 x the
+    course as rad/s are deg/s.
+
+    Returns the (possibly re-stamped / re-scaled) stream and the report (None: no GNSS fix
+    or nothing asked); the report's ``shift_ns`` is the offset added to the stamps."""
+    if imu_clock not in ("auto", "keep"):
+        raise ConfigError(f"--imu-clock {imu_clock!r}: expected auto or keep")
+    silent_gyro = bool(imu_rep and imu_rep.get("gyro_unit_silent"))
+    if not ((imu_clock == "auto" or silent_gyro) and g.t_ns.size and imu_s.t_ns.size):
+        return imu_s, None
+    if progress:
+        progress("matching the IMU's turns to the GNSS's")
+    from pipeline.formats.clock import align_imu_clock, gyro_in_degrees
+
+    def match():
+        return align_imu_clock(imu_s.t_ns, imu_s.dtheta, imu_s.dv, imu_s.dt_s, g.t_ns, g.lat_deg, g.lon_deg,
+                               g.vel_ned)
+
+    shift_ns, clock = match()
+    if silent_gyro and gyro_in_degrees(clock):
+        # CSV gyro columns that name no unit, read as rad/s, turned 57.3 x the GNSS course
+        ratio = clock["turn_ratio_gnss_over_imu"]
+        imu_s = dataclasses.replace(imu_s, dtheta=imu_s.dtheta * (np.pi / 180.0))
+        imu_rep["options"]["gyro_unit"] = "deg/s"
+        imu_rep["options_detected"]["gyro_unit"] = (
+            f"from the GNSS turns: the gyro columns name no unit, and read as rad/s they turned "
+            f"{1.0 / ratio:.1f} x the GNSS course (deg/s: 57.3)")
+        shift_ns, clock = match()
+    clock["stamps_as_read"] = {"time_start_ns": int(imu_s.t_ns[0]), "time_end_ns": int(imu_s.t_ns[-1])}
+    if imu_clock == "keep":
+        clock.update(applied=False, reason="--imu-clock keep: the stamps as read")
+    elif shift_ns:
+        imu_s = dataclasses.replace(imu_s, t_ns=imu_s.t_ns + np.int64(shift_ns))
+        clock["shift_ns"] = int(shift_ns)
+    return imu_s, clock
 
 
 #: queued message bytes after which :func:`write_recording` writes chunks while copying

@@ -589,8 +589,14 @@ def RosGpsStream(**kw):
 
 def convert_bag(path, output, *, imu_topic: str | None = None, gps_topic: str | None = None,
                 velocity_topic: str | None = None, imu_rotation_deg=None, lever_arm_m=None,
-                copy_bag: bool = False, progress=None) -> dict:
+                copy_bag: bool = False, imu_clock: str = "auto", progress=None) -> dict:
     """Write a bag's IMU and GNSS as a recording (:func:`pipeline.formats.ingest.write_recording`).
+
+    ``imu_clock`` ``auto``: an IMU topic stamped on another clock than the NavSatFix topic (a
+    driver that stamps with the device's time since boot, or with GPS time against a
+    receiver's UTC) is put on the GNSS clock by the turns both see
+    (:func:`pipeline.formats.ingest.match_imu_clock`, report ``imu_clock``); topics that
+    share the ROS clock already match and are left as stamped. ``keep``: the stamps as read.
 
     ``copy_bag`` also copies every message of the bag unchanged (its own topics, schemas,
     CDR bytes, log and publish times, sequence numbers, and its metadata records), as
@@ -599,7 +605,7 @@ def convert_bag(path, output, *, imu_topic: str | None = None, gps_topic: str | 
     Returns the report (also stored as ``insgps.ingest_report``; ``report["ros2"]`` holds the
     topics, the chosen ones, the time offsets and the repairs).
     """
-    from pipeline.formats.ingest import _parse_vector, write_recording
+    from pipeline.formats.ingest import _parse_vector, _stream_report, match_imu_clock, write_recording
     from pipeline.mcap.reader import open_batches
 
     say = progress or (lambda s: None)
@@ -613,11 +619,17 @@ def convert_bag(path, output, *, imu_topic: str | None = None, gps_topic: str | 
     check_outputs({f"the bag's {Path(f).name}": f for f in b.bag.files}, {"-o": output})
     if b.imu.t_ns.size == 0:
         raise MissingChannelError("no IMU samples", path=path, topic=b.report["imu"]["topic"])
+    imu, clock = match_imu_clock(b.imu, b.gps, imu_clock, progress=say)
     report = {**b.report, "output": str(output)}
+    if clock is not None:
+        report["imu_clock"] = clock
+        if clock.get("applied"):
+            b.sources[0]["clock_shift_ns"] = int(clock["shift_ns"])
+            report["imu"]["stream"] = _stream_report(imu.t_ns)
     say("writing MCAP")
     copy_from = [open_batches(f, salvage=True) for f in b.bag.files] if copy_bag else None
     extra = [(name, md) for name, md in b.bag.metadata_records] if copy_bag else []
-    write_recording(output, b.imu, b.gps, report, b.sources, rot=rot, lever=lever,
+    write_recording(output, imu, b.gps, report, b.sources, rot=rot, lever=lever,
                     start_time_source="ros2 header.stamp", imu_metadata=b.imu_metadata,
                     gps_metadata=b.gps_metadata, extra_metadata=extra, copy_from=copy_from)
     report["sources"] = b.sources
