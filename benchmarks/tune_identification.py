@@ -3,7 +3,8 @@ whose noise is known.
 
 For each IMU profile of the simulator (``table2``: the paper's Table II; ``datasheet``;
 ``consumer``: consumer MEMS with engine vibration, 1 deg/s and 0.3 m/s^2 turn-on biases and
-1 % scale factors) and each seed, a drive (``paper-drive`` scenario, ``--duration`` s) is
+1 % scale factors) and each seed, a drive (``--scenario``: ``paper-drive``, whose length is
+fixed at 780 s by its segment list, or ``long-drive`` of ``--duration`` s) is
 written as raw captures, ingested as a user would, and tuned (:func:`pipeline.imu.tune.tune_recording`,
 starting from the defaults the recording gets). Printed per profile, the median over seeds:
 
@@ -24,7 +25,7 @@ starting from the defaults the recording gets). Printed per profile, the median 
   its median.
 
 Run: ``uv run python benchmarks/tune_identification.py [--profiles table2,datasheet,consumer]
-[--seeds 0,1,2] [--duration 900] [--json]``.
+[--seeds 0,1,2] [--scenario paper-drive|long-drive] [--duration S] [--json]``.
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ RATIO_TARGET = (0.7, 1.3)
 DRIFT_TARGET = 1.2
 
 
-def one(profile: str, seed: int, duration: float, work: Path) -> dict:
+def one(profile: str, seed: int, scenario: str, duration: float | None, work: Path) -> dict:
     from navcore.engine.prepare import prepare
     from navcore.filters.config import FilterConfig
     from pipeline.formats.ingest import ingest_captures
@@ -56,7 +57,7 @@ def one(profile: str, seed: int, duration: float, work: Path) -> dict:
     from pipeline.processing.inputs import read_engine_inputs
     from pipeline.sim.simulate import simulate_capture, write_captures
 
-    sim = simulate_capture("paper-drive", duration_s=duration, seed=seed, imu_profile=profile, outages=[])
+    sim = simulate_capture(scenario, duration_s=duration, seed=seed, imu_profile=profile, outages=[])
     files = write_captures(sim, work / f"{profile}-{seed}")
     rec = work / f"{profile}-{seed}.mcap"
     ingest_captures(imu=files["imu"], gps=files["nmea"], output=rec)
@@ -98,9 +99,16 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--profiles", default="table2,datasheet,consumer")
     ap.add_argument("--seeds", default="0,1,2")
-    ap.add_argument("--duration", type=float, default=900.0)
+    ap.add_argument("--scenario", default="paper-drive", choices=("paper-drive", "long-drive"))
+    ap.add_argument("--duration", type=float, default=None,
+                    help="long-drive only (s; default 3600); the paper-drive's length is fixed (780 s)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args(argv)
+    if a.scenario == "paper-drive" and a.duration is not None:
+        ap.error("--duration applies to --scenario long-drive (the paper-drive is 780 s)")
+    from navcore.sim.scenarios import scenario_segments
+
+    length = sum(s.duration_s for s in scenario_segments(a.scenario, a.duration))
     runtime.apply()
     seeds = [int(s) for s in a.seeds.split(",")]
     report = {}
@@ -109,11 +117,11 @@ def main(argv=None) -> int:
             rows = []
             for s in seeds:
                 print(f"{profile} seed {s} ...", file=sys.stderr)
-                rows.append(one(profile, s, a.duration, Path(tmp)))
+                rows.append(one(profile, s, a.scenario, a.duration, Path(tmp)))
             med = {k: statistics.median([r[k] for r in rows]) for k in rows[0]
                    if k != "sources" and not k.endswith("_rest")}
             report[profile] = {"median": med, "runs": rows}
-            print(f"\n{profile} ({len(seeds)} seeds, {a.duration:.0f} s, median; {med['windows']:.0f} held-out windows)")
+            print(f"\n{profile} ({len(seeds)} seeds, {a.scenario} {length:.0f} s, median; {med['windows']:.0f} held-out windows)")
             for p in TERMS:
                 ok = RATIO_TARGET[0] <= med[p] <= RATIO_TARGET[1]
                 srcs = sorted({r["sources"][p] for r in rows})

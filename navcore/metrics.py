@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from navcore.ins.earth import meridian_radius, transverse_radius
-from navcore.engine.nav_types import NavSolution
+from navcore.engine.nav_types import MEAS_GPS_POS, MEAS_GPS_VEL, NavSolution
 
 
 @dataclass
@@ -332,3 +332,17 @@ def evaluate_nav(
         n_epochs=int(np.count_nonzero(keep)),
         outages=outs,
     )
+
+
+def innovation_log_likelihood(innovations) -> tuple[float, int]:
+    """``(sum over the GNSS position and velocity innovations of -1/2 (NIS + log det S), count)``
+    with ``log det S`` from the innovations' per-axis sigmas (the diagonal of S): the
+    log-likelihood of the innovations of a filter run (up to a constant), the objective of
+    the maximum-likelihood identification from the innovations (Mehra, IEEE TAC 1972)."""
+    k = np.asarray(innovations.kind)
+    m = (k == MEAS_GPS_POS) | (k == MEAS_GPS_VEL)
+    nis = np.asarray(innovations.nis, dtype=np.float64)[m]
+    s = np.asarray(innovations.sigma, dtype=np.float64).reshape(-1, 3)[m]
+    logdet = np.nansum(2.0 * np.log(np.where(s > 0, s, np.nan)), axis=1)
+    ok = np.isfinite(nis) & np.isfinite(logdet)
+    return float(-0.5 * np.sum(nis[ok] + logdet[ok])), int(ok.sum())

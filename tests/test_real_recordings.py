@@ -325,14 +325,45 @@ def test_imu_time_offset_recovered(late_s):
     assert info["sigma_s"] < 0.02
 
 
-def test_no_time_offset_from_noise():
-    """SPS-grade fixes (2 m) do not determine the offset: none is applied."""
+def test_time_offset_from_sps_fixes_stays_at_the_truth():
+    """SPS-grade fixes (2 m) with the receiver's velocity: the acceleration consistency does
+    not determine the offset (1-sigma above 50 ms), the innovations' likelihood does, and
+    what is applied is within 10 ms of the truth (0): noise does not make an offset."""
     from navcore.engine.engine import StreamRun
 
     s = simulate("paper-drive", duration_s=300.0, seed=2)
     run = StreamRun(["ekf15"], s.imu_data(), s.gps_data(), FilterConfig.generic_mems(platform="car"))
-    assert run.prep.time_offset_s == 0.0
-    assert not run.prep.alignment["imu_time_offset"]["applied"]
+    info = run.prep.alignment["imu_time_offset"]
+    assert info["acceleration_consistency"]["sigma_s"] > 0.05
+    assert info["method"] == "likelihood" and info["sigma_s"] < 0.02
+    assert abs(run.prep.time_offset_s) < 0.010
+
+
+def test_small_time_offset_found_by_the_likelihood():
+    """An IMU 15 ms late under centimetre fixes (a size the acceleration consistency gets
+    only to +-12 ms): the likelihood refinement puts it within 5 ms, with a 1-sigma under
+    10 ms."""
+    from navcore.engine.engine import StreamRun
+
+    s = simulate("paper-drive", duration_s=300.0, seed=3)
+    imu = s.imu_data()
+    late = ImuData(t_s=np.asarray(imu.t_s) + 0.015, dtheta_b=imu.dtheta_b, dv_b=imu.dv_b, dt_s=imu.dt_s)
+    run = StreamRun(["ekf15"], late, _rtk_gps(s), FilterConfig.generic_mems(platform="car"))
+    info = run.prep.alignment["imu_time_offset"]
+    assert info["method"] == "likelihood" and info["sigma_s"] < 0.010
+    assert run.prep.time_offset_s == pytest.approx(-0.015, abs=0.005)
+
+
+def test_time_offset_likelihood_leaves_out_the_settling_after_outages():
+    """The innovations of the first 10 s after the first fix and after a gap are left out of
+    the likelihood (they measure the outage's drift)."""
+    from navcore.engine.prepare import TIME_OFFSET_LIK_SETTLE_S, _settled
+
+    fixes = np.concatenate([np.arange(0.0, 60.0), np.arange(80.0, 140.0)])
+    t = np.array([5.0, 9.99, 10.0, 59.0, 81.0, 89.9, 90.0, 139.0])
+    assert TIME_OFFSET_LIK_SETTLE_S == 10.0
+    assert _settled(t, fixes).tolist() == [False, False, True, True, False, False, True, True]
+    assert not _settled(np.array([-1.0]), fixes).any()
 
 
 def test_gnss_velocity_lag_recovered():
@@ -347,6 +378,28 @@ def test_gnss_velocity_lag_recovered():
     assert lag == pytest.approx(0.15, abs=0.01)
     g0 = dataclasses.replace(g, vel_n=s.truth_vel_n[np.searchsorted(s.truth_t_s, g.t_s)])
     assert abs(gnss_velocity_lag(g0)[0]) < 0.01
+
+
+def test_gnss_velocity_lag_across_outages_and_only_when_significant():
+    """Outages in the fixes (as a recording with GNSS withheld has): the lag is still found,
+    from the fixes whose neighbourhood has no gap (before, the midpoint velocities were
+    interpolated across the outages); a velocity with no lag and a noisy one give none."""
+    from navcore.engine.preprocess import VEL_LAG_MIN_F, gnss_velocity_lag
+
+    s = simulate("figure-eight", duration_s=300.0, seed=1)
+    g = _rtk_gps(s, sigma_m=0.01)
+    k = np.searchsorted(s.truth_t_s, g.t_s - 0.15)
+    g = dataclasses.replace(g, vel_n=s.truth_vel_n[k])
+    keep = ~(((g.t_s > 60) & (g.t_s < 90)) | ((g.t_s > 150) & (g.t_s < 170)) | ((g.t_s > 230) & (g.t_s < 250)))
+    gw = dataclasses.replace(g, **{f.name: np.asarray(getattr(g, f.name))[keep] for f in dataclasses.fields(g)})
+    lag, info = gnss_velocity_lag(gw)
+    assert lag == pytest.approx(0.15, abs=0.015)
+    assert info["f_statistic"] > VEL_LAG_MIN_F
+    rng = np.random.default_rng(4)
+    v0 = s.truth_vel_n[np.searchsorted(s.truth_t_s, gw.t_s)]
+    noisy = dataclasses.replace(gw, vel_n=v0 + rng.normal(0.0, 0.5, v0.shape))
+    lag0, info0 = gnss_velocity_lag(noisy)
+    assert lag0 == 0.0 and info0["f_statistic"] < VEL_LAG_MIN_F
 
 
 @pytest.mark.parametrize("yaw_deg, pitch_deg", [(2.0, 1.5), (-3.0, 0.0)])

@@ -158,16 +158,30 @@ def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, ini
         # the first pass's attitude carries the offset's error: estimate again on the
         # shifted samples until the correction is below TIME_OFFSET_TOL_S
         est = 0.0
+        found = False
         for _ in range(TIME_OFFSET_PASSES):
             prep0 = _setup_once(shift_imu(head_c, est), gps, config, mounting, initial)
             d, info = _estimate_time_offset(prep0)
             if not np.isfinite(info.get("estimate_s", np.nan)):
                 break
+            found = True
             est += float(info["estimate_s"])
             if abs(float(info["estimate_s"])) < TIME_OFFSET_TOL_S:
                 break
-        info = dict(info, estimate_s=est, passes=_ + 1)
-        off = time_offset_to_apply(est, float(info.get("sigma_s", np.nan)), bool(info.get("at_search_edge", True)))
+        info = dict(info, estimate_s=est if found else float("nan"), passes=_ + 1)
+        accel = {k: info.get(k) for k in ("estimate_s", "sigma_s", "at_search_edge", "residual_m",
+                                          "residual_at_zero_m", "fixes", "baseline_s")}
+        lik = _likelihood_time_offset(head_c, gps, config, mounting, initial, float(info["estimate_s"]),
+                                      float(info.get("sigma_s", np.nan)), bool(info.get("at_search_edge", True)))
+        info["acceleration_consistency"] = accel
+        info["likelihood"] = lik
+        if lik.get("usable"):
+            info.update(estimate_s=lik["estimate_s"], sigma_s=lik["sigma_s"], at_search_edge=False,
+                        method="likelihood")
+        else:
+            info["method"] = "acceleration consistency"
+        off = time_offset_to_apply(float(info["estimate_s"]), float(info.get("sigma_s", np.nan)),
+                                   bool(info.get("at_search_edge", True))) if np.isfinite(info["estimate_s"]) else 0.0
         info["applied"] = off != 0.0
         info["applied_s"] = off
     C_res, m_info = None, None
@@ -218,8 +232,7 @@ def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, ini
         prep.alignment["imu_time_offset"] = info
         est = info.get("estimate_s", float("nan"))
         msg = (f"IMU time offset {off * 1e3:+.1f} ms applied (estimate {est * 1e3:+.1f} +- "
-               f"{info['sigma_s'] * 1e3:.1f} ms by acceleration consistency over {info['fixes']} fixes: "
-               f"residual {info['residual_at_zero_m']:.3f} -> {info['residual_m']:.3f} m)" if info["applied"]
+               f"{info['sigma_s'] * 1e3:.1f} ms by {_time_offset_method(info)})" if info["applied"]
                else f"IMU time offset: none applied (estimate {est * 1e3:+.1f} ms, not significant)"
                if np.isfinite(est) else "IMU time offset: not observable (too few fixes or no dynamics)")
         prep.events.append(Event(t_s=float(head_c.t_s[0]), kind="time_offset", message=msg))
@@ -227,6 +240,19 @@ def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, ini
         prep.events.append(Event(t_s=float(head_c.t_s[0]), kind="time_offset",
                                  message=f"IMU time offset {off * 1e3:+.1f} ms (configuration)"))
     return prep
+
+
+def _time_offset_method(info: dict) -> str:
+    """How an applied time offset was estimated, for its event."""
+    a = info.get("acceleration_consistency") or {}
+    if info.get("method") == "likelihood":
+        ae, asg = a.get("estimate_s"), a.get("sigma_s")
+        acc = (f"acceleration consistency {ae * 1e3:+.1f} +- {asg * 1e3:.1f} ms"
+               if ae is not None and asg is not None and np.isfinite(ae) and np.isfinite(asg)
+               else "acceleration consistency: none")
+        return f"the GNSS innovations' likelihood over {info['likelihood'].get('fixes', 0)} fixes ({acc})"
+    return (f"acceleration consistency over {info.get('fixes', 0)} fixes: residual "
+            f"{info.get('residual_at_zero_m', float('nan')):.3f} -> {info.get('residual_m', float('nan')):.3f} m")
 
 
 def _first_pass(prep0: Prepared):
@@ -243,6 +269,146 @@ def _first_pass(prep0: Prepared):
                               use_constraints=prep0.alignment.get("platform", "car") == "car")
     except (ValueError, ZeroDivisionError):
         return None
+
+
+#: Likelihood refinement of the IMU time offset (:func:`_likelihood_time_offset`): the head
+#: it is computed over (s), the half width of its first grid (s, 3 sigma of the acceleration
+#: consistency's estimate, within these bounds; the largest without one), the grid's points,
+#: how many times it may be moved on when its best point is at an end, and the finest
+#: spacing it is refined to (s).
+TIME_OFFSET_LIK_HEAD_S = 600.0
+TIME_OFFSET_LIK_HALF_S = (0.02, 0.1)
+TIME_OFFSET_LIK_POINTS = 5
+TIME_OFFSET_LIK_MOVES = 3
+TIME_OFFSET_LIK_FINEST_S = 0.01
+#: Innovations within this time (s) after the first fix or after a gap in the fixes (an
+#: outage) are left out of the likelihood: they measure the drift of the outage, which the
+#: offset changes in no systematic way.
+TIME_OFFSET_LIK_SETTLE_S = 10.0
+#: The likelihood's 1-sigma from its curvature is doubled: innovations 1 s apart are
+#: correlated through the filter's state, so the curvature overstates the information.
+TIME_OFFSET_LIK_SIGMA_FACTOR = 2.0
+
+
+def _settled(t_s: np.ndarray, fix_t: np.ndarray) -> np.ndarray:
+    """Innovation times at least :data:`TIME_OFFSET_LIK_SETTLE_S` after the first fix and
+    after the end of every gap in ``fix_t`` longer than twice its median interval."""
+    ft = np.asarray(fix_t, dtype=np.float64)
+    steps = np.diff(ft)
+    med = float(np.median(steps)) if steps.size else 1.0
+    ends = np.concatenate([ft[:1], ft[1:][steps > 2.0 * med]])
+    k = np.searchsorted(ends, t_s, side="right") - 1
+    last = np.where(k >= 0, ends[np.clip(k, 0, None)], -np.inf)
+    return (k >= 0) & (t_s - last >= TIME_OFFSET_LIK_SETTLE_S)
+
+
+def _likelihood_time_offset(head_c: ImuData, gps: GpsData, config, mounting: Mounting, initial: dict | None,
+                            est: float, sigma: float, at_edge: bool) -> dict:
+    """The IMU time offset that maximizes the GNSS innovations' log-likelihood
+    (:func:`navcore.metrics.innovation_log_likelihood`) of a first ``ekf15`` pass over the
+    head (at most :data:`TIME_OFFSET_LIK_HEAD_S`; innovations in the settling time after the
+    first fix and after outages left out, :data:`TIME_OFFSET_LIK_SETTLE_S`), searched around
+    the acceleration consistency's estimate ``est`` (1-sigma ``sigma``).
+
+    The acceleration consistency (:mod:`navcore.engine.timing`) compares second differences
+    of positions 2 s apart with the integrated accelerations: it finds offsets of hundreds of
+    milliseconds anywhere in +-0.5 s, but to +-15-25 ms only on the real kits (a walk, a UAV),
+    and 10-20 ms matter there: with centimetre fixes a 20 ms offset at 1.3 m/s is a 2.6 cm
+    innovation in every fix. The innovations' likelihood gives the maximum-likelihood
+    estimate of the offset as a parameter of the filter (Mehra, IEEE TAC 1972); on the walk
+    it peaks at -17 ms, the offset the kit's own analysis of its 4 Hz positions gives, where
+    the acceleration consistency gave -1 +- 14 ms.
+
+    A grid of :data:`TIME_OFFSET_LIK_POINTS` over +-3 sigma (within
+    :data:`TIME_OFFSET_LIK_HALF_S`), moved on while its best point is at an end; then a
+    parabola through the best point and its neighbours, and again three points around its
+    peak at half the spacing, down to :data:`TIME_OFFSET_LIK_FINEST_S`. The 1-sigma is from
+    the last parabola's curvature (times :data:`TIME_OFFSET_LIK_SIGMA_FACTOR`). ``usable``
+    False (the acceleration consistency's estimate is kept) when the likelihood has no
+    interior maximum."""
+    import dataclasses
+
+    from navcore.metrics import innovation_log_likelihood
+
+    out: dict = {"usable": False}
+    t_end = float(head_c.t_s[0]) + TIME_OFFSET_LIK_HEAD_S
+    n = int(np.searchsorted(np.asarray(head_c.t_s), t_end))
+    head = slice_imu(head_c, 0, max(n, 2))
+    g = _gps_until(gps, float(head.t_s[-1]))
+    if g is None or len(g.t_s) < 30:
+        out["reason"] = "fewer than 30 fixes in the head"
+        return out
+    cache: dict[float, float] = {}
+    fixes = [0]
+
+    def L(d: float) -> float:
+        d = round(float(d), 6)
+        if d not in cache:
+            prep0 = _setup_once(shift_imu(head, d), g, config, mounting, initial)
+            run = _first_pass(prep0)
+            if run is None:
+                cache[d] = -np.inf
+            else:
+                inn = run.innovations
+                keep = _settled(np.asarray(inn.t_s, dtype=np.float64), g.t_s)
+                sub = dataclasses.replace(inn, **{f.name: np.asarray(getattr(inn, f.name))[keep]
+                                                  for f in dataclasses.fields(inn)})
+                val, cnt = innovation_log_likelihood(sub)
+                cache[d] = val if cnt >= 30 else -np.inf
+                fixes[0] = max(fixes[0], cnt)
+        return cache[d]
+
+    def parabola(x: list[float], y: list[float]):
+        """(peak, second derivative) through three equally spaced points, or None."""
+        den = y[2] - 2.0 * y[1] + y[0]
+        h_ = x[1] - x[0]
+        if not (np.all(np.isfinite(y)) and den < 0):
+            return None
+        return x[1] + 0.5 * h_ * (y[0] - y[2]) / den, den / (h_ * h_)
+
+    lo, hi = TIME_OFFSET_LIK_HALF_S
+    usable_est = bool(np.isfinite(est) and np.isfinite(sigma) and not at_edge)
+    c = float(est) if usable_est else 0.0
+    h = float(np.clip(3.0 * sigma, lo, hi)) if usable_est else hi
+    step = 2.0 * h / (TIME_OFFSET_LIK_POINTS - 1)
+    grid = list(c + step * (np.arange(TIME_OFFSET_LIK_POINTS) - (TIME_OFFSET_LIK_POINTS - 1) / 2))
+    vals = [L(d) for d in grid]
+    for _ in range(TIME_OFFSET_LIK_MOVES):
+        j = int(np.argmax(vals))
+        if 0 < j < len(grid) - 1:
+            break
+        if j == 0:
+            grid.insert(0, grid[0] - step)
+            vals.insert(0, L(grid[0]))
+        else:
+            grid.append(grid[-1] + step)
+            vals.append(L(grid[-1]))
+    j = int(np.argmax(vals))
+    if not (0 < j < len(grid) - 1):
+        out.update(reason="no interior maximum of the likelihood", grid_s=grid, log_likelihood=vals)
+        return out
+    x3 = grid[j - 1:j + 2]
+    fit = parabola(x3, vals[j - 1:j + 2])
+    while fit is not None and step > TIME_OFFSET_LIK_FINEST_S + 1e-12:
+        step *= 0.5
+        centre = float(np.clip(fit[0], x3[0], x3[2]))
+        x3 = [centre - step, centre, centre + step]
+        y3 = [L(x) for x in x3]
+        k = int(np.argmax(y3))
+        if k != 1:  # the best of the three at an end: centre on it
+            x3 = [x3[k] - step, x3[k], x3[k] + step]
+            y3 = [L(x) for x in x3]
+        fit = parabola(x3, y3)
+    out.update(grid_s=sorted(cache), log_likelihood=[cache[k] for k in sorted(cache)], fixes=int(fixes[0]))
+    if fit is None:
+        out["reason"] = "the likelihood is flat at its maximum"
+        return out
+    peak, curv = fit
+    out.update(usable=bool(x3[0] - step <= peak <= x3[2] + step), estimate_s=float(peak),
+               sigma_s=float(TIME_OFFSET_LIK_SIGMA_FACTOR / np.sqrt(-curv)))
+    if not out["usable"]:
+        out["reason"] = "the parabola's peak is outside its points"
+    return out
 
 
 #: Mounting residual (car): slowest speed (m/s) and largest yaw rate (rad/s) of the samples

@@ -188,10 +188,12 @@ def detect_platform(gps: GpsData | None) -> str:
     return "car"
 
 
-#: gnss_velocity_lag: lags searched (s), and the least relative gain of the best lag's
-#: residual over the residual at zero for the lag to count.
+#: gnss_velocity_lag: lags searched (s); the least relative gain of the best lag's residual
+#: over the residual at zero, and the least F statistic of that gain, for the lag to count.
 VEL_LAG_SEARCH_S = 0.5
-VEL_LAG_MIN_GAIN = 0.1
+VEL_LAG_MIN_GAIN = 0.02
+#: F(1, n) at 99 %: the best lag's sum of squares against zero's, one parameter fitted.
+VEL_LAG_MIN_F = 6.63
 
 
 def gnss_velocity_lag(gps: GpsData | None) -> tuple[float, dict]:
@@ -202,9 +204,15 @@ def gnss_velocity_lag(gps: GpsData | None) -> tuple[float, dict]:
     the velocity at the midpoints of the fix intervals; the lag ``L`` in
     ``[-VEL_LAG_SEARCH_S, VEL_LAG_SEARCH_S]`` (5 ms steps, parabolic refinement) that
     minimizes the RMS of ``v_gnss(t_j) - v_pd(t_j - L)`` over the moving fixes is the
-    estimate. 0 when the fixes carry no velocity, are fewer than 30 moving ones, or the best
-    lag improves the RMS at zero by less than :data:`VEL_LAG_MIN_GAIN`. Returns
-    ``(lag, details)``.
+    estimate. Only fixes whose neighbourhood (the search range and one fix interval either
+    side) holds no gap are used: a midpoint velocity is not interpolated across an outage.
+    0 when the fixes carry no velocity, are fewer than 30 moving ones, or the best lag's
+    gain over zero is not significant: the F statistic ``n (c0^2 - c^2) / c^2`` of the mean
+    squares at zero (``c0^2``) and at the best lag (``c^2``) over ``n`` fixes below
+    :data:`VEL_LAG_MIN_F` (F(1, n) at 99 %), or the RMS lower by less than
+    :data:`VEL_LAG_MIN_GAIN`. (A fixed 10 % gain decided by chance on the walk kit: 12 % with
+    every fix, 9 % with its outages withheld, while F is 30 and 13; the UAV's best lag,
+    -17 ms, has F 1.9.) Returns ``(lag, details)``.
     """
     info = {"lag_s": 0.0, "used": 0}
     if gps is None or len(gps.t_s) < 32:
@@ -223,9 +231,14 @@ def gnss_velocity_lag(gps: GpsData | None) -> tuple[float, dict]:
     good = np.abs(dt - T) <= 0.05 * T
     vm = np.stack([np.diff(lat) * r, np.diff(lon) * r * np.cos(lat[1:])], axis=1) / dt[:, None]
     tm = 0.5 * (t[1:] + t[:-1])
+    # no gap (an interval off the regular one) within the search range and one interval of a fix
+    tb = tm[~good]
+    reach = VEL_LAG_SEARCH_S + T
+    clear = np.searchsorted(tb, t + reach, side="right") - np.searchsorted(tb, t - reach, side="left") == 0
     tm, vm = tm[good], vm[good]
     moving = np.all(np.isfinite(v), axis=1) & (np.hypot(v[:, 0], v[:, 1]) > 0.5)
-    idx = np.flatnonzero(moving & (t > tm[0] + VEL_LAG_SEARCH_S) & (t < tm[-1] - VEL_LAG_SEARCH_S)) if tm.size else []
+    idx = np.flatnonzero(moving & clear & (t > tm[0] + VEL_LAG_SEARCH_S) & (t < tm[-1] - VEL_LAG_SEARCH_S)) \
+        if tm.size else []
     if len(idx) < 30:
         return 0.0, info
     lags = np.arange(-VEL_LAG_SEARCH_S, VEL_LAG_SEARCH_S + 1e-9, 0.005)
@@ -244,9 +257,11 @@ def gnss_velocity_lag(gps: GpsData | None) -> tuple[float, dict]:
         if den > 0:
             L += 0.005 * 0.5 * (c0 - c2) / den
     c_zero = float(cost[int(np.argmin(np.abs(lags)))])
-    info = {"lag_s": 0.0, "best_lag_s": L, "rms_at_best_m_per_s": float(cost[j]), "rms_at_zero_m_per_s": c_zero,
-            "used": int(len(idx))}
-    if c_zero <= 0 or (c_zero - cost[j]) / c_zero < VEL_LAG_MIN_GAIN:
+    c_best = float(cost[j])
+    f_stat = float(len(idx) * (c_zero**2 - c_best**2) / c_best**2) if c_best > 0 else float("inf")
+    info = {"lag_s": 0.0, "best_lag_s": L, "rms_at_best_m_per_s": c_best, "rms_at_zero_m_per_s": c_zero,
+            "used": int(len(idx)), "f_statistic": f_stat}
+    if c_zero <= 0 or (c_zero - c_best) / c_zero < VEL_LAG_MIN_GAIN or f_stat < VEL_LAG_MIN_F:
         return 0.0, info
     info["lag_s"] = L
     return L, info

@@ -60,6 +60,8 @@ from typing import Callable
 
 import numpy as np
 
+from navcore.metrics import innovation_log_likelihood  # noqa: F401  (the tune's objective)
+
 #: Cross-validation windows: length (s), gap after each (s), at most this many.
 CV_WINDOW_S = 20.0
 CV_GAP_S = 40.0
@@ -188,20 +190,6 @@ def withhold(gps, windows):
                 sigma_pos_ned_m=np.asarray(gps.sigma_pos_ned_m)[k],
                 sigma_vel_ned_m_per_s=np.asarray(gps.sigma_vel_ned_m_per_s)[k])
     return g, mask
-
-
-def innovation_log_likelihood(innovations) -> tuple[float, int]:
-    """``(sum over the GNSS position and velocity innovations of -1/2 (NIS + log det S), count)``
-    with ``log det S`` from the innovations' per-axis sigmas (the diagonal of S)."""
-    from navcore.engine.nav_types import MEAS_GPS_POS, MEAS_GPS_VEL
-
-    k = np.asarray(innovations.kind)
-    m = (k == MEAS_GPS_POS) | (k == MEAS_GPS_VEL)
-    nis = np.asarray(innovations.nis, dtype=np.float64)[m]
-    s = np.asarray(innovations.sigma, dtype=np.float64).reshape(-1, 3)[m]
-    logdet = np.nansum(2.0 * np.log(np.where(s > 0, s, np.nan)), axis=1)
-    ok = np.isfinite(nis) & np.isfinite(logdet)
-    return float(-0.5 * np.sum(nis[ok] + logdet[ok])), int(ok.sum())
 
 
 def _golden(f, lo, hi, tol):
