@@ -105,7 +105,8 @@ def test_tune_command_writes_a_config_that_round_trips(sim_recording, tmp_path, 
     for key in ("gyro_white_noise_rad_per_sqrt_s", "accel_white_noise_m_per_s_per_sqrt_s",
                 "gyro_bias_instability_rad_per_s", "accel_bias_instability_m_per_s2", "gps_sigma_scale"):
         line = next(x for x in text.splitlines() if x.startswith(key + " "))
-        assert "#" in line and any(s in line for s in ("likelihood", "cross-validation", "default", "static Allan"))
+        assert "#" in line and any(s in line for s in ("likelihood", "cross-validation", "default", "static Allan",
+                                                        "not resolved by the data"))
     doc, _ = load_config(cfg)
     fc = FilterConfig.from_dict(doc)
     for key, v in out["config"]["noise"].items():
@@ -247,8 +248,32 @@ def test_cv_search_goes_on_past_the_largest_factor_while_it_wins():
     best, _ = cv_search(r, {"gyro_bias": 1.0}, "gyro_bias", [(0, 1)] * 5)
     assert best == 4.0 and max(r.tried) == CV_FACTORS[-1]
     r = _FakeRunner(best=1.0)
-    best, _ = cv_search(r, {"gyro_bias": 1.0}, "gyro_bias", [(0, 1)] * 5)
+    rep: dict = {}
+    best, _ = cv_search(r, {"gyro_bias": 1.0}, "gyro_bias", [(0, 1)] * 5, report=rep)
     assert best == 1.0
+    # the starting value is the best and the other factors drift further: resolved
+    assert rep["resolved"] and rep["max_change"] == pytest.approx(3.0)  # factor 8: |log2 8| + 1 = 4 against 1
+
+
+class _FlatRunner(_FakeRunner):
+    """Held-out drift that no factor of the term changes by more than 3 %."""
+
+    def held_out(self, scales, windows):
+        d = 10.0 * (1.0 + 0.03 * np.sin(scales["gyro_bias"]))
+        return {"cv_rms_max_h_m": d, "containment": 1.0, "max_h_per_window_m": [d] * self.n}
+
+
+def test_cv_search_reports_a_term_the_windows_cannot_tell_apart():
+    """Every factor within the 10 % gain of the starting value's drift: the starting value
+    stays and the term is reported as not resolved by the data (and says by how much the
+    drift moved); the tune's source for it says so."""
+    from pipeline.imu.tune import CV_MIN_GAIN, cv_search
+
+    rep: dict = {}
+    best, _ = cv_search(_FlatRunner(best=1.0), {"gyro_bias": 1.0}, "gyro_bias", [(0, 1)] * 5, report=rep)
+    assert best == 1.0
+    assert not rep["resolved"] and rep["max_change"] < CV_MIN_GAIN
+    assert len(rep["factors"]) == len(rep["objective_m"]) >= 5
 
 
 def test_static_allan_config_takes_the_rest_where_it_resolves_a_term():
@@ -346,7 +371,9 @@ def test_nhc_sigma_is_cross_validated_on_a_car_only(sim_recording, tmp_path, cap
     out = json.loads(capsys.readouterr().out)
     assert out["estimated"]["platform"] == "car"
     assert len(out["windows"]) >= 3
-    assert out["sources"]["nhc_sigma_m_per_s"] == "cross-validation"
+    # cross-validated: chosen there, or left where the held-out windows cannot tell it apart
+    src = out["sources"]["nhc_sigma_m_per_s"]
+    assert src == "cross-validation" or src.startswith("left as it was: not resolved by the data"), src
     doc, _ = load_config(cfg)
     start = np.asarray(FilterConfig.from_profile("table2").nhc_sigma_m_per_s, dtype=float)
     np.testing.assert_allclose(doc["filter"]["nhc_sigma_m_per_s"], start * out["scales"]["nhc_sigma"], rtol=1e-5)

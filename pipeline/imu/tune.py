@@ -433,7 +433,7 @@ def static_allan_config(config, static: dict) -> tuple[dict, dict]:
     return {"noise": noise}, sources
 
 
-def cv_search(runner, scales: dict, p: str, windows, floor=None) -> tuple[float, bool]:
+def cv_search(runner, scales: dict, p: str, windows, floor=None, report: dict | None = None) -> tuple[float, bool]:
     """Stage 3 for one bias term ``p``: ``(best scale, floor kept)``.
 
     ``floor`` (per-axis values or None) is the rest's Allan floor, tried first against the
@@ -441,8 +441,15 @@ def cv_search(runner, scales: dict, p: str, windows, floor=None) -> tuple[float,
     factors :data:`CV_FACTORS` of the current scale; while the largest one wins, up to
     :data:`CV_EXTENSIONS` more, each :data:`CV_EXTENSION_STEP` times the last (a start from
     another device's datasheet can be 30-100x too small). A candidate replaces the best only
-    when it beats it (:func:`_cv_better`)."""
+    when it beats it (:func:`_cv_better`).
+
+    ``report`` (a dict, filled when given): ``factors`` tried and their ``objective_m``
+    (:func:`_cv_objective`), and ``resolved``: False when no factor changed the held-out
+    objective by :data:`CV_MIN_GAIN` of the starting one's either way (the windows cannot
+    tell the values apart: the term is not resolved by the data)."""
     best_h, best_s = runner.held_out(scales, windows), scales[p]
+    start_obj = _cv_objective(best_h)
+    tried: list[tuple[float, float]] = []
     kept = False
     if floor is not None:
         base0 = runner.base
@@ -459,6 +466,7 @@ def cv_search(runner, scales: dict, p: str, windows, floor=None) -> tuple[float,
         s = dict(scales)
         s[p] = scales[p] * f
         h = runner.held_out(s, windows)
+        tried.append((float(f), _cv_objective(h)))
         if _cv_better(h, best_h):
             best_h, best_s = h, s[p]
 
@@ -471,6 +479,11 @@ def cv_search(runner, scales: dict, p: str, windows, floor=None) -> tuple[float,
             break
         f *= CV_EXTENSION_STEP
         trial(f)
+    if report is not None:
+        rel = [abs(o - start_obj) / start_obj for _f, o in tried if np.isfinite(o)] if start_obj > 0 else []
+        report.update(factors=[f_ for f_, _o in tried], objective_m=[o for _f, o in tried],
+                      start_objective_m=start_obj, max_change=float(max(rel)) if rel else float("nan"),
+                      resolved=bool(kept or best_s != scales[p] or (rel and max(rel) > CV_MIN_GAIN)))
     return best_s, kept
 
 
@@ -565,6 +578,7 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
     at_edge: dict[str, bool] = {}
     gnss_estimate = None
     rejected: dict[str, float] = {}
+    cv_reports: dict[str, dict] = {}
     runner.deadline = deadline
     try:
         # stage 1b: a bias-instability floor of the rest is tried before the likelihood too,
@@ -638,7 +652,9 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
         if len(windows) >= CV_MIN_WINDOWS:
             for i, p in enumerate(cv_params):
                 say(f"cross-validation: {p}", (n_steps + i) / (n_steps + len(cv_params)))
-                best_s, kept = cv_search(runner, scales, p, windows, bias_floor[p][0] if p in bias_floor else None)
+                cv_reports[p] = {}
+                best_s, kept = cv_search(runner, scales, p, windows, bias_floor[p][0] if p in bias_floor else None,
+                                         report=cv_reports[p])
                 if p in bias_floor:
                     floor_kept[p] = kept or floor_kept.get(p, False)
                 scales[p] = best_s
@@ -670,9 +686,17 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
         sources[_KEYS["gnss_sigma"]] = (f"default: the likelihood's {gnss_estimate:.3g} is below the receiver's own "
                                         "sigmas, which are kept")
     for p in cv_params:
-        sources[_KEYS[p]] = ("cross-validation" if len(windows) >= CV_MIN_WINDOWS else
-                             f"default ({len(windows)} window(s) to withhold GNSS in while moving, "
-                             f"{CV_MIN_WINDOWS} needed: the recording is too short to cross-validate)")
+        rep = cv_reports.get(p)
+        if len(windows) < CV_MIN_WINDOWS:
+            sources[_KEYS[p]] = (f"default ({len(windows)} window(s) to withhold GNSS in while moving, "
+                                 f"{CV_MIN_WINDOWS} needed: the recording is too short to cross-validate)")
+        elif rep and not rep.get("resolved", True):
+            fs = rep.get("factors") or [1.0]
+            sources[_KEYS[p]] = (f"left as it was: not resolved by the data (factors {min(fs):g}-{max(fs):g} of it "
+                                 f"changed the held-out drift by at most {100 * rep['max_change']:.0f} %)")
+            sigmas[p] = None
+        else:
+            sources[_KEYS[p]] = "cross-validation"
     if not is_car:
         sources[_KEYS["nhc_sigma"]] = (f"not used: platform {prep.alignment.get('platform')} (the non-holonomic "
                                        "constraint holds for a car only)")
