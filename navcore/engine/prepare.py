@@ -5,6 +5,8 @@ detector, the initial sigmas.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from navcore.arrays import median
@@ -326,8 +328,6 @@ def _likelihood_time_offset(head_c: ImuData, gps: GpsData, config, mounting: Mou
     the last parabola's curvature (times :data:`TIME_OFFSET_LIK_SIGMA_FACTOR`). ``usable``
     False (the acceleration consistency's estimate is kept) when the likelihood has no
     interior maximum."""
-    import dataclasses
-
     from navcore.metrics import innovation_log_likelihood
 
     out: dict = {"usable": False}
@@ -339,9 +339,10 @@ def _likelihood_time_offset(head_c: ImuData, gps: GpsData, config, mounting: Mou
         out["reason"] = "fewer than 30 fixes in the head"
         return out
     cache: dict[float, float] = {}
-    fixes = [0]
+    fixes = 0
 
     def L(d: float) -> float:
+        nonlocal fixes
         d = round(float(d), 6)
         if d not in cache:
             prep0 = _setup_once(shift_imu(head, d), g, config, mounting, initial)
@@ -355,7 +356,7 @@ def _likelihood_time_offset(head_c: ImuData, gps: GpsData, config, mounting: Mou
                                                   for f in dataclasses.fields(inn)})
                 val, cnt = innovation_log_likelihood(sub)
                 cache[d] = val if cnt >= 30 else -np.inf
-                fixes[0] = max(fixes[0], cnt)
+                fixes = max(fixes, cnt)
         return cache[d]
 
     def parabola(x: list[float], y: list[float]):
@@ -399,7 +400,7 @@ def _likelihood_time_offset(head_c: ImuData, gps: GpsData, config, mounting: Mou
             x3 = [x3[k] - step, x3[k], x3[k] + step]
             y3 = [L(x) for x in x3]
         fit = parabola(x3, y3)
-    out.update(grid_s=sorted(cache), log_likelihood=[cache[k] for k in sorted(cache)], fixes=int(fixes[0]))
+    out.update(grid_s=sorted(cache), log_likelihood=[cache[k] for k in sorted(cache)], fixes=int(fixes))
     if fit is None:
         out["reason"] = "the likelihood is flat at its maximum"
         return out
