@@ -76,12 +76,32 @@ def kit_dirs(kits: Path) -> list[Path]:
     return sorted(d for d in kits.iterdir() if d.is_dir() and all((d / n).is_file() for n in need))
 
 
+def _kit_rpy_matrix(rpy_deg) -> np.ndarray:
+    """The IMU-to-body matrix of the kits' angle convention, ``v_body = Rx(roll) Ry(pitch)
+    Rz(yaw) v_imu`` with ``Rx(a) = [[1,0,0],[0,c,s],[0,-s,c]]``, ``Ry(a) = [[c,0,-s],[0,1,0],
+    [s,0,c]]``, ``Rz(a) = [[c,s,0],[-s,c,0],[0,0,1]]`` (``imu_to_body_convention`` of a kit's
+    meta.json)."""
+    r, p, y = np.radians(np.asarray(rpy_deg, dtype=np.float64).reshape(3))
+    cr, sr, cp, sp, cy, sy = np.cos(r), np.sin(r), np.cos(p), np.sin(p), np.cos(y), np.sin(y)
+    Rx = np.array([[1.0, 0.0, 0.0], [0.0, cr, sr], [0.0, -sr, cr]])
+    Ry = np.array([[cp, 0.0, -sp], [0.0, 1.0, 0.0], [sp, 0.0, cp]])
+    Rz = np.array([[cy, sy, 0.0], [-sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    return Rx @ Ry @ Rz
+
+
 def kit_mounting(meta: dict) -> tuple[list[float], list[float]]:
-    """(--imu-rotation roll, pitch, yaw in deg, --lever-arm) from a kit's meta.json."""
+    """(--imu-rotation roll, pitch, yaw in deg, --lever-arm) from a kit's meta.json: its
+    IMU-to-body matrix (``imu_to_body_matrix``, or ``imu_to_body_rotation`` as a 3 x 3
+    matrix), else its angles (``imu_to_body_rotation_rpy_deg``, or ``imu_to_body_rotation``
+    as three angles) in the kits' convention (:func:`_kit_rpy_matrix`), else identity."""
     from navcore.ins.rotations import euler_from_dcm
 
     C = meta.get("imu_to_body_matrix", meta.get("imu_to_body_rotation"))
-    C = np.eye(3) if C is None else np.asarray(C, dtype=np.float64)
+    if C is not None and np.asarray(C, dtype=np.float64).size == 3:
+        C = _kit_rpy_matrix(C)
+    elif C is None and meta.get("imu_to_body_rotation_rpy_deg") is not None:
+        C = _kit_rpy_matrix(meta["imu_to_body_rotation_rpy_deg"])
+    C = np.eye(3) if C is None else np.asarray(C, dtype=np.float64).reshape(3, 3)
     rpy = [float(np.degrees(x)) for x in euler_from_dcm(C)]
     lever = [float(x) for x in meta.get("antenna_lever_arm_body_frd_m", [0.0, 0.0, 0.0])]
     return rpy, lever

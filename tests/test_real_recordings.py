@@ -624,3 +624,25 @@ def test_nav_pvt_sigmas_from_hacc_vacc_and_carrier_solution(tmp_path):
     np.testing.assert_allclose(s[:, 2], [0.02, 0.2, 4.0, 0.08], rtol=1e-9)
     assert g.sigma_approximated is None or not np.any(g.sigma_approximated)  # the receiver's own
     np.testing.assert_allclose(np.asarray(g.sigma_speed_m_s), 0.03)
+
+
+def test_kit_mounting_from_the_matrix_or_from_the_angles():
+    """A kit's IMU-to-body rotation given as angles only, in the kits' convention
+    ``v_body = Rx(roll) Ry(pitch) Rz(yaw) v_imu`` (passive rotations), gives the same
+    --imu-rotation as its matrix: the walk's (180, 0, -90) deg is body x = -imu y,
+    body y = -imu x, body z = -imu z; a yaw of 90 deg alone is body x = imu y."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import real_data
+
+    cases = (([180.0, 0.0, -90.0], [[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]),
+             ([0.0, 0.0, 90.0], [[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]))
+    lever = [0.0, 0.05, 0.0]
+    for rpy, M in cases:
+        by_matrix, lev = real_data.kit_mounting({"imu_to_body_matrix": M, "antenna_lever_arm_body_frd_m": lever})
+        assert lev == lever
+        for meta in ({"imu_to_body_rotation_rpy_deg": rpy}, {"imu_to_body_rotation": rpy}):
+            by_angles, lev = real_data.kit_mounting(meta)
+            assert lev == [0.0, 0.0, 0.0]
+            d = (np.asarray(by_angles) - np.asarray(by_matrix) + 180.0) % 360.0 - 180.0
+            np.testing.assert_allclose(d, 0.0, atol=1e-9)
+    assert real_data.kit_mounting({})[0] == [0.0, 0.0, 0.0]

@@ -418,3 +418,66 @@ def test_tune_identifies_a_vibrating_accelerometer_from_its_rest(tmp_path):
         ratio = got / want
         assert np.all((ratio > 0.7) & (ratio < 1.3)), (p, ratio, res.sources[tune._KEYS[p]])
     assert "PSD floor" in res.sources[tune._KEYS["accel_white"]]
+
+
+class _LikRunner:
+    """A runner whose log-likelihood of the gyro bias instability (mean over its axes) is
+    flat below ``seen`` and falls steeply above ``truth``, peaking at ``truth``; held-out drift
+    ``drift(value)``."""
+
+    def __init__(self, truth: float, seen: float | None = None, drift=lambda v: 5.0, start=None):
+        self.truth = truth
+        self.seen = truth / 8.0 if seen is None else seen
+        self.drift = drift
+        b = FilterConfig.from_profile("table2")
+        self.base = b.replace(gyro_bias_instability_rad_per_s=np.asarray(start if start is not None else [1e-5] * 3))
+
+    def _value(self, scales):
+        v = np.asarray(self.base.gyro_bias_instability_rad_per_s, dtype=float) * scales["gyro_bias"]
+        return float(np.mean(v)), v
+
+    def likelihood(self, scales):
+        m, _v = self._value(scales)
+        x = math.log2(max(m, self.seen) / self.truth)
+        return -(30.0 * x * x if x > 0 else 3.0 * x * x)
+
+    def held_out(self, scales, windows):
+        m, _v = self._value(scales)
+        d = self.drift(m)
+        return {"cv_rms_max_h_m": d, "containment": 1.0, "max_h_per_window_m": [d] * len(windows)}
+
+
+def test_bias_likelihood_finds_a_gyro_term_the_rest_cannot_resolve():
+    """Stage 2b: a gyro bias instability 40x below its truth is found within 10 % by the
+    likelihood's grid and golden sections, kept when the held-out drift allows it, with its
+    1-sigma; an axis the start leaves at 0 takes the largest of the others first."""
+    from pipeline.imu.tune import bias_likelihood
+
+    truth = 4e-4
+    r = _LikRunner(truth, start=[0.0, 1e-5, 1e-5])
+    scales = {"gyro_bias": 1.0}
+    rep = bias_likelihood(r, scales, "gyro_bias", [(0, 1)] * 5)
+    assert rep["resolved"] and rep["kept"] and rep["filled_axes"] == "x"
+    got = np.asarray(r.base.gyro_bias_instability_rad_per_s) * scales["gyro_bias"]
+    np.testing.assert_allclose(got, truth, rtol=0.1)
+    assert rep["sigma_factor"] is not None and 1.0 < rep["sigma_factor"] < 2.0
+
+
+def test_bias_likelihood_flat_at_an_end_or_contradicted_by_the_windows_keeps_the_start():
+    """A likelihood that does not rise over the grid, one largest at the end of the grid, and
+    an estimate the held-out windows contradict (drift 50 % worse) or cannot check (two
+    windows) all leave the term and the runner's base as they were, and say why."""
+    from pipeline.imu.tune import bias_likelihood
+
+    cases = (
+        (_LikRunner(4e-4, seen=1.0), [(0, 1)] * 5, "flat"),                       # flat everywhere
+        (_LikRunner(2e-3), [(0, 1)] * 5, "end of the range"),                      # truth above the grid (128x)
+        (_LikRunner(4e-4, drift=lambda v: 5.0 if v < 1e-4 else 7.5), [(0, 1)] * 5, "did not hold up"),
+        (_LikRunner(4e-4), [(0, 1)] * 2, "could not be cross-checked"),
+    )
+    for r, windows, why in cases:
+        base0 = r.base
+        scales = {"gyro_bias": 1.0}
+        rep = bias_likelihood(r, scales, "gyro_bias", windows)
+        assert not rep["kept"] and why in rep["reason"], (why, rep)
+        assert scales["gyro_bias"] == 1.0 and r.base is base0

@@ -25,10 +25,19 @@ Three stages, each a source a tuned value can come from (written beside it in th
    must also hold up on the held-out windows of stage 3 (beat the starting values there by
    the rule of :func:`_cv_better`); where they do not, the starting values stay and the
    likelihood's estimate is reported beside them.
+   A bias instability the rest does not resolve (the gyros' always: their instability
+   shows at hundreds of seconds, and a rest at power-on is their warm-up) is estimated the
+   same way, on a grid of factors 1/8-128 refined by golden sections (:func:`bias_likelihood`):
+   the likelihood is flat below what the data can see and falls steeply above the truth.
+   A flat likelihood, or one largest at an end of the grid, is reported as not resolved;
+   the estimate is kept unless the held-out windows drift more than 10 % further with it,
+   and stage 3 leaves it alone (the windows' drift barely depends on a bias term, and the
+   factor that minimizes it over 20 s windows is the one that hedges every model error: on
+   the simulated datasheet drive, 4.6 x the true gyro term and then 2.3 x the true
+   accelerometer term, where the likelihood gave 0.57 x and the rest 1.14 x).
 3. **Cross-validation** (``cross-validation``): GNSS is withheld in windows while moving, as a
-   user's outages would; the bias-instability scales (which the innovations with GNSS
-   barely see), and on a car the non-holonomic constraint's sigma (applied in outages
-   only), that minimize the RMS of the maximum horizontal error inside the windows
+   user's outages would; the bias-instability scales the likelihood did not resolve, and
+   on a car the non-holonomic constraint's sigma (applied in outages only), that minimize the RMS of the maximum horizontal error inside the windows
    against the withheld fixes (a candidate replaces the current values only when it beats
    them by 10 % and in more than half of the windows, and only with at least three windows:
    a shorter recording keeps the starting values; the search goes past the largest factor
@@ -95,6 +104,15 @@ CV_MIN_WINDOWS = 3
 #: Least relative gain of the held-out objective for a candidate to replace the current one
 #: (:func:`_cv_better`).
 CV_MIN_GAIN = 0.1
+
+#: Bias instabilities the likelihood estimates where the rest does not resolve them
+#: (:func:`bias_likelihood`): a coarse grid of factors 2**k, k in BIAS_LOG2_GRID (a start from
+#: another device's defaults can be 30-100x off), then golden sections around the best.
+BIAS_LIKELIHOOD_PARAMS = ("gyro_bias", "accel_bias")
+BIAS_LOG2_GRID = (-3, 7)
+#: Least rise of the log-likelihood over the grid for the term to count as resolved (a
+#: 95 % likelihood-ratio interval is 1.92 wide for one parameter).
+BIAS_LIK_MIN_RISE = 2.0
 
 _KEYS = {
     "gyro_white": "gyro_white_noise_rad_per_sqrt_s",
@@ -212,6 +230,101 @@ def _golden(f, lo, hi, tol):
     fx = cache.setdefault(x, f(x))
     best = min(cache, key=cache.get)
     return best, cache[best], cache
+
+
+def _curvature_factor(cache: dict) -> float | None:
+    """1-sigma of a log2 scale as a factor, from the curvature of ``-L`` (``cache``: log2
+    scale -> -log-likelihood) at its minimum: a parabola through the nearest points; None
+    where the curvature is not positive (flat)."""
+    xs = np.array(sorted(x for x in cache if np.isfinite(cache[x])))
+    if xs.size < 3:
+        return None
+    k = int(np.argmin([cache[x] for x in xs]))
+    k = min(max(k, 1), xs.size - 2)
+    x3, y3 = xs[k - 1:k + 2], np.array([cache[x] for x in xs[k - 1:k + 2]])
+    a = np.polyfit(x3, y3, 2)[0]
+    return float(2.0 ** (1.0 / math.sqrt(2.0 * a))) if a > 0 else None
+
+
+def bias_likelihood(runner, scales: dict, p: str, windows) -> dict:
+    """Stage 2b for a bias instability ``p`` that the rest does not resolve: its maximum-
+    likelihood factor over the GNSS innovations (as for the white noise, Mehra 1972),
+    cross-checked on the held-out windows.
+
+    The log-likelihood is evaluated on the factors ``2**k`` of :data:`BIAS_LOG2_GRID` (it is
+    flat below what the data can see and falls steeply above the truth: on a simulated
+    datasheet drive with every other term true, the gyro term's log-likelihood is within 1.5
+    of its maximum from 1/8 to 1x the truth and 23 below it at 4x), then refined by golden
+    sections within one step of the best. Not resolved: a rise over the grid below
+    :data:`BIAS_LIK_MIN_RISE`, or the best at either end of the grid. An axis the starting
+    configuration leaves at 0 (the paper's Table II names no x-gyro term) takes the largest
+    of the others first: the axes of one triad share their process. The estimate is kept
+    only when the held-out drift with it is no more than :data:`CV_MIN_GAIN` worse than
+    without it (the windows barely see a bias term; they guard against a likelihood that a
+    model error has pulled off), which needs :data:`CV_MIN_WINDOWS` windows.
+
+    When kept, ``scales[p]`` and ``runner.base`` (the filled axes) are updated. Returns a
+    report: the grid's ``factors`` and ``log_likelihood``, ``resolved``, ``kept``, ``factor``
+    (of the starting value, axes filled), ``sigma_factor``, ``filled_axes`` and ``reason``
+    (why not kept).
+    """
+    base0 = runner.base
+    cur = np.broadcast_to(np.asarray(getattr(base0, _KEYS[p]), dtype=float), (3,)).copy()
+    rep: dict = {"resolved": False, "kept": False, "filled_axes": ""}
+    if not np.any(cur > 0):
+        rep["reason"] = "the starting value is 0 on every axis"
+        return rep
+    if np.any(cur <= 0):
+        rep["filled_axes"] = "".join(a for a, c in zip("xyz", cur) if c <= 0)
+        cur = np.where(cur > 0, cur, cur.max())
+    base1 = base0.replace(**{_KEYS[p]: cur})
+
+    def loglik(l2: float) -> float:
+        s = dict(scales)
+        s[p] = scales[p] * 2.0 ** l2
+        return runner.likelihood(s)
+
+    runner.base = base1
+    try:
+        grid = [float(k) for k in range(BIAS_LOG2_GRID[0], BIAS_LOG2_GRID[1] + 1)]
+        vals = {g: loglik(g) for g in grid}
+        rep["factors"] = [2.0 ** g for g in grid]
+        rep["log_likelihood"] = [vals[g] for g in grid]
+        fin = [v for v in vals.values() if np.isfinite(v)]
+        rise = (max(fin) - min(fin)) if fin else 0.0
+        if rise < BIAS_LIK_MIN_RISE:
+            rep["reason"] = (f"flat (it changes by {rise:.2g} over factors "
+                             f"{2.0 ** grid[0]:g}-{2.0 ** grid[-1]:g})")
+            return rep
+        best = max((g for g in grid if np.isfinite(vals[g])), key=lambda g: vals[g])
+        if best in (grid[0], grid[-1]):
+            rep["reason"] = f"largest at the end of the range (factor {2.0 ** best:g})"
+            return rep
+        l2, _f, cache = _golden(lambda x: -loglik(x), best - 1.0, best + 1.0, LOG2_TOL)
+        cache.update({g: -vals[g] for g in grid if abs(g - best) <= 1.0 and np.isfinite(vals[g])})
+        l2 = min(cache, key=cache.get)
+        rep.update(resolved=True, factor=float(2.0 ** l2), sigma_factor=_curvature_factor(cache))
+        if len(windows) < CV_MIN_WINDOWS:
+            rep["reason"] = (f"its factor {2.0 ** l2:.3g} could not be cross-checked ({len(windows)} held-out "
+                             f"window(s), {CV_MIN_WINDOWS} needed)")
+            return rep
+        s_new = dict(scales)
+        s_new[p] = scales[p] * 2.0 ** l2
+        h_new = runner.held_out(s_new, windows)
+        runner.base = base0
+        h_old = runner.held_out(scales, windows)
+        o_new, o_old = _cv_objective(h_new), _cv_objective(h_old)
+        rep.update(held_out_m=float(o_new), held_out_before_m=float(o_old))
+        if not o_new <= (1.0 + CV_MIN_GAIN) * o_old:
+            rep["reason"] = (f"its factor {2.0 ** l2:.3g} did not hold up on the held-out windows "
+                             f"({o_new:.3g} m against {o_old:.3g} m without it)")
+            return rep
+        rep["kept"] = True
+        scales[p] = s_new[p]
+        base0 = base1
+        return rep
+    finally:
+        runner.base = base0
 
 
 # ------------------------------------------------------------------------------- the tune
@@ -579,6 +692,7 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
     gnss_estimate = None
     rejected: dict[str, float] = {}
     cv_reports: dict[str, dict] = {}
+    bias_lik: dict[str, dict] = {}
     runner.deadline = deadline
     try:
         # stage 1b: a bias-instability floor of the rest is tried before the likelihood too,
@@ -615,14 +729,8 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
                 if abs(l2) > 1e-9:
                     scales[p] *= 2.0**l2
                 at_edge[p] = min(l2 - rng[0], rng[1] - l2) < 2 * LOG2_TOL
-                # curvature of -L at the optimum (log2 units): a parabola through the nearest points
-                xs = np.array(sorted(cache))
-                if xs.size >= 3:
-                    k = int(np.argmin([cache[x] for x in xs]))
-                    k = min(max(k, 1), xs.size - 2)
-                    x3, y3 = xs[k - 1:k + 2], np.array([cache[x] for x in xs[k - 1:k + 2]])
-                    a = np.polyfit(x3, y3, 2)[0]
-                    sigmas[p] = float(2.0 ** (1.0 / math.sqrt(2.0 * a))) if a > 0 else None
+                # curvature of -L at the optimum (log2 units)
+                sigmas[p] = _curvature_factor(cache)
         # the GNSS sigmas are never scaled below the receiver's own (or the fix quality's):
         # at 1 Hz the likelihood trades them against the IMU noise, and sigmas below the
         # fixes' real scatter turn clean fixes into rejections; the estimate is reported
@@ -648,9 +756,19 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
                     if scales[p] != 1.0:
                         rejected[p] = scales[p]
                         scales[p] = 1.0
+        # stage 2b: the bias instabilities the rest does not resolve, by their likelihood
+        for p in BIAS_LIKELIHOOD_PARAMS:
+            if p in FLOOR_TERMS and _floor_values(static, p) is not None:
+                continue  # the rest's Allan floor gives it (stage 1), the windows check it (stage 3)
+            say(f"likelihood: {p}", n_steps / (n_steps + len(cv_params)))
+            bias_lik[p] = bias_likelihood(runner, scales, p, windows)
+            if bias_lik[p].get("kept"):
+                sigmas[p] = bias_lik[p].get("sigma_factor")
         # stage 3: cross-validation of the bias terms on the held-out windows
         if len(windows) >= CV_MIN_WINDOWS:
             for i, p in enumerate(cv_params):
+                if bias_lik.get(p, {}).get("kept"):
+                    continue  # estimated by the likelihood, which the windows have checked
                 say(f"cross-validation: {p}", (n_steps + i) / (n_steps + len(cv_params)))
                 cv_reports[p] = {}
                 best_s, kept = cv_search(runner, scales, p, windows, bias_floor[p][0] if p in bias_floor else None,
@@ -687,6 +805,17 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
                                         "sigmas, which are kept")
     for p in cv_params:
         rep = cv_reports.get(p)
+        lik = bias_lik.get(p)
+        if lik is not None and lik.get("kept"):
+            fill = f"; {lik['filled_axes']} first set to the largest axis" if lik["filled_axes"] else ""
+            sig = f" (1-sigma x{lik['sigma_factor']:.3g})" if lik.get("sigma_factor") else ""
+            sources[_KEYS[p]] = (f"likelihood: factor {lik['factor']:.3g} of the start{sig}{fill}; the held-out "
+                                 f"drift {lik['held_out_m']:.3g} m against {lik['held_out_before_m']:.3g} m without it")
+            continue
+        if lik is not None and lik.get("reason"):
+            note = f"; the likelihood: {lik['reason']}"
+        else:
+            note = ""
         if len(windows) < CV_MIN_WINDOWS:
             sources[_KEYS[p]] = (f"default ({len(windows)} window(s) to withhold GNSS in while moving, "
                                  f"{CV_MIN_WINDOWS} needed: the recording is too short to cross-validate)")
@@ -697,6 +826,7 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
             sigmas[p] = None
         else:
             sources[_KEYS[p]] = "cross-validation"
+        sources[_KEYS[p]] += note
     if not is_car:
         sources[_KEYS["nhc_sigma"]] = (f"not used: platform {prep.alignment.get('platform')} (the non-holonomic "
                                        "constraint holds for a car only)")
