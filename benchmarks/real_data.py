@@ -1,7 +1,10 @@
 """Accuracy on the real IMU + GNSS recordings in ``../shared/data/real/`` (one folder a kit).
 
-Each kit holds a raw IMU CSV (``imu.csv``), the receiver's NMEA (``gnss.nmea``, and
-``gnss_outage.nmea`` with no-fix sentences inside the kit's ``outages.json`` windows), a
+Each kit holds a raw IMU CSV (``imu.csv``), the receiver's log (``gnss.nmea``, else
+``gnss.ubx`` or the KF-GINS text ``gnss_1hz.txt``; and its copy with the outages, e.g.
+``gnss_outage.nmea`` with no-fix sentences inside the kit's ``outages.json`` windows; where a
+kit has no such copy of its NMEA or text log, the epochs strictly inside the windows are
+withheld here, :func:`withhold_nmea`), a
 reference trajectory (``reference.txt``), the kit's mounting and lever arm (``meta.json``) and
 KF-GINS's figures on the same data (``kfgins/baseline.json``). For every kit this script does
 what a user does, with the default processing (no ``--config``, no options):
@@ -71,9 +74,100 @@ def _scorer(kits: Path):
     return mod
 
 
+#: A kit's GNSS log, in order of preference, and the name of its copy with the outages.
+GNSS_FILES = {"gnss.nmea": "gnss_outage.nmea", "gnss.ubx": "gnss_outage.ubx", "gnss_1hz.txt": "gnss_1hz_outage.txt"}
+#: NMEA sentences and the field of their UTC time (hhmmss.ss).
+NMEA_TIME_FIELD = {"GGA": 1, "RMC": 1, "GNS": 1, "GST": 1, "ZDA": 1, "GLL": 5, "GBS": 1}
+
+
 def kit_dirs(kits: Path) -> list[Path]:
-    need = ("imu.csv", "gnss.nmea", "gnss_outage.nmea", "outages.json", "reference.txt", "meta.json")
-    return sorted(d for d in kits.iterdir() if d.is_dir() and all((d / n).is_file() for n in need))
+    """The kit folders: an IMU CSV, a GNSS log (:data:`GNSS_FILES`), outage windows, a
+    reference and meta.json."""
+    need = ("imu.csv", "outages.json", "reference.txt", "meta.json")
+    return sorted(d for d in kits.iterdir() if d.is_dir() and all((d / n).is_file() for n in need)
+                  and kit_gnss(d) is not None)
+
+
+def kit_gnss(kit: Path) -> Path | None:
+    """The kit's GNSS log with every fix (the first of :data:`GNSS_FILES` it has)."""
+    return next((kit / n for n in GNSS_FILES if (kit / n).is_file()), None)
+
+
+def _sow_of_tod(tod_gps: float, ref_sow: float) -> float:
+    """The GPS seconds of week of a GPS time of day, on the day nearest ``ref_sow``."""
+    day = math.floor(ref_sow / 86400.0)
+    return min(((day + k) * 86400.0 + tod_gps for k in (-1, 0, 1)), key=lambda x: abs(x - ref_sow))
+
+
+def withhold_nmea(src: Path, dst: Path, windows: list, week: int, ref_sow: float) -> int:
+    """Copy of an NMEA log without the epochs strictly inside a window (``start < t < end``,
+    GPS sow; the kits' outage definition): a sentence with a UTC time (:data:`NMEA_TIME_FIELD`)
+    opens an epoch, the untimed ones (VTG, GSA, GSV, ...) belong to the epoch before them.
+    Returns the epochs withheld."""
+    from pipeline.formats.textlogs import GPS_EPOCH_UNIX_S, WEEK_S, leap_seconds_at_utc
+
+    t_ns = np.array([int((GPS_EPOCH_UNIX_S + week * WEEK_S + ref_sow) * 1e9)], dtype=np.int64)
+    leap = float(np.asarray(leap_seconds_at_utc(t_ns)).reshape(-1)[0])
+    out, drop, last, n, cur = [], False, ref_sow, 0, None
+    for line in src.read_bytes().splitlines(keepends=True):
+        txt = line.decode("ascii", "replace").strip()
+        if txt.startswith("$") and len(txt) > 6:
+            f = txt.split("*")[0].split(",")
+            kind = f[0][3:6] if len(f[0]) >= 6 else ""
+            i = NMEA_TIME_FIELD.get(kind)
+            if i is not None and len(f) > i and len(f[i]) >= 6:
+                try:
+                    hh, mm, ss = int(f[i][0:2]), int(f[i][2:4]), float(f[i][4:])
+                except ValueError:
+                    hh = None
+                if hh is not None:
+                    sow = _sow_of_tod((hh * 3600 + mm * 60 + ss + leap) % 86400.0, last)
+                    last = sow
+                    drop = any(float(w["start"]) < sow < float(w["end"]) for w in windows)
+                    if drop and sow != cur:
+                        n += 1
+                    cur = sow
+        if not drop:
+            out.append(line)
+    dst.write_bytes(b"".join(out))
+    return n
+
+
+def withhold_text(src: Path, dst: Path, windows: list) -> int:
+    """Copy of a KF-GINS GNSS text log (first column GPS sow) without the rows strictly inside
+    a window. Returns the rows withheld."""
+    out, n = [], 0
+    for line in src.read_text().splitlines(keepends=True):
+        f = line.split()
+        try:
+            sow = float(f[0]) if f else None
+        except ValueError:
+            sow = None
+        if sow is not None and any(float(w["start"]) < sow < float(w["end"]) for w in windows):
+            n += 1
+            continue
+        out.append(line)
+    dst.write_text("".join(out))
+    return n
+
+
+def outage_gnss(kit: Path, gnss: Path, windows: list, work: Path, week: int, ref_sow: float, say) -> Path | None:
+    """The GNSS log of the run with the outages: the kit's own copy (:data:`GNSS_FILES`) when
+    it has one, else ``gnss`` with the windows' epochs withheld here (NMEA or KF-GINS text);
+    None for a UBX log without the kit's copy."""
+    own = kit / GNSS_FILES[gnss.name]
+    if own.is_file():
+        return own
+    dst = work / f"{kit.name}.{GNSS_FILES[gnss.name]}"
+    if gnss.suffix == ".nmea":
+        n = withhold_nmea(gnss, dst, windows, week, ref_sow)
+    elif gnss.suffix == ".txt":
+        n = withhold_text(gnss, dst, windows)
+    else:
+        say(f"{kit.name}: {gnss.name} without {own.name}: no outage run (withholding in UBX is not done here)")
+        return None
+    say(f"{kit.name}: {own.name} made from {gnss.name} ({n} epochs withheld in {len(windows)} windows)")
+    return dst
 
 
 def _kit_rpy_matrix(rpy_deg) -> np.ndarray:
@@ -142,11 +236,17 @@ def run_kit(kit: Path, scorer, variants: str, work: Path, say, tune: str | None 
     runs = {}
     cfg_path = None
     tune_info = None
-    for name, gnss in (("outage", "gnss_outage.nmea"), ("all", "gnss.nmea")):
+    gnss_all = kit_gnss(kit)
+    ref_sow = float(meta.get("start_sow", windows[0]["start"] if windows else 0.0))
+    gnss_out = outage_gnss(kit, gnss_all, windows, work, week, ref_sow, say)
+    if gnss_out is None:
+        return {}
+    for name, gnss in (("outage", gnss_out), ("all", gnss_all)):
         rec = work / f"{kit.name}.{name}.mcap"
         nav = work / f"{kit.name}.{name}.nav.mcap"
         t0 = time.perf_counter()
-        ingest_captures(kit / "imu.csv", kit / gnss, rec, imu_rotation_deg=rpy, lever_arm_m=lever)
+        ingest_captures(kit / "imu.csv", gnss, rec, imu_rotation_deg=rpy, lever_arm_m=lever,
+                        gps_week=week if gnss.suffix == ".txt" else None)
         if tune and name == "outage":
             # tuned on the recording a user has (the outage windows' fixes are not in it)
             from pipeline.imu.tune import STATIC_MIN_REST_S, config_toml, tune_recording
@@ -380,7 +480,10 @@ def main(argv=None) -> int:
         work.mkdir(parents=True, exist_ok=True)
         (work / "tuned").mkdir(exist_ok=True)
         for d in dirs:
-            result[d.name] = run_kit(d, scorer, a.variants, work, say)
+            r = run_kit(d, scorer, a.variants, work, say)
+            if not r:
+                continue
+            result[d.name] = r
             if a.tune:
                 result[d.name + " (tuned)"] = run_kit(d, scorer, a.variants, work / "tuned", say, tune="tuned")
                 static = run_kit(d, scorer, a.variants, work / "tuned", say, tune="static")

@@ -646,3 +646,60 @@ def test_kit_mounting_from_the_matrix_or_from_the_angles():
             d = (np.asarray(by_angles) - np.asarray(by_matrix) + 180.0) % 360.0 - 180.0
             np.testing.assert_allclose(d, 0.0, atol=1e-9)
     assert real_data.kit_mounting({})[0] == [0.0, 0.0, 0.0]
+
+
+def test_outage_copy_made_from_a_kit_without_one_matches_the_kits_own(tmp_path):
+    """A kit with no ``gnss_outage.*``: the benchmark withholds the epochs strictly inside the
+    kit's windows itself. From the walk's NMEA (UTC, two sentences an epoch) and its KF-GINS
+    text, the copies keep exactly the epochs the kit's own outage files carry a fix at."""
+    kit = _kit("walk-0827")
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import real_data
+
+    meta = json.loads((kit / "meta.json").read_text())
+    windows = json.loads((kit / "outages.json").read_text())["windows"]
+    week = int(meta["gps_week"])
+
+    def gga_fix_times(path):
+        out = []
+        for line in path.read_text().splitlines():
+            f = line.split(",")
+            if f[0].endswith("GGA") and len(f) > 6 and f[6] not in ("", "0"):
+                out.append(f[1])
+        return out
+
+    n = real_data.withhold_nmea(kit / "gnss.nmea", tmp_path / "o.nmea", windows, week, float(meta["start_sow"]))
+    mine, theirs = gga_fix_times(tmp_path / "o.nmea"), gga_fix_times(kit / "gnss_outage.nmea")
+    assert mine == theirs and n == len(gga_fix_times(kit / "gnss.nmea")) - len(theirs) > 0
+    # no RMC of a withheld epoch is left either
+    rmc = [ln.split(",")[1] for ln in (tmp_path / "o.nmea").read_text().splitlines() if ln.split(",")[0].endswith("RMC")]
+    assert rmc == mine
+    n = real_data.withhold_text(kit / "gnss_1hz.txt", tmp_path / "o.txt", windows)
+    rows = lambda p: [ln for ln in p.read_text().splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    assert rows(tmp_path / "o.txt") == rows(kit / "gnss_1hz_outage.txt") and n > 0
+
+
+def test_real_data_runs_a_kit_without_its_outage_copy(tmp_path, capsys):
+    """``benchmarks/real_data.py`` on a kit that has only its NMEA and the windows: the outage
+    run withholds the fixes itself and drifts as with the kit's own outage file (which has
+    no-fix sentences there instead)."""
+    import shutil
+
+    kit = _kit("walk-0827")
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import real_data
+
+    kits = tmp_path / "kits"
+    (kits / "tools").mkdir(parents=True)
+    shutil.copy(KITS / "tools" / "eval_nav.py", kits / "tools" / "eval_nav.py")
+    for name, drop in (("own", False), ("bare", True)):
+        d = kits / name
+        d.mkdir()
+        for f in ("imu.csv", "gnss.nmea", "gnss_outage.nmea", "outages.json", "reference.txt", "meta.json"):
+            if not (drop and f == "gnss_outage.nmea"):
+                shutil.copy(kit / f, d / f)
+    assert real_data.main(["--kits", str(kits), "--variants", "ekf15", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)["kits"]
+    own, bare = doc["own"]["variants"]["ekf15"], doc["bare"]["variants"]["ekf15"]
+    assert bare["rms_of_max_h_m"] == pytest.approx(own["rms_of_max_h_m"], rel=0.02)
+    assert bare["h_rms_gnss_m"] == pytest.approx(own["h_rms_gnss_m"], rel=1e-6)
