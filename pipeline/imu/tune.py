@@ -253,7 +253,7 @@ def bias_likelihood(runner, scales: dict, p: str, windows) -> dict:
 
     The log-likelihood is evaluated on the factors ``2**k`` of :data:`BIAS_LOG2_GRID` (it is
     flat below what the data can see and falls steeply above the truth: on a simulated
-    datasheet drive with every other term true, the gyro term's log-likelihood is within 1.5
+    datasheet drive with every other term true, the gyro term's log-likelihood is within 1.9
     of its maximum from 1/8 to 1x the truth and 23 below it at 4x), then refined by golden
     sections within one step of the best. Not resolved: a rise over the grid below
     :data:`BIAS_LIK_MIN_RISE`, or the best at either end of the grid. An axis the starting
