@@ -52,7 +52,7 @@ configuration's held-out drift (:func:`static_allan_config`). A ROS 2 bag is tun
 ``insgps process`` reads it (:func:`tune_input`).
 
 Default processing: ``insgps process`` without a configuration does not tune (a tune runs
-the filter some 50-90 times: ~4 s for 10 minutes of 64 Hz data, ``benchmarks/bench_tune.py``); it takes the generic
+the filter some 100-120 times: ~6 s for 10 minutes of 64 Hz data, ``benchmarks/bench_tune.py``); it takes the generic
 consumer-MEMS defaults with the white noise measured at rest. ``insgps tune run.mcap -o
 imu.toml`` once per IMU, then ``insgps process --config imu.toml`` on its recordings.
 """
