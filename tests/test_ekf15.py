@@ -479,3 +479,34 @@ def test_gps_error_state_layout_and_initial_covariance():
         FilterConfig.from_profile("table2", gps_error_states=True)
     with pytest.raises(ValueError, match="gps_error_correlated_fraction"):
         FilterConfig.from_profile("table2", gps_error_correlated_fraction=1.0)
+
+
+def test_levelling_ties_the_tilt_to_the_accelerometer_biases():
+    """A levelling at rest cannot tell a horizontal accelerometer bias from a tilt: the
+    initial covariance ties them so that the horizontal velocity error rate of the filter's
+    own error model (``F`` at rest, ``-[f_n x] psi + C_nb b_a``) starts with the levelling's
+    scatter only, whatever the attitude; uncoupled, the biases' full sigma shows there."""
+    from navcore.filters.ekf15 import initial_covariance, levelling_coupled_covariance, state_layout
+    from navcore.filters.ekf15_model import IV
+    from navcore.ins.earth import normal_gravity
+
+    cfg = FilterConfig.generic_mems()
+    layout, _ige = state_layout(True, False)
+    lat, h = np.radians(45.0), 200.0
+    g = float(normal_gravity(lat, h))
+    lev = np.radians(0.1)
+    for rpy in ((0.0, 0.0, 0.0), (4.0, 11.0, -92.0), (-1.0, 0.5, 158.0)):
+        C = dcm_from_euler(*np.radians(rpy))
+        P0 = initial_covariance(cfg, {"att_rad": np.array([lev, lev, np.pi])})
+        P = levelling_coupled_covariance(P0, layout, C, g)
+        F = error_model_F(lat, h, np.zeros(3), C, np.array([0.0, 0.0, -g]), np.inf, np.inf)
+        n = F.shape[1]
+        M = F[IV:IV + 2, :]
+        rate = M @ P[:n, :n] @ M.T
+        np.testing.assert_allclose(rate, (g * lev) ** 2 * np.eye(2), rtol=1e-6, atol=1e-12)
+        rate0 = M @ P0[:n, :n] @ M.T
+        assert np.all(np.diag(rate0) > 50 * (g * lev) ** 2)
+        # a valid covariance, the tilt now as uncertain as the biases make it
+        assert np.all(np.linalg.eigvalsh(P) > -1e-15)
+        tilt = np.sqrt(np.diag(P)[layout[3]:layout[3] + 2])
+        assert np.all(tilt > 0.5 * cfg.accel_bias_sigma_m_per_s2 / g)

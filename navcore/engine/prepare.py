@@ -609,6 +609,8 @@ def _setup_once(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting
         accel_bias_m_per_s2=np.asarray(al["accel_bias_m_per_s2"], dtype=np.float64),
         heading_known=heading_known, heading_sigma_rad=float(hdg_sigma),
         gps_velocity_lag_s=float(al.get("gps_velocity_lag_s", 0.0)),
+        # levelled on a rest: the tilt errors are the accelerometer biases over g
+        levelled_at_rest=bool(al["rest_found"]) and moving is None,
     )
     if al["rest_found"] and "tilt_sigma_rad" not in initial:
         scatter = rest_mean_scatter(head_c, al["rest_start_s"], al["rest_end_s"])

@@ -323,6 +323,35 @@ def initial_covariance(config, sigmas: dict | None = None, gps_error_states: boo
     return P0
 
 
+def levelling_coupled_covariance(P0: np.ndarray, layout: np.ndarray, C_nb: np.ndarray, g: float) -> np.ndarray:
+    """``P0`` with the tilt errors of a levelling at rest tied to the accelerometer biases.
+
+    Levelling on a rest makes the INS specific force match the measured one: the horizontal
+    velocity error rate ``-[f_n x] psi + C_nb b_a`` (module doc) is zero at the start, with
+    ``f_n = (0, 0, -g)``: ``psi_N = -(C_nb b_a)_E / g``, ``psi_E = (C_nb b_a)_N / g``. A
+    bias the levelling cannot see is a tilt error of the same size (0.3 m/s^2: 1.75 deg),
+    and the two cancel until the vehicle turns (Groves 2013, §14.2.1: the levelling's
+    attitude error is the accelerometer bias over g). Independent initial sigmas claim the
+    levelling's own scatter for the tilt; this adds ``A P_bb A^T`` to the tilt block and the
+    cross terms ``A P_bb``, ``A`` the map above. Unchanged without tilt or accelerometer-bias
+    states."""
+    from navcore.filters.kalman import L_ACCEL, L_ATT, L_NATT
+
+    ia, ib = int(layout[L_ATT]), int(layout[L_ACCEL])
+    if ia < 0 or ib < 0 or int(layout[L_NATT]) < 2:
+        return P0
+    A = np.zeros((2, 3))
+    A[0] = -np.asarray(C_nb, dtype=float)[1] / g
+    A[1] = np.asarray(C_nb, dtype=float)[0] / g
+    P = np.array(P0, dtype=float, copy=True)
+    Pbb = P[ib:ib + 3, ib:ib + 3]
+    Pab = A @ Pbb
+    P[ia:ia + 2, ia:ia + 2] += Pab @ A.T
+    P[ia:ia + 2, ib:ib + 3] = Pab
+    P[ib:ib + 3, ia:ia + 2] = Pab.T
+    return P
+
+
 def process_noise_psd(config) -> np.ndarray:
     """PSDs of ``w = [w_g, w_a, w_bg, w_ba]`` (12,) from the configuration's Allan terms
     (:class:`~navcore.filters.config.FilterConfig` conventions)."""
@@ -431,6 +460,12 @@ def run_ekf15_full(
                      and config.gps_error_correlated_fraction > 0.0)
     layout, ige = state_layout(bool(config.scale_factor_states), with_gerr)
     P0 = initial_covariance(config, sig, gps_error_states=with_gerr)
+    if bool(_attr(initial, "levelled_at_rest", default=False)):
+        from navcore.ins.earth import normal_gravity
+        from navcore.ins.rotations import dcm_from_quat
+
+        g = float(normal_gravity(float(_attr(initial, "lat")), float(_attr(initial, "h", "height_m"))))
+        P0 = levelling_coupled_covariance(P0, layout, dcm_from_quat(q0 / np.linalg.norm(q0)), g)
     # bias states: random walks driven by the Gauss-Markov PSD (module doc, "bias model")
     tau = np.inf if bias_random_walk else float(config.bias_correlation_time_s)
     gates = chi2_thresholds(float(config.gate_probability), 15)

@@ -458,6 +458,18 @@ def ekf15_kernel(t, dth, dvel, dts,
                         # velocity updates have kept it
                         q[:] = quat_normalize(quat_mult(quat_from_rotvec(-rv), q))
                         C_nb = dcm_from_quat(q)
+                        # the tilt errors are tied to the body (the levelling's to the
+                        # accelerometer biases): their N, E components turn with the attitude,
+                        # psi_h <- R(-dyaw) psi_h
+                        cz, sz = np.cos(dyaw), np.sin(dyaw)
+                        for j in range(nx):
+                            a0, a1 = P[IA, j], P[IA + 1, j]
+                            P[IA, j] = cz * a0 + sz * a1
+                            P[IA + 1, j] = -sz * a0 + cz * a1
+                        for i in range(nx):
+                            a0, a1 = P[i, IA], P[i, IA + 1]
+                            P[i, IA] = cz * a0 + sz * a1
+                            P[i, IA + 1] = -sz * a0 + cz * a1
                         sig_h = max(sv[0], sv[1]) / speed
                         for i in range(nx):
                             P[yaw_idx, i] = 0.0
