@@ -679,10 +679,12 @@ def test_outage_copy_made_from_a_kit_without_one_matches_the_kits_own(tmp_path):
     assert rows(tmp_path / "o.txt") == rows(kit / "gnss_1hz_outage.txt") and n > 0
 
 
-def test_real_data_runs_a_kit_without_its_outage_copy(tmp_path, capsys):
-    """``benchmarks/real_data.py`` on a kit that has only its NMEA and the windows: the outage
-    run withholds the fixes itself and drifts as with the kit's own outage file (which has
-    no-fix sentences there instead)."""
+@pytest.mark.parametrize("gnss,outage", [("gnss.nmea", "gnss_outage.nmea"), ("gnss_1hz.txt", "gnss_1hz_outage.txt")])
+def test_real_data_runs_a_kit_without_its_outage_copy(tmp_path, capsys, gnss, outage):
+    """``benchmarks/real_data.py`` on a kit that has only its NMEA (or only its KF-GINS
+    text: position-only) and the windows: the outage run withholds the fixes itself and
+    drifts as with the kit's own outage file (the NMEA one has no-fix sentences there
+    instead)."""
     import shutil
 
     kit = _kit("walk-0827")
@@ -695,8 +697,8 @@ def test_real_data_runs_a_kit_without_its_outage_copy(tmp_path, capsys):
     for name, drop in (("own", False), ("bare", True)):
         d = kits / name
         d.mkdir()
-        for f in ("imu.csv", "gnss.nmea", "gnss_outage.nmea", "outages.json", "reference.txt", "meta.json"):
-            if not (drop and f == "gnss_outage.nmea"):
+        for f in ("imu.csv", gnss, outage, "outages.json", "reference.txt", "meta.json"):
+            if not (drop and f == outage):
                 shutil.copy(kit / f, d / f)
     assert real_data.main(["--kits", str(kits), "--variants", "ekf15", "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)["kits"]
