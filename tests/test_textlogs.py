@@ -148,3 +148,44 @@ def test_csv_accel_unit_names_win_and_silent_nonsense_is_noted():
                           options={"time_base": "s"})
     assert zeros.report["options"]["accel_unit"] == "m/s2"
     assert "neither g nor m/s^2" in zeros.report["options_detected"]["accel_unit"]
+
+
+def _imu_csv(rows) -> bytes:
+    return ("t,gx,gy,gz,ax,ay,az\n" + "".join(f"{t:.3f},{g},0,0,0,0,9.8\n" for t, g in rows)).encode()
+
+
+def test_csv_repeated_and_out_of_order_rows_are_dropped_and_counted():
+    """A logger's glitches: exact repeats of the row before (dropped, counted), a row at a
+    time already seen with other values, one stamped in the future (only that row is
+    dropped, not the ones after it) and one stamped in the past; the kept times increase and
+    the rates are integrated over the kept rows' steps."""
+    clean = [(10.0 + 0.01 * k, 0.1 * k) for k in range(300)]
+    rows = []
+    for k, r in enumerate(clean):
+        rows.append(r)
+        if k % 3 == 0:
+            rows.append(r)                      # read twice
+    rows.insert(50, (10.0 + 0.01 * 200, 9.0))  # stamped 1.5 s ahead
+    rows.insert(120, (10.0 + 0.01 * 20, 8.0))  # stamped 0.8 s behind
+    rows.insert(200, (rows[199][0], 7.0))      # the time of the row before, other values
+    d = parse_imu_csv(_imu_csv(rows), options={"time_base": "s"})
+    assert d.report["repeated_rows_dropped"] == 100
+    assert d.report["same_time_rows_dropped"] + d.report["out_of_order_rows_dropped"] == 3
+    assert np.all(np.diff(d.t_ns) > 0) and d.t_ns.size == 300
+    np.testing.assert_array_equal(d.t_ns, np.round(np.array([t for t, _g in clean]) * 1e9).astype(np.int64))
+    # the rows kept are the clean ones, except possibly the same-time row's twin
+    assert np.count_nonzero(np.abs(d.dtheta[1:, 0] / d.dt_s[1:] - [g for _t, g in clean[1:]]) > 1e-9) <= 1
+    ok = parse_imu_csv(_imu_csv(clean), options={"time_base": "s"})
+    assert "repeated_rows_dropped" not in ok.report
+
+
+def test_csv_many_rows_out_of_order_are_an_error_with_the_line():
+    """More rows out of time order than a logger's glitch (1 %): an unsorted or mixed file,
+    refused with the first such row's line."""
+    rows = [(10.0 + 0.01 * k, 0.0) for k in range(100)]
+    rows[40], rows[41] = rows[41], rows[40]
+    rows[60], rows[61] = rows[61], rows[60]
+    with pytest.raises(InputFormatError, match=r"line 4[23]: time does not increase"):
+        parse_imu_csv(_imu_csv(rows), options={"time_base": "s"})
+    with pytest.raises(InputFormatError, match="does not increase"):
+        parse_kfgins_imu(b"2 0 0 0 0 0 0\n1 0 0 0 0 0 0\n", gps_week=2100)

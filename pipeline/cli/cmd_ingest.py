@@ -53,6 +53,11 @@ def _summary(report: dict) -> str:
     lines.append(f"IMU  {imu['format']}: {st.get('count', 0)} samples, "
                  f"{_fmt_time(st.get('time_start_ns'))} .. {_fmt_time(st.get('time_end_ns'))}, "
                  f"{st.get('span_s', 0.0):.1f} s, gaps {st.get('n_gaps', 0)}")
+    dropped = [(imu.get(k, 0), what) for k, what in (("repeated_rows_dropped", "repeats of the row before"),
+                                                      ("same_time_rows_dropped", "at a time already seen"),
+                                                      ("out_of_order_rows_dropped", "out of time order"))]
+    if any(n for n, _w in dropped):
+        lines.append("     rows dropped: " + ", ".join(f"{n} {w}" for n, w in dropped if n))
     if imu["format"] == "bp3010":
         lines.append(
             "     bytes {bytes_read}, frames ok {frames_ok}, checksum failures {checksum_failures}, "

@@ -145,6 +145,79 @@ def _data_line_number(data: bytes, row: int) -> int:
     return 0
 
 
+#: Largest share of an IMU log's rows that may repeat a time with other values or go back
+#: in time (dropped, reported); more is not a logger's glitch but a mixed or unsorted file.
+IMU_TIME_GLITCH_MAX_FRACTION = 0.01
+
+
+def _longest_increasing(t: np.ndarray) -> np.ndarray:
+    """Mask of a longest strictly increasing subsequence of ``t`` (patience sorting,
+    O(n log n)): the fewest rows to drop for the times to increase."""
+    import bisect
+
+    n = t.size
+    tails: list[int] = []      # tails[k]: the value ending the best run of length k + 1
+    tail_idx: list[int] = []
+    prev = np.full(n, -1, np.int64)
+    for i in range(n):
+        v = int(t[i])
+        k = bisect.bisect_left(tails, v)
+        if k == len(tails):
+            tails.append(v)
+            tail_idx.append(i)
+        else:
+            tails[k] = v
+            tail_idx[k] = i
+        prev[i] = tail_idx[k - 1] if k > 0 else -1
+    keep = np.zeros(n, bool)
+    i = tail_idx[-1] if tail_idx else -1
+    while i >= 0:
+        keep[i] = True
+        i = int(prev[i])
+    return keep
+
+
+def _drop_repeated_rows(t_ns: np.ndarray, values: np.ndarray, path, data: bytes,
+                        header_rows: int = 0) -> tuple[np.ndarray, dict]:
+    """The rows of an IMU log to keep, and what was dropped.
+
+    Loggers that poll a sensor faster than it samples write the same sample again (the
+    walk kit's logger: 34 % of its lines), and a buffered or threaded logger can write a row
+    out of order or stamp one wrongly. An exact repeat of the row before it (time and
+    values) is dropped and counted. Where the times still do not increase, the fewest rows
+    are dropped that make them increase (a longest increasing subsequence: one row stamped
+    in the future costs that row, not the rows after it), counted as repeating a time with
+    other values or out of order; more of those than :data:`IMU_TIME_GLITCH_MAX_FRACTION`
+    of the rows is an error naming the first one's line (``header_rows``: lines before the
+    first data row that count as data lines, the CSV header). Returns ``(keep mask,
+    {"repeated_rows_dropped", "same_time_rows_dropped", "out_of_order_rows_dropped"})``,
+    the dict empty when nothing was dropped."""
+    t = np.asarray(t_ns, np.int64)
+    n = t.size
+    if n < 2 or np.all(np.diff(t) > 0):
+        return np.ones(n, bool), {}
+    v = np.asarray(values)
+    rep = np.r_[False, (t[1:] == t[:-1]) & np.all(v[1:] == v[:-1], axis=1)]
+    keep = ~rep
+    idx = np.flatnonzero(keep)
+    if not np.all(np.diff(t[idx]) > 0):
+        inc = _longest_increasing(t[idx])
+        keep[idx[~inc]] = False
+    glitch = np.flatnonzero(~keep & ~rep)
+    kept_t = t[keep]
+    same = np.isin(t[glitch], kept_t)
+    n_same = int(np.count_nonzero(same))
+    n_back = int(glitch.size - n_same)
+    if glitch.size > IMU_TIME_GLITCH_MAX_FRACTION * n:
+        first = int(glitch[0])
+        what = "repeats the time of another row with other values" if same[0] else "is out of time order"
+        raise InputFormatError(f"time does not increase: this row {what} ({glitch.size} such rows of {n}, "
+                               f"more than {100 * IMU_TIME_GLITCH_MAX_FRACTION:g} %)", path=path,
+                               line=_data_line_number(data, first + header_rows))
+    return keep, {"repeated_rows_dropped": int(np.count_nonzero(rep)), "same_time_rows_dropped": n_same,
+                  "out_of_order_rows_dropped": n_back}
+
+
 def _check_time(t_ns: np.ndarray, path) -> dict:
     dt = np.diff(t_ns)
     if dt.size and np.any(dt <= 0):
@@ -211,7 +284,11 @@ def parse_kfgins_imu(data: bytes, *, path=None, gps_week: int | None = None) -> 
     """KF-GINS IMU text (module docstring) -> increments with UTC times."""
     a = _numeric_table(data, path, (7,))
     t_ns = gps_to_utc_ns(_need_week(gps_week, path), a[:, 0])
+    keep, dropped = _drop_repeated_rows(t_ns, a[:, 1:], path, data)
+    if not keep.all():
+        a, t_ns = a[keep], t_ns[keep]
     rep = _check_time(t_ns, path)
+    rep.update(dropped)
     rep.update(format="kfgins-imu", gps_week=int(gps_week), gps_minus_utc_s=int(leap_seconds_at_utc(t_ns[0])))
     return TextImu(t_ns=t_ns, dtheta=a[:, 1:4].copy(), dv=a[:, 4:7].copy(), dt_s=_with_dt(t_ns), report=rep)
 
@@ -428,7 +505,11 @@ def parse_imu_csv(data: bytes, *, path=None, options: dict | None = None, gps_we
         t_ns = np.round(t_f * 1e9).astype(np.int64)
     else:
         t_ns = gps_to_utc_ns(_need_week(gps_week, path), np.array(t_raw, np.float64))
+    keep, dropped = _drop_repeated_rows(t_ns, a, path, data, header_rows=1)
+    if not keep.all():
+        a, t_ns = a[keep], t_ns[keep]
     rep = _check_time(t_ns, path)
+    rep.update(dropped)
     g = a[:, :3] * (DEG_TO_RAD if opt["gyro_unit"] == "deg/s" else 1.0)
     f = a[:, 3:] * (G_TO_M_PER_S2 if opt["accel_unit"] == "g" else 1.0)
     dt = _with_dt(t_ns)
