@@ -189,3 +189,9 @@ def test_csv_many_rows_out_of_order_are_an_error_with_the_line():
         parse_imu_csv(_imu_csv(rows), options={"time_base": "s"})
     with pytest.raises(InputFormatError, match="does not increase"):
         parse_kfgins_imu(b"2 0 0 0 0 0 0\n1 0 0 0 0 0 0\n", gps_week=2100)
+
+
+def test_kfgins_gnss_repeated_epochs_are_dropped():
+    row = "100.0 30.5 114.25 20.0 0.1 0.2 0.3\n"
+    g = parse_kfgins_gnss((row + row + "101.0 30.5 114.25 20.0 0.1 0.2 0.3\n").encode(), gps_week=2200)
+    assert g.t_ns.size == 2 and g.report["repeated_rows_dropped"] == 1

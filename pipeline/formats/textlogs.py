@@ -297,7 +297,11 @@ def parse_kfgins_gnss(data: bytes, *, path=None, gps_week: int | None = None) ->
     """KF-GINS GNSS text (module docstring) -> fixes with UTC times."""
     a = _numeric_table(data, path, (7, 13))
     t_ns = gps_to_utc_ns(_need_week(gps_week, path), a[:, 0])
+    keep, dropped = _drop_repeated_rows(t_ns, a[:, 1:], path, data)
+    if not keep.all():
+        a, t_ns = a[keep], t_ns[keep]
     rep = _check_time(t_ns, path)
+    rep.update(dropped)
     rep.update(format="kfgins-gnss", gps_week=int(gps_week), gps_minus_utc_s=int(leap_seconds_at_utc(t_ns[0])))
     n = a.shape[0]
     if a.shape[1] == 13:
