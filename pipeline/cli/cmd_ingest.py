@@ -53,11 +53,7 @@ def _summary(report: dict) -> str:
     lines.append(f"IMU  {imu['format']}: {st.get('count', 0)} samples, "
                  f"{_fmt_time(st.get('time_start_ns'))} .. {_fmt_time(st.get('time_end_ns'))}, "
                  f"{st.get('span_s', 0.0):.1f} s, gaps {st.get('n_gaps', 0)}")
-    dropped = [(imu.get(k, 0), what) for k, what in (("repeated_rows_dropped", "repeats of the row before"),
-                                                      ("same_time_rows_dropped", "at a time already seen"),
-                                                      ("out_of_order_rows_dropped", "out of time order"))]
-    if any(n for n, _w in dropped):
-        lines.append("     rows dropped: " + ", ".join(f"{n} {w}" for n, w in dropped if n))
+    lines += _dropped_rows(imu)
     if imu["format"] == "bp3010":
         lines.append(
             "     bytes {bytes_read}, frames ok {frames_ok}, checksum failures {checksum_failures}, "
@@ -80,6 +76,7 @@ def _summary(report: dict) -> str:
                          f"{g['checksum_failures']}, NAV-PVT {g['nav_pvt']}")
         else:
             lines.append(f"GPS  {g['format']}: {g.get('rows', 0)} rows")
+            lines += _dropped_rows(g)
     gs = report["gps_stream"]
     lines.append(f"GPS  {gs.get('count', 0)} epochs, {_fmt_time(gs.get('time_start_ns'))} .. "
                  f"{_fmt_time(gs.get('time_end_ns'))}, gaps {gs.get('n_gaps', 0)} "
@@ -90,6 +87,16 @@ def _summary(report: dict) -> str:
     m = report["messages"]
     lines.append("channels: " + ", ".join(f"{k} {v}" for k, v in m.items()))
     return "\n".join(lines)
+
+
+def _dropped_rows(rep: dict) -> list[str]:
+    """The text log rows the parser dropped (``pipeline.formats.textlogs._drop_repeated_rows``)."""
+    dropped = [(rep.get(k, 0), what) for k, what in (("repeated_rows_dropped", "repeats of the row before"),
+                                                     ("same_time_rows_dropped", "at a time already seen"),
+                                                     ("out_of_order_rows_dropped", "out of time order"))]
+    if not any(n for n, _w in dropped):
+        return []
+    return ["     rows dropped: " + ", ".join(f"{n} {w}" for n, w in dropped if n)]
 
 
 def _clock_lines(report: dict) -> list[str]:
