@@ -25,10 +25,14 @@ Three stages, each a source a tuned value can come from (written beside it in th
    must also hold up on the held-out windows of stage 3 (beat the starting values there by
    the rule of :func:`_cv_better`); where they do not, the starting values stay and the
    likelihood's estimate is reported beside them.
-   A bias instability the rest does not resolve (the gyros' always: their instability
-   shows at hundreds of seconds, and a rest at power-on is their warm-up) is estimated the
-   same way, on a grid of factors 1/8-128 refined by golden sections (:func:`bias_likelihood`):
-   the likelihood is flat below what the data can see and falls steeply above the truth.
+   Where the starting configuration is not this device's (stage 1 raised its white noise: it
+   came from another IMU's defaults), a bias instability the rest does not resolve (the
+   gyros' always: their instability shows at hundreds of seconds, and a rest at power-on is
+   their warm-up) is estimated the same way, on a grid of factors 1/8-128 refined by golden
+   sections (:func:`bias_likelihood`): the likelihood is flat below what the data can see and
+   falls steeply above the truth. It is a noisy estimator over a recording of minutes: on the
+   simulator's ``table2`` drives, whose starting values are the truth, it moved them 2-4 x
+   (log-likelihood gains of 5-22), so a starting configuration that fits the device stays.
    A flat likelihood, or one largest at an end of the grid, is reported as not resolved;
    the estimate is kept unless the held-out windows drift more than 10 % further with it,
    and stage 3 leaves it alone (the windows' drift barely depends on a bias term, and the
@@ -756,8 +760,9 @@ def tune_prepared(prep, *, budget_s: float | None = None, progress: Callable[[st
                     if scales[p] != 1.0:
                         rejected[p] = scales[p]
                         scales[p] = 1.0
-        # stage 2b: the bias instabilities the rest does not resolve, by their likelihood
-        for p in BIAS_LIKELIHOOD_PARAMS:
+        # stage 2b: the bias instabilities the rest does not resolve, by their likelihood, where
+        # the starting configuration is not this device's (stage 1 raised its white noise)
+        for p in BIAS_LIKELIHOOD_PARAMS if floor else ():
             if p in FLOOR_TERMS and _floor_values(static, p) is not None:
                 continue  # the rest's Allan floor gives it (stage 1), the windows check it (stage 3)
             say(f"likelihood: {p}", n_steps / (n_steps + len(cv_params)))
