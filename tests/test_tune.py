@@ -113,6 +113,10 @@ def test_tune_command_writes_a_config_that_round_trips(sim_recording, tmp_path, 
         if isinstance(v, list):
             np.testing.assert_allclose(getattr(fc, key), v, rtol=1e-5)
     assert out["runs"] > 10 and len(out["windows"]) >= 1
+    # the start (Table II) is this device's: its white noise stands at rest, and the bias
+    # terms are not moved by the likelihood (a noisy estimator over minutes)
+    for key in ("gyro_bias_instability_rad_per_s", "accel_bias_instability_m_per_s2"):
+        assert not out["sources"][key].startswith("likelihood"), out["sources"][key]
     assert np.isfinite(out["before"]["cv_rms_max_h_m"]) and np.isfinite(out["after"]["cv_rms_max_h_m"])
     # the search keeps a candidate only when it lowers the held-out drift
     assert out["after"]["cv_rms_max_h_m"] <= out["before"]["cv_rms_max_h_m"] * 1.05
@@ -393,7 +397,8 @@ def test_tune_identifies_a_vibrating_accelerometer_from_its_rest(tmp_path):
     accelerometers' bias instability reached by tau = 0.07 s): the rest's PSD floor gives
     the white noise that its Allan fit does not resolve, and the rest's bias-instability
     floor, tried before the likelihood, keeps the likelihood from inflating the white noise
-    in its place (before: 0.026 x, then 24.6 x the true white noise)."""
+    in its place (before: 0.026 x, then 24.6 x the true white noise); the gyro bias
+    instability comes from the likelihood, within a factor of 2 of the truth."""
     from navcore.engine.prepare import prepare
     from pipeline.formats.ingest import ingest_captures
     from pipeline.imu import tune
@@ -418,6 +423,12 @@ def test_tune_identifies_a_vibrating_accelerometer_from_its_rest(tmp_path):
         ratio = got / want
         assert np.all((ratio > 0.7) & (ratio < 1.3)), (p, ratio, res.sources[tune._KEYS[p]])
     assert "PSD floor" in res.sources[tune._KEYS["accel_white"]]
+    # the start (Table II) is another device's: the gyro bias instability, which neither the
+    # rest nor the held-out windows resolve, comes from the likelihood (start: 0.015 x the truth)
+    got = np.asarray(res.config["noise"][tune._KEYS["gyro_bias"]], dtype=float)
+    ratio = got / np.asarray(true.gyro_bias_instability_rad_per_s, dtype=float)
+    assert res.sources[tune._KEYS["gyro_bias"]].startswith("likelihood")
+    assert np.all((ratio > 0.5) & (ratio < 2.0)), ratio
 
 
 class _LikRunner:
