@@ -3,8 +3,8 @@
 Each kit holds a raw IMU CSV (``imu.csv``), the receiver's log (``gnss.nmea``, else
 ``gnss.ubx`` or the KF-GINS text ``gnss_1hz.txt``; and its copy with the outages, e.g.
 ``gnss_outage.nmea`` with no-fix sentences inside the kit's ``outages.json`` windows; where a
-kit has no such copy of its NMEA or text log, the epochs strictly inside the windows are
-withheld here, :func:`withhold_nmea`), a
+kit has no such copy of its log, the epochs strictly inside the windows are withheld here,
+:func:`withhold_nmea`, :func:`withhold_ubx`, :func:`withhold_text`), a
 reference trajectory (``reference.txt``), the kit's mounting and lever arm (``meta.json``) and
 KF-GINS's figures on the same data (``kfgins/baseline.json``). For every kit this script does
 what a user does, with the default processing (no ``--config``, no options):
@@ -99,37 +99,81 @@ def _sow_of_tod(tod_gps: float, ref_sow: float) -> float:
     return min(((day + k) * 86400.0 + tod_gps for k in (-1, 0, 1)), key=lambda x: abs(x - ref_sow))
 
 
-def withhold_nmea(src: Path, dst: Path, windows: list, week: int, ref_sow: float) -> int:
-    """Copy of an NMEA log without the epochs strictly inside a window (``start < t < end``,
-    GPS sow; the kits' outage definition): a sentence with a UTC time (:data:`NMEA_TIME_FIELD`)
-    opens an epoch, the untimed ones (VTG, GSA, GSV, ...) belong to the epoch before them.
-    Returns the epochs withheld."""
-    from pipeline.formats.textlogs import GPS_EPOCH_UNIX_S, WEEK_S, leap_seconds_at_utc
+class _NmeaWithholder:
+    """Line by line, whether an NMEA sentence belongs to an epoch strictly inside a window
+    (``start < t < end``, GPS sow; the kits' outage definition): a sentence with a UTC time
+    (:data:`NMEA_TIME_FIELD`) opens an epoch, the untimed ones (VTG, GSA, GSV, ...) belong to
+    the epoch before them. ``epochs``: the epochs withheld so far."""
 
-    t_ns = np.array([int((GPS_EPOCH_UNIX_S + week * WEEK_S + ref_sow) * 1e9)], dtype=np.int64)
-    leap = float(np.asarray(leap_seconds_at_utc(t_ns)).reshape(-1)[0])
-    out, drop, last, n, cur = [], False, ref_sow, 0, None
-    for line in src.read_bytes().splitlines(keepends=True):
+    def __init__(self, windows: list, week: int, ref_sow: float) -> None:
+        from pipeline.formats.textlogs import GPS_EPOCH_UNIX_S, WEEK_S, leap_seconds_at_utc
+
+        t_ns = np.array([int((GPS_EPOCH_UNIX_S + week * WEEK_S + ref_sow) * 1e9)], dtype=np.int64)
+        self.leap = float(np.asarray(leap_seconds_at_utc(t_ns)).reshape(-1)[0])
+        self.windows = [(float(w["start"]), float(w["end"])) for w in windows]
+        self.last, self.drop, self.cur, self.epochs = float(ref_sow), False, None, 0
+
+    def inside(self, sow: float) -> bool:
+        return any(a < sow < b for a, b in self.windows)
+
+    def keep(self, line: bytes) -> bool:
         txt = line.decode("ascii", "replace").strip()
         if txt.startswith("$") and len(txt) > 6:
             f = txt.split("*")[0].split(",")
-            kind = f[0][3:6] if len(f[0]) >= 6 else ""
-            i = NMEA_TIME_FIELD.get(kind)
+            i = NMEA_TIME_FIELD.get(f[0][3:6] if len(f[0]) >= 6 else "")
             if i is not None and len(f) > i and len(f[i]) >= 6:
                 try:
-                    hh, mm, ss = int(f[i][0:2]), int(f[i][2:4]), float(f[i][4:])
+                    tod = int(f[i][0:2]) * 3600 + int(f[i][2:4]) * 60 + float(f[i][4:])
                 except ValueError:
-                    hh = None
-                if hh is not None:
-                    sow = _sow_of_tod((hh * 3600 + mm * 60 + ss + leap) % 86400.0, last)
-                    last = sow
-                    drop = any(float(w["start"]) < sow < float(w["end"]) for w in windows)
-                    if drop and sow != cur:
-                        n += 1
-                    cur = sow
-        if not drop:
-            out.append(line)
-    dst.write_bytes(b"".join(out))
+                    tod = None
+                if tod is not None:
+                    sow = _sow_of_tod((tod + self.leap) % 86400.0, self.last)
+                    self.last = sow
+                    self.drop = self.inside(sow)
+                    if self.drop and sow != self.cur:
+                        self.epochs += 1
+                    self.cur = sow
+        return not self.drop
+
+
+def withhold_nmea(src: Path, dst: Path, windows: list, week: int, ref_sow: float) -> int:
+    """Copy of an NMEA log without the epochs strictly inside a window
+    (:class:`_NmeaWithholder`). Returns the epochs withheld."""
+    w = _NmeaWithholder(windows, week, ref_sow)
+    dst.write_bytes(b"".join(line for line in src.read_bytes().splitlines(keepends=True) if w.keep(line)))
+    return w.epochs
+
+
+def withhold_ubx(src: Path, dst: Path, windows: list, week: int, ref_sow: float) -> int:
+    """Copy of a u-blox log without the epochs strictly inside a window: the NAV-class frames
+    (their ``iTOW``, ms of the GPS week, opens the payload) and the NMEA sentences of a mixed
+    stream (:class:`_NmeaWithholder`) of those epochs; every other byte is kept (RXM and the
+    like carry no fix). Returns the NAV-PVT frames withheld."""
+    buf = src.read_bytes()
+    w = _NmeaWithholder(windows, week, ref_sow)
+    out = bytearray()
+    n = i = 0
+    while i < len(buf):
+        if buf[i] == 0xB5 and i + 6 <= len(buf) and buf[i + 1] == 0x62:
+            end = i + 8 + int.from_bytes(buf[i + 4:i + 6], "little")
+            if end > len(buf):
+                out.extend(buf[i:])
+                break
+            if buf[i + 2] == 0x01 and end - i >= 12 and w.inside(int.from_bytes(buf[i + 6:i + 10], "little") * 1e-3):
+                n += int(buf[i + 3] == 0x07)  # NAV-PVT
+            else:
+                out.extend(buf[i:end])
+            i = end
+        elif buf[i:i + 1] == b"$":
+            j = buf.find(b"\n", i)
+            j = len(buf) if j < 0 else j + 1
+            if w.keep(buf[i:j]):
+                out.extend(buf[i:j])
+            i = j
+        else:
+            out.append(buf[i])
+            i += 1
+    dst.write_bytes(bytes(out))
     return n
 
 
@@ -151,10 +195,10 @@ def withhold_text(src: Path, dst: Path, windows: list) -> int:
     return n
 
 
-def outage_gnss(kit: Path, gnss: Path, windows: list, work: Path, week: int, ref_sow: float, say) -> Path | None:
+def outage_gnss(kit: Path, gnss: Path, windows: list, work: Path, week: int, ref_sow: float, say) -> Path:
     """The GNSS log of the run with the outages: the kit's own copy (:data:`GNSS_FILES`) when
-    it has one, else ``gnss`` with the windows' epochs withheld here (NMEA or KF-GINS text);
-    None for a UBX log without the kit's copy."""
+    it has one, else ``gnss`` with the windows' epochs withheld here (NMEA, UBX or KF-GINS
+    text)."""
     own = kit / GNSS_FILES[gnss.name]
     if own.is_file():
         return own
@@ -164,8 +208,7 @@ def outage_gnss(kit: Path, gnss: Path, windows: list, work: Path, week: int, ref
     elif gnss.suffix == ".txt":
         n = withhold_text(gnss, dst, windows)
     else:
-        say(f"{kit.name}: {gnss.name} without {own.name}: no outage run (withholding in UBX is not done here)")
-        return None
+        n = withhold_ubx(gnss, dst, windows, week, ref_sow)
     say(f"{kit.name}: {own.name} made from {gnss.name} ({n} epochs withheld in {len(windows)} windows)")
     return dst
 
@@ -239,8 +282,6 @@ def run_kit(kit: Path, scorer, variants: str, work: Path, say, tune: str | None 
     gnss_all = kit_gnss(kit)
     ref_sow = float(meta.get("start_sow", windows[0]["start"] if windows else 0.0))
     gnss_out = outage_gnss(kit, gnss_all, windows, work, week, ref_sow, say)
-    if gnss_out is None:
-        return {}
     for name, gnss in (("outage", gnss_out), ("all", gnss_all)):
         rec = work / f"{kit.name}.{name}.mcap"
         nav = work / f"{kit.name}.{name}.nav.mcap"

@@ -705,3 +705,40 @@ def test_real_data_runs_a_kit_without_its_outage_copy(tmp_path, capsys, gnss, ou
     own, bare = doc["own"]["variants"]["ekf15"], doc["bare"]["variants"]["ekf15"]
     assert bare["rms_of_max_h_m"] == pytest.approx(own["rms_of_max_h_m"], rel=0.02)
     assert bare["h_rms_gnss_m"] == pytest.approx(own["h_rms_gnss_m"], rel=1e-6)
+
+
+def test_outage_copy_of_a_mixed_ublox_stream(tmp_path):
+    """The walk's original u-blox stream (NAV-PVT, RXM-RAWX/SFRBX and NMEA interleaved, 4 Hz):
+    the copy keeps exactly the NAV-PVT epochs outside the windows (those at a window's start
+    and end included) and the GGA of those epochs only; the frames of other classes pass
+    untouched."""
+    kit = _kit("walk-0827")
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import real_data
+    from pyubx2 import UBXReader
+
+    src = kit / "orig" / "gnss_1730.ubx"
+    meta = json.loads((kit / "meta.json").read_text())
+    windows = json.loads((kit / "outages.json").read_text())["windows"]
+    dst = tmp_path / "o.ubx"
+    n = real_data.withhold_ubx(src, dst, windows, int(meta["gps_week"]), float(meta["start_sow"]))
+
+    def epochs(path):
+        pvt, other, gga = [], 0, []
+        with open(path, "rb") as f:
+            for raw, msg in UBXReader(f, protfilter=3, quitonerror=0):
+                name = getattr(msg, "identity", "")
+                if name == "NAV-PVT":
+                    pvt.append(msg.iTOW * 1e-3)
+                elif name.endswith("GGA"):
+                    gga.append(msg.time)
+                elif raw[:2] == b"\xb5\x62" and raw[2] != 0x01:
+                    other += 1  # UBX frames of other classes (RXM, ...)
+        return pvt, other, gga
+
+    pvt0, other0, gga0 = epochs(src)
+    pvt1, other1, gga1 = epochs(dst)
+    inside = lambda t: any(w["start"] < t < w["end"] for w in windows)
+    assert pvt1 == [t for t in pvt0 if not inside(t)] and n == len(pvt0) - len(pvt1) > 0
+    assert other1 == other0
+    assert len(gga0) - len(gga1) == n  # the receiver's GGA of the same epochs
