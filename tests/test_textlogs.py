@@ -195,3 +195,79 @@ def test_kfgins_gnss_repeated_epochs_are_dropped():
     row = "100.0 30.5 114.25 20.0 0.1 0.2 0.3\n"
     g = parse_kfgins_gnss((row + row + "101.0 30.5 114.25 20.0 0.1 0.2 0.3\n").encode(), gps_week=2200)
     assert g.t_ns.size == 2 and g.report["repeated_rows_dropped"] == 1
+
+
+def _rates(d, k=1):
+    return d.dtheta[k] / d.dt_s[k], d.dv[k] / d.dt_s[k]
+
+
+def test_csv_columns_are_found_by_their_header_names_in_any_order():
+    # accelerometer first: read by position, the gyro would get the specific force
+    d = parse_imu_csv(b"time,ax,ay,az,gx,gy,gz\n1.00,0.1,0.2,9.8,0.01,0.02,0.03\n1.01,0.1,0.2,9.8,0.01,0.02,0.03\n")
+    w, f = _rates(d)
+    np.testing.assert_allclose(w, [0.01, 0.02, 0.03])
+    np.testing.assert_allclose(f, [0.1, 0.2, 9.8])
+    assert "from the header names" in d.report["options_detected"]["columns"]
+    # camel case, and the magnetometer / temperature columns are not IMU rates
+    d = parse_imu_csv(b"Time,MagX,MagY,MagZ,AccX,AccY,AccZ,Temp,GyroX,GyroY,GyroZ\n"
+                      b"5.0,1,1,1,0.1,0.2,9.8,25,0.01,0.02,0.03\n5.01,1,1,1,0.1,0.2,9.8,25,0.01,0.02,0.03\n")
+    w, f = _rates(d)
+    np.testing.assert_allclose(w, [0.01, 0.02, 0.03])
+    np.testing.assert_allclose(f, [0.1, 0.2, 9.8])
+    # the options name the columns: the names are not consulted
+    d = parse_imu_csv(b"time,ax,ay,az,gx,gy,gz\n1.00,0.1,0.2,9.8,0.01,0.02,0.03\n1.01,0.1,0.2,9.8,0.01,0.02,0.03\n",
+                      options={"gyro": [1, 2, 3], "accel": [4, 5, 6]})
+    np.testing.assert_allclose(_rates(d)[0], [0.1, 0.2, 9.8])
+
+
+def test_csv_header_in_a_comment_line_euroc_and_rostopic():
+    euroc = (b"#timestamp [ns],w_RS_S_x [rad s^-1],w_RS_S_y [rad s^-1],w_RS_S_z [rad s^-1],"
+             b"a_RS_S_x [m s^-2],a_RS_S_y [m s^-2],a_RS_S_z [m s^-2]\n"
+             b"1403636579758555392,-0.0991,0.1473,0.0272,8.1477,-0.3759,-2.4026\n"
+             b"1403636579763555584,-0.0991,0.1403,0.0293,8.0333,-0.4086,-2.4026\n")
+    assert sniff_text(euroc) == "csv"  # not KF-GINS increments (7 numeric columns)
+    d = parse_imu_csv(euroc)
+    assert d.t_ns.tolist() == [1403636579758555392, 1403636579763555584]  # no row taken for the header
+    w, f = _rates(d)
+    np.testing.assert_allclose(w, [-0.0991, 0.1403, 0.0293])
+    np.testing.assert_allclose(f, [8.0333, -0.4086, -2.4026])
+    det = d.report["options_detected"]
+    assert "from the column names" in det["gyro_unit"] and "from the column names" in det["accel_unit"]
+    ros = (b"%time,field.header.seq,field.header.stamp,field.header.frame_id,field.orientation.x,"
+           b"field.orientation.y,field.orientation.z,field.orientation.w,field.angular_velocity.x,"
+           b"field.angular_velocity.y,field.angular_velocity.z,field.linear_acceleration.x,"
+           b"field.linear_acceleration.y,field.linear_acceleration.z\n"
+           b"1600000000100000000,1,1600000000000000000,imu_link,0,0,0,1,0.01,0.02,0.03,0.1,0.2,9.8\n"
+           b"1600000000110000000,2,1600000000010000000,imu_link,0,0,0,1,0.01,0.02,0.03,0.1,0.2,9.8\n")
+    assert sniff_text(ros) == "csv"
+    d = parse_imu_csv(ros)
+    assert d.t_ns[0] == 1600000000000000000  # the message stamp, not the logger's %time
+    w, f = _rates(d)
+    np.testing.assert_allclose(w, [0.01, 0.02, 0.03])
+    np.testing.assert_allclose(f, [0.1, 0.2, 9.8])
+    # a KF-GINS file's whitespace comment stays a comment
+    assert sniff_text(b"# sow gx gy gz ax ay az\n100.00 0.001 0 0 0 0 0.098\n100.01 0.001 0 0 0 0 0.098\n") == "numeric"
+
+
+@pytest.mark.parametrize("text, delimiter", [
+    (b"time;gx;gy;gz;ax;ay;az\n1,00;0,01;0,02;0,03;0,1;0,2;9,8\n1,01;0,01;0,02;0,03;0,1;0,2;9,8\n",
+     "semicolon (decimal comma)"),
+    (b"time;gx;gy;gz;ax;ay;az\n1.00;0.01;0.02;0.03;0.1;0.2;9.8\n1.01;0.01;0.02;0.03;0.1;0.2;9.8\n", "semicolon"),
+    (b"time\tgx\tgy\tgz\tax\tay\taz\n1.00\t0.01\t0.02\t0.03\t0.1\t0.2\t9.8\n1.01\t0.01\t0.02\t0.03\t0.1\t0.2\t9.8\n",
+     "tab"),
+    (b"time gx gy gz ax ay az\n1.00 0.01 0.02 0.03 0.1 0.2 9.8\n1.01  0.01 0.02 0.03 0.1 0.2 9.8\n", "whitespace"),
+])
+def test_csv_delimiters(text, delimiter):
+    assert sniff_text(text) == "csv"
+    d = parse_imu_csv(text)
+    np.testing.assert_array_equal(d.t_ns, [NS, NS + 10_000_000])
+    w, f = _rates(d)
+    np.testing.assert_allclose(w, [0.01, 0.02, 0.03])
+    np.testing.assert_allclose(f, [0.1, 0.2, 9.8])
+    assert d.report["options_detected"]["delimiter"] == delimiter
+
+
+def test_csv_names_that_contradict_the_positions_are_an_error():
+    # the accelerometer is named, the gyro is not: read by position, acc_x would be a gyro
+    with pytest.raises(ConfigError, match="'acc_x' .* looks like accel"):
+        parse_imu_csv(b"time,acc_x,acc_y,acc_z,r1,r2,r3\n1,0,0,9.8,0,0,0\n2,0,0,9.8,0,0,0\n")

@@ -54,6 +54,9 @@ def _summary(report: dict) -> str:
                  f"{_fmt_time(st.get('time_start_ns'))} .. {_fmt_time(st.get('time_end_ns'))}, "
                  f"{st.get('span_s', 0.0):.1f} s, gaps {st.get('n_gaps', 0)}")
     lines += _dropped_rows(imu)
+    if imu["format"] == "csv":
+        # what the generic CSV reader took from the header and the values (columns, units, time)
+        lines += [f"     {k.replace('_', ' ')}: {v}" for k, v in (imu.get("options_detected") or {}).items()]
     if imu["format"] == "bp3010":
         lines.append(
             "     bytes {bytes_read}, frames ok {frames_ok}, checksum failures {checksum_failures}, "

@@ -97,10 +97,17 @@ def sniff_text(head: bytes) -> str | None:
         except ValueError:
             return False
 
+    all_lines = text.splitlines()[:50]
+    found = find_csv_header(all_lines)
+    if found is not None and all_lines[found[0]].lstrip()[:1] in ("#", "%"):
+        return "csv"  # a delimited header in a comment line (EuRoC, rostopic echo -p)
     if all(numeric(x) for x in lines):
         return "numeric"
-    if "," in lines[0] and all(numeric(x) for x in lines[1:]):
-        return "csv"
+    if all(numeric(x) for x in lines[1:]):
+        names = _split_fields(lines[0].strip(), _header_sep(lines[0]))
+        width = len(_split_fields(lines[1].strip(), _header_sep(lines[1])))
+        if (_header_sep(lines[0]) is not None or len(names) == width) and len(names) >= 2:
+            return "csv"
     return None
 
 
@@ -331,10 +338,160 @@ _SOW_NAME = re.compile(r"(^|_)(gps|gpst|sow|tow|gps_?s|gps_?time|seconds_of_week
 _NS_NAME = re.compile(r"(^|_)(ns|nsec|nanosec(ond)?s?)$", re.I)
 _US_NAME = re.compile(r"(^|_)(us|usec|microsec(ond)?s?)$", re.I)
 _MS_NAME = re.compile(r"(^|_)(ms|msec|millisec(ond)?s?)$", re.I)
-_DEG_NAME = re.compile(r"(deg|dps)", re.I)
+_DEG_NAME = re.compile(r"(deg|dps|°)", re.I)
 _RAD_NAME = re.compile(r"(rad|rps)", re.I)
 _G_NAME = re.compile(r"(^|_|\()g\)?$", re.I)
-_MPS2_NAME = re.compile(r"(mps2|m_?s2|m/s\^?2|ms-2|m_s\^2)", re.I)
+_MPS2_NAME = re.compile(r"(mps2|m_?s2|m/s\^?2|m/s²|ms-2|m_s\^2|m\s*s\^?-2)", re.I)
+
+
+# --- the header row of a generic IMU CSV: where it is, its delimiter, what its columns hold ---
+
+_DELIMITERS = (",", ";", "\t")
+
+
+def _header_sep(line: str) -> str | None:
+    """The delimiter of a header line: comma, semicolon or tab, else whitespace (None)."""
+    return next((d for d in _DELIMITERS if d in line), None)
+
+
+def _split_fields(s: str, sep: str | None, comma_decimal: bool = False) -> list[str]:
+    parts = s.split() if sep is None else [p.strip() for p in s.split(sep)]
+    return [p.replace(",", ".") for p in parts] if comma_decimal else parts
+
+
+def _is_number(s: str) -> bool:
+    try:
+        float(s)
+        return True
+    except ValueError:
+        return False
+
+
+def find_csv_header(lines: list[str]) -> tuple[int, str | None, list[str]] | None:
+    """``(line index, delimiter, names)`` of a CSV's header row, or None for no rows.
+
+    The header is the first line that is not blank or a comment; but where the last comment
+    line before the first row is delimited (comma, semicolon or tab) and names that row's
+    columns, it is the header (EuRoC's
+    ``#timestamp [ns],w_RS_S_x [rad s^-1],...``, ``rostopic echo -p``'s ``%time,field....``):
+    as many fields as that row, no field a number, and the row mostly numbers.
+    A whitespace comment line (``# sow gx gy gz ...`` of a KF-GINS file) stays a comment.
+    The leading ``#`` / ``%`` of such a header is not part of the first name."""
+    k0 = next((k for k, x in enumerate(lines) if x.strip() and x.lstrip()[0] not in "#%"), None)
+    if k0 is None:
+        return None
+    first = lines[k0].strip()
+    prev = k0 - 1
+    while prev >= 0 and not lines[prev].strip():
+        prev -= 1
+    if prev >= 0:
+        c = lines[prev].strip().lstrip("#%").strip()
+        sep = _header_sep(c)
+        if sep is not None:
+            names = _split_fields(c, sep)
+            row = _split_fields(first, _header_sep(first))
+            if (len(names) == len(row) >= 2 and 2 * sum(_is_number(v) for v in row) >= len(row)
+                    and not any(_is_number(n) for n in names)):
+                return prev, sep, names
+    sep = _header_sep(first)
+    return k0, sep, _split_fields(first, sep)
+
+
+def _comma_decimal(lines: list[str], k0: int) -> bool:
+    """Whether a semicolon-delimited file writes decimal commas (``0,12;9,81``): some of its
+    first rows' fields hold a comma and none a point."""
+    rows = [x.strip() for x in lines[k0 + 1:k0 + 21] if x.strip() and x.lstrip()[0] not in "#%"]
+    fields = [f for r in rows for f in r.split(";")]
+    return any("," in f for f in fields) and not any("." in f for f in fields)
+
+
+_CAMEL = re.compile(r"([a-z0-9])([A-Z])")
+_UNIT_BRACKETS = re.compile(r"[\[(][^\])]*[\])]")
+_NOT_IMU = {"mag", "magnetometer", "magnetic", "orientation", "quat", "quaternion", "cov", "covariance",
+            "temp", "temperature", "euler", "roll", "pitch", "yaw", "heading", "std", "sigma", "var", "bias",
+            "pressure", "baro", "lat", "lon", "alt", "height", "seq", "frame", "id", "status", "counter"}
+_GYRO_WORDS = {"gyro", "gyr", "gyroscope", "angular", "omega", "w", "rot", "rotation"}
+_ACCEL_WORDS = {"acc", "accel", "accelerometer", "acceleration", "linear", "a", "f", "sf", "specific"}
+_COMBINED = re.compile(r"^(g|w|gyro|gyr|omega|a|f|acc|accel)([xyz])$")
+_TIME_WORDS = {"t", "time", "timestamp", "stamp", "sow", "tow", "ts", "sec", "secs", "seconds", "utc", "gps",
+               "gpst", "epoch"}
+
+
+def _name_tokens(name: str) -> list[str]:
+    n = _UNIT_BRACKETS.sub(" ", _CAMEL.sub(r"\1_\2", name)).lower()
+    return [t for t in re.split(r"[^a-z0-9]+", n) if t]
+
+
+def _column_role(name: str) -> tuple[str, str] | None:
+    """``("gyro" | "accel", axis)``, ``("time", "")`` or None from a column name."""
+    tok = _name_tokens(name)
+    if not tok or any(t in _NOT_IMU for t in tok):
+        return None
+    kind, axis = set(), None
+    for t in tok:
+        m = _COMBINED.match(t)
+        if m:
+            kind.add("gyro" if m.group(1) in ("g", "w", "gyro", "gyr", "omega") else "accel")
+            axis = m.group(2)
+        elif t in ("x", "y", "z"):
+            axis = t
+        elif t in _GYRO_WORDS:
+            kind.add("gyro")
+        elif t in _ACCEL_WORDS:
+            kind.add("accel")
+    if len(kind) == 1 and axis is not None:
+        return kind.pop(), axis
+    if not kind and any(t in _TIME_WORDS for t in tok):
+        return "time", ""
+    return None
+
+
+def csv_columns_from_names(header: list[str]) -> tuple[int, tuple[int, int, int], tuple[int, int, int]] | None:
+    """``(time, (gx, gy, gz), (ax, ay, az))`` column indices from the header names, or None
+    when they do not name each of the six axes exactly once and a time.
+
+    Names are read by their words (``gx_radps``, ``gyro_x``, ``GyroX``, ``w_RS_S_x [rad s^-1]``,
+    ``field.angular_velocity.x``; ``ax_mps2``, ``acc_z``, ``AccZ``, ``a_RS_S_z [m s^-2]``,
+    ``field.linear_acceleration.z``); magnetometer, orientation, covariance, temperature and
+    bias columns are not IMU rates. Of several time columns, one naming GPS time of week comes
+    first, then a stamp (a message's ``header.stamp`` rather than the logger's ``%time``),
+    then the leftmost."""
+    roles = [_column_role(h) for h in header]
+    axes: dict[tuple[str, str], list[int]] = {}
+    times = []
+    for i, r in enumerate(roles):
+        if r is None:
+            continue
+        if r[0] == "time":
+            times.append(i)
+        else:
+            axes.setdefault(r, []).append(i)
+    want = [(k, a) for k in ("gyro", "accel") for a in "xyz"]
+    if not times or any(len(axes.get(w, [])) != 1 for w in want):
+        return None
+
+    def rank(i):
+        tok = _name_tokens(header[i])
+        if _SOW_NAME.search(header[i]) or any(t in ("sow", "tow", "gps", "gpst") for t in tok):
+            return 0
+        return 1 if "stamp" in tok else 2
+
+    ti = min(times, key=lambda i: (rank(i), i))
+    g = tuple(axes[("gyro", a)][0] for a in "xyz")
+    f = tuple(axes[("accel", a)][0] for a in "xyz")
+    return ti, g, f
+
+
+def _check_positional_roles(header: list[str], path) -> None:
+    """The header does not name the six axes and a time: the columns are read by position
+    (time, gyro x y z, accel x y z). An error where the names say that is wrong (an
+    accelerometer name where a gyro is read, or the reverse)."""
+    for i, kind in ((1, "gyro"), (2, "gyro"), (3, "gyro"), (4, "accel"), (5, "accel"), (6, "accel")):
+        r = _column_role(header[i]) if i < len(header) else None
+        if r is not None and r[0] in ("gyro", "accel") and r[0] != kind:
+            raise ConfigError(f"CSV column {header[i]!r} (column {i}) looks like {r[0]} but would be read as "
+                              f"{kind}: the header does not name one time and each gyro and accel axis once; "
+                              "give the columns with --csv time=NAME --csv gyro=X,Y,Z --csv accel=X,Y,Z")
 
 
 def _time_base_from(name: str, t: np.ndarray, gps_week: int | None) -> tuple[str, str]:
@@ -434,10 +591,26 @@ def parse_imu_csv(data: bytes, *, path=None, options: dict | None = None, gps_we
         if opt[key] not in allowed:
             raise ConfigError(f"CSV option {key}={opt[key]!r}: expected one of {', '.join(allowed)}")
     lines = _lines(data, path)
-    k0 = next((k for k, x in enumerate(lines) if x.strip() and x.lstrip()[0] not in "#%"), None)
-    if k0 is None:
+    found = find_csv_header(lines)
+    if found is None:
         raise InputFormatError("empty CSV", path=path)
-    header = [h.strip() for h in lines[k0].split(",")]
+    k0, sep, header = found
+    comma_decimal = sep == ";" and _comma_decimal(lines, k0)
+    chosen = {}
+    if sep != ",":
+        chosen["delimiter"] = {";": "semicolon", "\t": "tab", None: "whitespace"}[sep] + (
+            " (decimal comma)" if comma_decimal else "")
+    roles = None
+    if all(opt[k] == CSV_DEFAULTS[k] for k in ("time", "gyro", "accel")):
+        roles = csv_columns_from_names(header)
+        if roles is not None:
+            opt["time"], opt["gyro"], opt["accel"] = header[roles[0]], [header[i] for i in roles[1]], \
+                [header[i] for i in roles[2]]
+            if roles != (0, (1, 2, 3), (4, 5, 6)):
+                chosen["columns"] = (f"from the header names: time {opt['time']!r}, gyro {opt['gyro']}, "
+                                     f"accel {opt['accel']}")
+        else:
+            _check_positional_roles(header, path)
 
     def col(c):
         if isinstance(c, int) or (isinstance(c, str) and c.isdigit()):
@@ -459,7 +632,7 @@ def parse_imu_csv(data: bytes, *, path=None, options: dict | None = None, gps_we
         s = lines[k].strip()
         if not s or s[0] in "#%":
             continue
-        parts = [p.strip() for p in s.split(",")]
+        parts = _split_fields(s, sep, comma_decimal)
         try:
             t_raw.append(parts[ti])
             rows.append([float(parts[i]) for i in gi + ai])
@@ -473,7 +646,6 @@ def parse_imu_csv(data: bytes, *, path=None, options: dict | None = None, gps_we
     bad = ~(np.all(np.isfinite(a), axis=1) & np.isfinite(t_f))
     if np.any(bad):
         raise InputFormatError("non-finite value", path=path, line=_data_line_number(data, int(np.flatnonzero(bad)[0]) + 1))
-    chosen = {}
     if opt["time_base"] == "auto":
         opt["time_base"], chosen["time_base"] = _time_base_from(header[ti], t_f, gps_week)
     gyro_silent = False
@@ -509,7 +681,7 @@ def parse_imu_csv(data: bytes, *, path=None, options: dict | None = None, gps_we
         t_ns = np.round(t_f * 1e9).astype(np.int64)
     else:
         t_ns = gps_to_utc_ns(_need_week(gps_week, path), np.array(t_raw, np.float64))
-    keep, dropped = _drop_repeated_rows(t_ns, a, path, data, header_rows=1)
+    keep, dropped = _drop_repeated_rows(t_ns, a, path, data, header_rows=0 if lines[k0].lstrip()[:1] in ("#", "%") else 1)
     if not keep.all():
         a, t_ns = a[keep], t_ns[keep]
     rep = _check_time(t_ns, path)
