@@ -1,10 +1,11 @@
 """Accuracy on the real IMU + GNSS recordings in ``../shared/data/real/`` (one folder a kit).
 
 Each kit holds a raw IMU CSV (``imu.csv``), the receiver's log (``gnss.nmea``, else
-``gnss.ubx`` or the KF-GINS text ``gnss_1hz.txt``; and its copy with the outages, e.g.
-``gnss_outage.nmea`` with no-fix sentences inside the kit's ``outages.json`` windows; where a
-kit has no such copy of its log, the epochs strictly inside the windows are withheld here,
-:func:`withhold_nmea`, :func:`withhold_ubx`, :func:`withhold_text`), a
+``gnss.ubx``, an RTKLIB solution ``gnss.pos`` or the KF-GINS text ``gnss_1hz.txt``; and its
+copy with the outages, e.g. ``gnss_outage.nmea`` with no-fix sentences inside the kit's
+``outages.json`` windows; where a kit has no such copy of its log, the epochs strictly inside
+the windows are withheld here, :func:`withhold_nmea`, :func:`withhold_ubx`,
+:func:`withhold_pos`, :func:`withhold_text`), a
 reference trajectory (``reference.txt``), the kit's mounting and lever arm (``meta.json``) and
 KF-GINS's figures on the same data (``kfgins/baseline.json``). For every kit this script does
 what a user does, with the default processing (no ``--config``, no options):
@@ -75,7 +76,8 @@ def _scorer(kits: Path):
 
 
 #: A kit's GNSS log, in order of preference, and the name of its copy with the outages.
-GNSS_FILES = {"gnss.nmea": "gnss_outage.nmea", "gnss.ubx": "gnss_outage.ubx", "gnss_1hz.txt": "gnss_1hz_outage.txt"}
+GNSS_FILES = {"gnss.nmea": "gnss_outage.nmea", "gnss.ubx": "gnss_outage.ubx", "gnss.pos": "gnss_outage.pos",
+              "gnss_1hz.txt": "gnss_1hz_outage.txt"}
 #: NMEA sentences and the field of their UTC time (hhmmss.ss).
 NMEA_TIME_FIELD = {"GGA": 1, "RMC": 1, "GNS": 1, "GST": 1, "ZDA": 1, "GLL": 5, "GBS": 1}
 
@@ -195,10 +197,34 @@ def withhold_text(src: Path, dst: Path, windows: list) -> int:
     return n
 
 
+def withhold_pos(src: Path, dst: Path, windows: list, week: int) -> int:
+    """Copy of an RTKLIB solution file without the solutions strictly inside a window (their
+    time in the file's time system, GPST / UTC / JST, calendar or week / tow); the header
+    lines stay. Returns the rows withheld."""
+    from pipeline.formats.rtklib import columns_of_header, row_time_utc_ns
+
+    out, n, system = [], 0, "GPST"
+    for line in src.read_text().splitlines(keepends=True):
+        s = line.strip()
+        if s.startswith("%"):
+            try:
+                system = columns_of_header(s)[0]
+            except ValueError:
+                pass
+        elif s:
+            sow = float(_sow(np.array([row_time_utc_ns(s.split(), system)[0]]), week)[0])
+            if any(float(w["start"]) < sow < float(w["end"]) for w in windows):
+                n += 1
+                continue
+        out.append(line)
+    dst.write_text("".join(out))
+    return n
+
+
 def outage_gnss(kit: Path, gnss: Path, windows: list, work: Path, week: int, ref_sow: float, say) -> Path:
     """The GNSS log of the run with the outages: the kit's own copy (:data:`GNSS_FILES`) when
-    it has one, else ``gnss`` with the windows' epochs withheld here (NMEA, UBX or KF-GINS
-    text)."""
+    it has one, else ``gnss`` with the windows' epochs withheld here (NMEA, UBX, RTKLIB .pos or
+    KF-GINS text)."""
     own = kit / GNSS_FILES[gnss.name]
     if own.is_file():
         return own
@@ -207,6 +233,8 @@ def outage_gnss(kit: Path, gnss: Path, windows: list, work: Path, week: int, ref
         n = withhold_nmea(gnss, dst, windows, week, ref_sow)
     elif gnss.suffix == ".txt":
         n = withhold_text(gnss, dst, windows)
+    elif gnss.suffix == ".pos":
+        n = withhold_pos(gnss, dst, windows, week)
     else:
         n = withhold_ubx(gnss, dst, windows, week, ref_sow)
     say(f"{kit.name}: {own.name} made from {gnss.name} ({n} epochs withheld in {len(windows)} windows)")

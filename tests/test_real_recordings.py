@@ -742,3 +742,28 @@ def test_outage_copy_of_a_mixed_ublox_stream(tmp_path):
     assert pvt1 == [t for t in pvt0 if not inside(t)] and n == len(pvt0) - len(pvt1) > 0
     assert other1 == other0
     assert len(gga0) - len(gga1) == n  # the receiver's GGA of the same epochs
+
+
+def test_outage_copy_of_an_rtklib_solution_file(tmp_path):
+    """The walk's original ``.pos`` (GPST calendar times, 4 Hz): the copy keeps the header and
+    exactly the solutions outside the windows (those at a window's start and end included)."""
+    kit = _kit("walk-0827")
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    import real_data
+    from pipeline.formats.ingest import load_gps
+    from pipeline.formats.textlogs import gps_to_utc_ns
+
+    meta = json.loads((kit / "meta.json").read_text())
+    windows = json.loads((kit / "outages.json").read_text())["windows"]
+    src, dst = kit / "orig" / "gnss_1730_sf.pos", tmp_path / "o.pos"
+    n = real_data.withhold_pos(src, dst, windows, int(meta["gps_week"]))
+    head = [ln for ln in src.read_text().splitlines() if ln.startswith("%")]
+    assert [ln for ln in dst.read_text().splitlines() if ln.startswith("%")] == head
+    before, after = load_gps(src)[0].t_ns, load_gps(dst)[0].t_ns
+    # the file's times are the reference's minus 1 ms (truncated to the ms)
+    ref = np.loadtxt(kit / "reference.txt", comments="#")[:, 0]
+    inside = np.zeros(ref.size, bool)
+    for w in windows:
+        inside |= (ref - 0.001 > w["start"]) & (ref - 0.001 < w["end"])
+    np.testing.assert_array_equal(after, gps_to_utc_ns(int(meta["gps_week"]), ref[~inside] - 0.001))
+    assert n == int(inside.sum()) == before.size - after.size > 0

@@ -77,6 +77,13 @@ def _summary(report: dict) -> str:
         elif g["format"] == "ubx":
             lines.append(f"GPS  ubx {printable(str(g.get('path', '')))}: frames ok {g['frames_ok']}, checksum failures "
                          f"{g['checksum_failures']}, NAV-PVT {g['nav_pvt']}")
+        elif g["format"] == "rtklib-pos":
+            qc = ", ".join(f"{k} {v}" for k, v in g["quality_counts"].items())
+            lines.append(f"GPS  rtklib .pos {printable(str(g.get('path', '')))}: {g['solutions']} solutions ({qc}), "
+                         f"time {g['time_system']}, position {g['position']}, heights {g['heights']}, "
+                         f"velocity {'yes' if g['velocity'] else 'no'}, sigmas from the fix quality "
+                         f"{g['sigmas_from_quality']}")
+            lines += _dropped_rows(g)
         else:
             lines.append(f"GPS  {g['format']}: {g.get('rows', 0)} rows")
             lines += _dropped_rows(g)
@@ -143,7 +150,7 @@ def ingest(
     gps: Optional[List[str]] = typer.Option(None, "--gps", help="GPS log (NMEA, UBX or KF-GINS text); repeatable."),
     output: str = typer.Option(..., "-o", "--output", help="Output MCAP recording."),
     imu_format: Optional[str] = typer.Option(None, "--imu-format", help="bp3010 | ubx | kfgins | csv (default: detected)."),
-    gps_format: Optional[str] = typer.Option(None, "--gps-format", help="nmea | ubx | kfgins (default: detected)."),
+    gps_format: Optional[str] = typer.Option(None, "--gps-format", help="nmea | ubx | rtklib | kfgins (default: detected)."),
     start_time: Optional[str] = typer.Option(None, "--start-time", help="ISO 8601 UTC time of the first BP3010 frame (instead of the sidecar)."),
     gps_week: Optional[int] = typer.Option(None, "--gps-week", help="GPS week for logs in seconds of week."),
     date: Optional[str] = typer.Option(None, "--date", help="UTC date YYYY-MM-DD for NMEA logs without RMC."),

@@ -44,7 +44,7 @@ import numpy as np
 from pipeline.errors import ConfigError, InputFormatError
 
 IMU_FORMATS = ("bp3010", "ubx", "kfgins", "csv")
-GPS_FORMATS = ("nmea", "ubx", "kfgins")
+GPS_FORMATS = ("nmea", "ubx", "kfgins", "rtklib")
 TOPICS = ("/imu/raw", "/gps/fix", "/gps/velocity", "/gps/quality")
 _DETECT_BYTES = 1 << 16
 
@@ -65,7 +65,7 @@ def detect_format(data: bytes, role: str, path=None) -> str:
     -------
     str
         ``bp3010`` / ``ubx`` / ``kfgins`` / ``csv`` for the IMU, ``nmea`` / ``ubx`` /
-        ``kfgins`` for the GPS.
+        ``rtklib`` / ``kfgins`` for the GPS.
 
     Raises
     ------
@@ -94,6 +94,10 @@ def detect_format(data: bytes, role: str, path=None) -> str:
         sentences, _, _ = frame_sentences(head)
         if sentences:
             return "nmea"
+        from pipeline.formats.rtklib import sniff_rtklib
+
+        if sniff_rtklib(head):
+            return "rtklib"
     from pipeline.formats.textlogs import sniff_text
 
     kind = sniff_text(head)
@@ -101,7 +105,7 @@ def detect_format(data: bytes, role: str, path=None) -> str:
         return "kfgins"
     if kind == "csv" and role == "imu":
         return "csv"
-    want = "BP3010, UBX, KF-GINS text or CSV" if role == "imu" else "NMEA 0183, UBX or KF-GINS text"
+    want = "BP3010, UBX, KF-GINS text or CSV" if role == "imu" else "NMEA 0183, UBX, RTKLIB .pos or KF-GINS text"
     raise InputFormatError(f"unknown {role.upper()} format (expected {want}); give --{role}-format",
                            path=path, offset=0)
 
@@ -333,6 +337,11 @@ def load_gps(path, fmt: str | None = None, *, gps_week=None, date=None):
         d = parse_ubx(data, path=p)
         g = d.gps_stream()
         return GpsStream(**g), d.report.to_dict(), _source_entry(p, data, "gps", fmt)
+    if fmt == "rtklib":
+        from pipeline.formats.rtklib import parse_rtklib_pos
+
+        cols, rep = parse_rtklib_pos(data, path=p)
+        return GpsStream(**cols), rep, _source_entry(p, data, "gps", fmt)
     from pipeline.formats.textlogs import parse_kfgins_gnss
 
     d = parse_kfgins_gnss(data, path=p, gps_week=gps_week)
