@@ -106,6 +106,38 @@ def test_land_vehicle_has_no_lateral_or_vertical_body_velocity(paper):
     assert np.abs(paper.truth_roll).max() < 2 * DEG_TO_RAD
 
 
+@pytest.fixture(scope="module")
+def paper_off_axle():
+    return simulate("paper-drive", seed=0, outages=None, imu_from_point_m=[1.5, 0.3, -0.6])
+
+
+def test_imu_off_the_rear_axle_increments_reproduce_its_truth(paper_off_axle, paper):
+    """An IMU 1.5 m ahead of, 0.3 m right of and 0.6 m above the rear axle centre: the
+    exact increments mechanize to its own truth as tightly as at the axle, the truth
+    velocity is its position's derivative, and in the body frame it slides sideways at
+    ``w_z r_x - w_x r_z`` (and vertically at ``w_x r_y - w_y r_x``) while the axle does not."""
+    t = paper_off_axle
+    tr = _mechanize(t, "full")
+    e = np.linalg.norm(_ned(tr.lat, tr.lon, tr.h, t) - _ned(t.truth_lat, t.truth_lon, t.truth_h, t), axis=1)
+    assert e.max() < ATOL_M_12MIN, f"max position error {e.max():.4f} m"
+    assert np.abs(tr.v_n - t.truth_vel_n).max() < 1e-3
+    ned = _ned(t.truth_lat, t.truth_lon, t.truth_h, t)
+    np.testing.assert_allclose((ned[2:] - ned[:-2]) / (2 * t.dt), t.truth_vel_n[1:-1], atol=5e-3)
+    C = rotations.dcm_from_quat_batch(t.truth_q_nb)
+    v_b = np.einsum("nji,nj->ni", C, t.truth_vel_n)
+    # omega_nb^b between samples from the truth attitudes (C_k^T C_k+1 = I + [w dt x])
+    D = np.einsum("nji,njk->nik", C[:-1], C[1:])
+    w = np.stack([D[:, 2, 1] - D[:, 1, 2], D[:, 0, 2] - D[:, 2, 0], D[:, 1, 0] - D[:, 0, 1]], 1) / (2 * t.dt)
+    vm = 0.5 * (v_b[:-1] + v_b[1:])
+    r = np.array([1.5, 0.3, -0.6])
+    np.testing.assert_allclose(vm[:, 1:], np.cross(w, r)[:, 1:], atol=2e-3)
+    np.testing.assert_allclose(vm[:, 0], 0.5 * (t.truth_speed[:-1] + t.truth_speed[1:]) + np.cross(w, r)[:, 0],
+                               atol=2e-3)
+    assert np.abs(vm[:, 1]).max() > 0.1
+    # the attitude is the same as at the axle; the IMU's path is not
+    np.testing.assert_allclose(t.truth_q_nb, paper.truth_q_nb, atol=1e-12)
+
+
 def test_static_ideal_increments_are_earth_rate_and_gravity():
     res = simulate("static", duration_s=120.0, seed=1)
     lat, h = START_LAT_RAD, START_HEIGHT_M

@@ -39,7 +39,10 @@ from the Euler rates (Groves 2013, eq. 2.56, written here for ``C_nb``):
     + \\dot\\alpha\\, C_{bn} e_D,
 
 ``v^n = V C_nb e_x`` and ``dv^n/dt = C_nb [dV/dt, V w_z, -V w_y]`` (``w = omega_nb^b``,
-from ``dC_nb/dt = C_nb [w x]``).  The sensed quantities are (Groves 2013, eq. 5.54 and
+from ``dC_nb/dt = C_nb [w x]``). An IMU mounted at ``r`` from the vehicle's reference point
+(``imu_from_point_m``: a car's rear axle centre, where it does not slip sideways) moves at
+``v^n = C_nb (V e_x + w x r)``, ``dv^n/dt = C_nb (dV/dt e_x + dw/dt x r + w x v^b)``, the
+angular acceleration by a central difference of the exact rates.  The sensed quantities are (Groves 2013, eq. 5.54 and
 §5.4)
 
 .. math::  \\omega_{ib}^b = \\omega_{nb}^b + C_{bn}(\\omega_{ie}^n + \\omega_{en}^n), \\qquad
@@ -240,6 +243,7 @@ def simulate(
     *,
     gyro_lsb_rad: np.ndarray | None = None,
     accel_lsb_m_per_s: np.ndarray | None = None,
+    imu_from_point_m=None,
 ) -> SimResult:
     """Simulate a scenario: truth, exact and measured IMU increments, GPS.
 
@@ -266,6 +270,9 @@ def simulate(
         Count values at ``rate_hz`` (the logger's frame layout); when given the measured
         increments are int16-quantized with residual carry and ``dtheta_meas = counts *
         lsb``; otherwise they are left continuous and the count fields are ``None``.
+    imu_from_point_m : (3,), optional
+        The IMU's position from the vehicle's reference point (its rear axle centre) in body
+        axes (m), :func:`navcore.sim.trajectory.reference_trajectory`; default at the point.
 
     Returns
     -------
@@ -280,7 +287,7 @@ def simulate(
         raise ValueError(f"t0_ns must lie on the {dt_ns} ns sample grid of whole UTC seconds")
     segs = scenario_segments(scenario, duration_s)
     lean = scenario not in ("rate-table", "multi-position", "static")
-    ref = reference_trajectory(segs, rate_hz, lean=lean)
+    ref = reference_trajectory(segs, rate_hz, lean=lean, imu_from_point_m=imu_from_point_m)
     T = float(ref.t_s[-1])
     if outages is None:
         outages = default_outages(scenario, T)

@@ -210,8 +210,11 @@ def body_rate_from_euler_rates(roll, pitch, roll_dot, pitch_dot, yaw_dot):
 
 
 @njit(cache=True)
-def _kinematics_into(V, Vd, roll, rolld, pitch, pitchd, yaw, yawd, alpha, alphad, C_nb, w, v_n, vdot_n):
-    """C_nb (3, 3), omega_nb^b, v_n and dv_n/dt (3,) at one instant (module docstring)."""
+def _kinematics_into(V, Vd, roll, rolld, pitch, pitchd, yaw, yawd, alpha, alphad, C_nb, w, v_n, vdot_n,
+                     r_b, wdot):
+    """C_nb (3, 3), omega_nb^b, v_n and dv_n/dt (3,) at one instant (module docstring) of the
+    IMU at ``r_b`` (3,) from the vehicle's reference point in body axes, ``wdot`` (3,) the
+    body's angular acceleration d(omega_nb^b)/dt there (zeros with ``r_b`` zero)."""
     C_tb = rotations.dcm_from_euler(roll, pitch, yaw)
     if alpha != 0.0:
         # C_nb = Rz(alpha) C_tb
@@ -227,15 +230,22 @@ def _kinematics_into(V, Vd, roll, rolld, pitch, pitchd, yaw, yawd, alpha, alphad
         # table rate about local down, resolved in the body: alpha' C_bn e_D = alpha' C_nb[2, :]
         for c in range(3):
             w[c] += alphad * C_nb[2, c]
-    # v_b = [V, 0, 0]; d(v_b)/dt seen in n: C_nb (dV/dt e_x + w x V e_x)
-    a0, a1, a2 = Vd, V * w[2], -V * w[1]
+    # the reference point moves along body x at V (no sideslip, no vertical body velocity);
+    # the IMU at r_b from it: v_b = V e_x + w x r_b, and d(v_b)/dt seen in n is
+    # C_nb (dV/dt e_x + wdot x r_b + w x v_b)
+    vb0 = V + w[1] * r_b[2] - w[2] * r_b[1]
+    vb1 = w[2] * r_b[0] - w[0] * r_b[2]
+    vb2 = w[0] * r_b[1] - w[1] * r_b[0]
+    a0 = Vd + wdot[1] * r_b[2] - wdot[2] * r_b[1] + w[1] * vb2 - w[2] * vb1
+    a1 = wdot[2] * r_b[0] - wdot[0] * r_b[2] + w[2] * vb0 - w[0] * vb2
+    a2 = wdot[0] * r_b[1] - wdot[1] * r_b[0] + w[0] * vb1 - w[1] * vb0
     for r in range(3):
-        v_n[r] = C_nb[r, 0] * V
+        v_n[r] = C_nb[r, 0] * vb0 + C_nb[r, 1] * vb1 + C_nb[r, 2] * vb2
         vdot_n[r] = C_nb[r, 0] * a0 + C_nb[r, 1] * a1 + C_nb[r, 2] * a2
 
 
 @njit(cache=True)
-def _increments_kernel(V, Vd, roll, rolld, pitch, pitchd, yaw, yawd, alpha, alphad,
+def _increments_kernel(V, Vd, roll, rolld, pitch, pitchd, yaw, yawd, alpha, alphad, r_b, wdot,
                        tau, wts, lat, lon, h, dtheta, dv, lat_out, lon_out, h_out):
     """Integrate omega_ib^b, f^b and the position over consecutive intervals.
 
@@ -260,7 +270,7 @@ def _increments_kernel(V, Vd, roll, rolld, pitch, pitchd, yaw, yawd, alpha, alph
         for j in range(G):
             i = k * G + j
             _kinematics_into(V[i], Vd[i], roll[i], rolld[i], pitch[i], pitchd[i],
-                             yaw[i], yawd[i], alpha[i], alphad[i], C, w, v, vd)
+                             yaw[i], yawd[i], alpha[i], alphad[i], C, w, v, vd, r_b, wdot[i])
             if j == 0:
                 earth.omega_en_n_into(lat, h, v, wen)
                 lat_rate0 = -wen[1]
@@ -308,17 +318,46 @@ def _increments_kernel(V, Vd, roll, rolld, pitch, pitchd, yaw, yawd, alpha, alph
 
 
 @njit(cache=True)
-def _truth_kernel(V, Vd, roll, rolld, pitch, pitchd, yaw, yawd, alpha, alphad, vel_n, q_nb, euler):
+def _truth_kernel(V, Vd, roll, rolld, pitch, pitchd, yaw, yawd, alpha, alphad, r_b, vel_n, q_nb, euler):
     C = np.empty((3, 3))
     w = np.empty(3)
     v = np.empty(3)
     vd = np.empty(3)
+    wd = np.zeros(3)  # the velocity needs no angular acceleration
     for i in range(V.shape[0]):
         _kinematics_into(V[i], Vd[i], roll[i], rolld[i], pitch[i], pitchd[i],
-                         yaw[i], yawd[i], alpha[i], alphad[i], C, w, v, vd)
+                         yaw[i], yawd[i], alpha[i], alphad[i], C, w, v, vd, r_b, wd)
         vel_n[i, :] = v
         q_nb[i, :] = rotations.quat_from_dcm(C)
         euler[i, :] = rotations.euler_from_dcm(C)
+
+
+@njit(cache=True)
+def _body_rates(V, Vd, roll, rolld, pitch, pitchd, yaw, yawd, alpha, alphad, out):
+    """omega_nb^b (N, 3) at each node into ``out``."""
+    C = np.empty((3, 3))
+    w = np.empty(3)
+    v = np.empty(3)
+    vd = np.empty(3)
+    z = np.zeros(3)
+    for i in range(V.shape[0]):
+        _kinematics_into(V[i], Vd[i], roll[i], rolld[i], pitch[i], pitchd[i],
+                         yaw[i], yawd[i], alpha[i], alphad[i], C, w, v, vd, z, z)
+        out[i, :] = w
+
+
+#: Step (s) of the central difference that gives the body's angular acceleration: the
+#: channels are smooth over seconds, so its O(h^2) error is below 1e-9 of the rates'.
+WDOT_STEP_S = 1.0e-4
+
+
+def _angular_acceleration(steps: dict, t: np.ndarray, lean: bool) -> np.ndarray:
+    """d(omega_nb^b)/dt (N, 3) at ``t`` by a central difference of the exact body rates."""
+    wp = np.empty((t.shape[0], 3))
+    wm = np.empty((t.shape[0], 3))
+    _body_rates(*_eval_kinematic_inputs(steps, t + WDOT_STEP_S, lean), wp)
+    _body_rates(*_eval_kinematic_inputs(steps, t - WDOT_STEP_S, lean), wm)
+    return (wp - wm) / (2.0 * WDOT_STEP_S)
 
 
 def _quadrature_nodes(dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -376,7 +415,8 @@ class ReferenceTrajectory:
 
 def reference_trajectory(segments: list[Segment], rate_hz: float = 64.0, *,
                          lat0: float = START_LAT_RAD, lon0: float = START_LON_RAD,
-                         h0: float = START_HEIGHT_M, lean: bool = True) -> ReferenceTrajectory:
+                         h0: float = START_HEIGHT_M, lean: bool = True,
+                         imu_from_point_m=None) -> ReferenceTrajectory:
     """Truth at every sample and the exact increments of a segment list.
 
     Parameters
@@ -389,6 +429,11 @@ def reference_trajectory(segments: list[Segment], rate_hz: float = 64.0, *,
         Starting position (rad, rad, m).
     lean : bool
         Apply the vehicle's lean out of turns (:data:`LEAN_RAD_PER_M_PER_S2`).
+    imu_from_point_m : (3,), optional
+        Where the IMU sits from the vehicle's reference point, the point that moves along
+        the body's x axis (a car's rear axle centre: no sideslip there), in body axes (m);
+        default the IMU is that point. The truth, increments and fixes are the IMU's: in a
+        turn it moves sideways at ``omega_z r_x`` (module docstring, "Exact increments").
 
     Returns
     -------
@@ -410,18 +455,21 @@ def reference_trajectory(segments: list[Segment], rate_hz: float = 64.0, *,
     lat[0], lon[0], h[0] = lat0, lon0, h0
     st = (float(lat0), float(lon0), float(h0))
     frac = tau / dt
+    r_b = np.zeros(3) if imu_from_point_m is None else np.asarray(imu_from_point_m, dtype=np.float64).reshape(3)
+    lever = bool(np.any(r_b != 0.0))
     for k0 in range(0, n, _CHUNK_INTERVALS):
         k1 = min(n, k0 + _CHUNK_INTERVALS)
         t_nodes = ((np.arange(k0, k1)[:, None] + frac[None, :]) * dt).ravel()
         ins = _eval_kinematic_inputs(steps, t_nodes, lean)
-        st = _increments_kernel(*ins, tau, wts, st[0], st[1], st[2],
+        wdot = _angular_acceleration(steps, t_nodes, lean) if lever else np.zeros((t_nodes.shape[0], 3))
+        st = _increments_kernel(*ins, r_b, wdot, tau, wts, st[0], st[1], st[2],
                                 dtheta[k0:k1], dv[k0:k1], lat[k0 + 1:k1 + 1], lon[k0 + 1:k1 + 1], h[k0 + 1:k1 + 1])
     t_s = np.arange(n + 1) * dt
     ins = _eval_kinematic_inputs(steps, t_s, lean)
     vel_n = np.empty((n + 1, 3))
     q_nb = np.empty((n + 1, 4))
     euler = np.empty((n + 1, 3))
-    _truth_kernel(*ins, vel_n, q_nb, euler)
+    _truth_kernel(*ins, r_b, vel_n, q_nb, euler)
     return ReferenceTrajectory(
         dt=dt, t_s=t_s, lat=lat, lon=lon, h=h, vel_n=vel_n, q_nb=q_nb,
         roll=euler[:, 0].copy(), pitch=euler[:, 1].copy(), yaw=euler[:, 2].copy(),
