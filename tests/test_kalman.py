@@ -207,6 +207,24 @@ def test_nhc_zero_for_forward_motion_and_H_by_finite_difference():
     np.testing.assert_allclose(z2 - z0, H[:, 0:2] @ psi[:2], atol=2e-7)  # second order in psi
 
 
+def test_nhc_at_a_point_off_the_imu():
+    """A turning car whose IMU sits 1.4 m ahead of the rear axle: the IMU moves sideways at
+    omega_z * 1.4 m, the axle does not; the constraint at the axle point is zero, at the IMU
+    it is the IMU's sideways velocity, and the Jacobian is the same."""
+    C_vb = np.eye(3)
+    C_nb = dcm_from_euler(0.0, 0.0, 0.7)
+    w = np.array([0.0, 0.0, 0.4])                      # turning right at 0.4 rad/s
+    d = np.array([-1.4, 0.0, 0.0])                     # the axle, from the IMU
+    v_b = np.array([10.0, 0.0, 0.0]) - np.cross(w, d)  # the IMU's velocity: axle's + w x r_imu
+    v_n = C_nb @ v_b
+    lay = kf.LAYOUT_KF2
+    z_imu, H0, _ = ms.nhc_meas(lay, v_n, C_nb, C_vb, np.array([0.1, 0.1]))
+    np.testing.assert_allclose(z_imu, [0.4 * 1.4, 0.0], atol=1e-12)
+    z_pt, H1, _ = ms.nhc_meas(lay, v_n, C_nb, C_vb, np.array([0.1, 0.1]), np.cross(w, d))
+    np.testing.assert_allclose(z_pt, 0.0, atol=1e-12)
+    np.testing.assert_array_equal(H0, H1)
+
+
 def test_height_zupt_heading_models():
     z, H, R = ms.height_meas(kf.LAYOUT_KF1, 105.0, 100.0, 1.0)
     assert z[0] == -5.0 and H[0, 2] == 1.0 and R[0, 0] == 1.0

@@ -425,6 +425,44 @@ def test_car_mounting_residual_recovered(yaw_deg, pitch_deg):
     np.testing.assert_allclose(run.prep.mounting_residual @ C_bv, np.eye(3), atol=np.radians(0.3))
 
 
+def _outage_rms(s, res, outages):
+    n = res.nav
+    k = np.clip(np.searchsorted(s.truth_t_s, n.t_s), 0, len(s.truth_t_s) - 1)
+    e = np.hypot((n.lat_rad - s.truth_lat[k]) * 6.371e6, (n.lon_rad - s.truth_lon[k]) * 6.371e6 * np.cos(s.truth_lat[k]))
+    return float(np.sqrt(np.mean([e[(n.t_s > a) & (n.t_s < b)].max() ** 2 for a, b in outages])))
+
+
+def test_nhc_point_of_an_imu_ahead_of_the_rear_axle():
+    """A consumer-MEMS car whose IMU sits 1.5 m ahead of the rear axle, nobody said so: in
+    every turn the IMU slides sideways at omega_z * 1.5 m, which a constraint at the IMU
+    calls a violation. The point where the car does not slip comes out of the turns with
+    GNSS (-1.5 m, the axle behind), and the outages drift as with the IMU on the axle;
+    without it (estimate_mounting off) they drift more than twice as far. Given in the
+    configuration, the point is used as is."""
+    from navcore.engine.engine import run_variant
+
+    outages = [(120.0, 150.0), (240.0, 270.0), (330.0, 360.0)]
+    runs = {}
+    for name, at, cfg in (
+            ("axle", None, FilterConfig.generic_mems(platform="car")),
+            ("found", [1.5, 0.0, 0.0], FilterConfig.generic_mems(platform="car")),
+            ("none", [1.5, 0.0, 0.0], FilterConfig.generic_mems(platform="car", estimate_mounting=False)),
+            ("given", [1.5, 0.0, 0.0], FilterConfig.generic_mems(platform="car", nhc_point_m=np.array([-1.5, 0.0, 0.0])))):
+        s = simulate("figure-eight", duration_s=400.0, seed=2, imu_profile="consumer", outages=outages,
+                     imu_from_point_m=at)
+        res = run_variant("ekf15", s.imu_data(), s.gps_data(), cfg)
+        runs[name] = (_outage_rms(s, res, outages), res.alignment.get("nhc_point"), res)
+    axle, found, none, given = (runs[k][0] for k in ("axle", "found", "none", "given"))
+    info = runs["found"][1]
+    assert info["applied"] and info["source"] == "data"
+    assert info["forward_m"] == pytest.approx(-1.5, abs=0.1)
+    assert any(ev.kind == "nhc_point" and "applied" in ev.message for ev in runs["found"][2].events)
+    assert not runs["axle"][1]["applied"]  # on the axle: no point found, none applied
+    assert found <= 1.1 * axle
+    assert none >= 2.0 * found
+    assert runs["given"][1]["source"] == "configuration" and given <= 1.1 * axle
+
+
 @pytest.fixture(scope="module")
 def car_drive():
     from navcore.engine.engine import run_variant

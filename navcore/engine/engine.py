@@ -61,6 +61,7 @@ from navcore.filters.parallel_kf_model import (
     P_HEIGHT_GRADE,
     P_HEIGHT_SIGMA,
     P_KF_PERIOD,
+    P_NHC_POINT,
     P_OUTAGE,
     P_SIZE,
     P_ZARU_SIGMA,
@@ -123,6 +124,7 @@ def _kernel_inputs(prep: Prepared):
     params[P_COG_SIGMA] = float(np.max(c.gps_vel_sigma_m_per_s[:2]))
     params[P_HEIGHT_GRADE] = c.height_constraint_grade
     params[P_ZARU_SIGMA:P_ZARU_SIGMA + 3] = c.zaru_sigma(c.kf_period_s)
+    params[P_NHC_POINT:P_NHC_POINT + 3] = prep.nhc_point_b
     P1 = np.diag(np.concatenate([c.gps_pos_sigma_m**2, np.full(3, INITIAL_VEL_SIGMA_M_PER_S**2)]))
     sb = gyro_bias_sigma(prep)
     tilt_sigma = float(prep.initial.get("tilt_sigma_rad", INITIAL_TILT_SIGMA_RAD))
@@ -409,7 +411,7 @@ class StreamRun:
             self._buf_rest = []
             p = self.prep
             prep = Prepared(full, p.gps, p.config, p.C_vb, p.lever_arm_b, p.alignment, p.events, rest,
-                            p.initial, dt0=p.dt0)
+                            p.initial, dt0=p.dt0, nhc_point_b=p.nhc_point_b)
             for n, r in zip(self.buffered, self._map(lambda n: _run_buffered(n, prep), self.buffered)):
                 out[n] = r
         self.close()

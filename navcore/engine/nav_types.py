@@ -82,10 +82,13 @@ class Mounting:
     C_vb : (3, 3) rotation from the IMU body frame to the vehicle frame (v = forward-right-
         down of the vehicle), built from ``--imu-rotation ROLL,PITCH,YAW`` (ZYX).
     lever_arm_b : (3,) IMU-to-antenna lever arm in body axes, m.
+    nhc_point_b : (3,) IMU to the point where the non-holonomic constraint holds (a car's
+        rear axle centre), body axes, m (``[mounting] nhc_point_m``, or estimated).
     """
 
     C_vb: np.ndarray = field(default_factory=lambda: np.eye(3))
     lever_arm_b: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    nhc_point_b: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 @dataclass

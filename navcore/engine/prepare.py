@@ -58,7 +58,7 @@ class Prepared:
     biases, heading_known, heading_sigma_rad), ``dt0`` (nominal sample period, s)."""
 
     def __init__(self, imu, gps, config, C_vb, lever_arm_b, alignment, events, rest_flag, initial,
-                 dt0=None):
+                 dt0=None, nhc_point_b=None):
         self.imu = imu
         self.gps = gps
         self.config = config
@@ -70,12 +70,14 @@ class Prepared:
         self.initial = initial
         self.time_offset_s = 0.0
         self.mounting_residual = None
+        # IMU to the point where the non-holonomic constraint holds (body axes, m)
+        self.nhc_point_b = np.zeros(3) if nhc_point_b is None else np.asarray(nhc_point_b, dtype=np.float64)
         self.dt0 = median(imu.dt_s) if dt0 is None else float(dt0)
         self._gps_arrays = None
 
     @property
     def mounting(self) -> Mounting:
-        return Mounting(C_vb=self.C_vb, lever_arm_b=self.lever_arm_b)
+        return Mounting(C_vb=self.C_vb, lever_arm_b=self.lever_arm_b, nhc_point_b=self.nhc_point_b)
 
 
 def _gps_until(gps: GpsData | None, t_end: float) -> GpsData | None:
@@ -124,7 +126,7 @@ def run_prepared_with(name: str, prep: Prepared, *, config=None, gps: GpsData | 
     if cfg.gps_sigma_scale != prep.config.gps_sigma_scale:
         g = scale_gps_sigmas(g, prep.config, cfg.gps_sigma_scale / prep.config.gps_sigma_scale)
     p2 = Prepared(prep.imu, g, cfg, prep.C_vb, prep.lever_arm_b, prep.alignment, prep.events, prep.rest_flag,
-                  prep.initial, dt0=prep.dt0)
+                  prep.initial, dt0=prep.dt0, nhc_point_b=prep.nhc_point_b)
     return _run_buffered(name, p2)
 
 
@@ -187,6 +189,7 @@ def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, ini
         info["applied"] = off != 0.0
         info["applied_s"] = off
     C_res, m_info = None, None
+    d_nhc, n_info = None, None
     if config.estimate_mounting and gps is not None and len(gps.t_s) >= 30:
         # the first pass's heading comes from the course through the mounting in force, so
         # it carries part of the residual: estimate again in the corrected frame
@@ -204,8 +207,14 @@ def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, ini
                 m_info = dict(m_info or {"applied": False, "seconds": 0.0},
                               not_estimated=f"the first pass rejected {rejected:.0%} of the fixes")
                 break
-            C_step, info_step = mounting_residual(_smoothed(run), prep0.imu)
+            smoothed = _smoothed(run)
+            C_step, info_step = mounting_residual(smoothed, prep0.imu)
             m_info = info_step if m_info is None else dict(info_step, applied=m_info["applied"] or info_step["applied"])
+            if not np.any(config.nhc_point_m != 0.0):
+                # the point, in this pass's frame (the next step turns it by C_step)
+                d_nhc, n_info = nhc_point(smoothed, prep0.imu, np.asarray(gps.t_s))
+                if d_nhc is not None and C_step is not None:
+                    d_nhc = C_step @ d_nhc
             if C_step is None:
                 break
             total = C_step @ total
@@ -219,6 +228,24 @@ def _setup(head_c: ImuData, gps: GpsData | None, config, mounting: Mounting, ini
     prep = _setup_once(shift_imu(head_c, off), gps, config, mounting, initial)
     prep.time_offset_s = off
     prep.mounting_residual = C_res
+    if np.any(config.nhc_point_m != 0.0):
+        # given in the vehicle frame: into the processing frame (the residual mounting)
+        prep.nhc_point_b = (np.eye(3) if C_res is None else C_res) @ np.asarray(config.nhc_point_m, dtype=np.float64)
+        prep.alignment["nhc_point"] = {"applied": True, "source": "configuration",
+                                       "point_m": prep.nhc_point_b.tolist()}
+    elif d_nhc is not None or n_info is not None:
+        if d_nhc is not None:
+            prep.nhc_point_b = d_nhc
+        prep.alignment["nhc_point"] = dict(n_info, source="data", point_m=prep.nhc_point_b.tolist())
+        prep.events.append(Event(
+            t_s=float(head_c.t_s[0]), kind="nhc_point",
+            message=(f"non-holonomic constraint at {n_info['forward_m']:+.2f} +- {n_info['sigma_m']:.2f} m forward of "
+                     f"the IMU (its sideways velocity in {n_info['turning_s']:.0f} s of turns): applied"
+                     if d_nhc is not None else
+                     "non-holonomic constraint at the IMU: "
+                     + (f"the point from the turns, {n_info['forward_m']:+.2f} +- {n_info['sigma_m']:.2f} m "
+                        "forward, is not significant" if "forward_m" in n_info
+                        else f"too few turns with GNSS ({n_info['turning_s']:.0f} s)"))))
     if m_info is not None:
         prep.alignment["mounting_residual"] = m_info
         prep.events.append(Event(
@@ -463,6 +490,78 @@ def mounting_residual(run, imu: ImuData) -> tuple[np.ndarray | None, dict]:
     z = np.cross(x, y)
     info["applied"] = True
     return np.stack([x, y, z]), info  # rows: C_res maps processing-frame vectors to vehicle axes
+
+
+#: NHC point (car, :func:`nhc_point`): the slowest speed (m/s) of the samples used, how far
+#: from a fix they may lie (s), the yaw rate above which a sample counts as turning (rad/s)
+#: and the least turning time (s); the point is applied when its forward offset is at least
+#: NHC_POINT_MIN_M and NHC_POINT_SIGMAS sigmas, and at most NHC_POINT_MAX_M.
+NHC_POINT_MIN_SPEED_M_PER_S = 3.0
+NHC_POINT_FIX_GAP_S = 1.0
+NHC_POINT_TURN_RATE_RAD_PER_S = np.deg2rad(3.0)
+NHC_POINT_MIN_TURN_S = 20.0
+NHC_POINT_MIN_M = 0.2
+NHC_POINT_SIGMAS = 3.0
+NHC_POINT_MAX_M = 10.0
+
+
+def nhc_point(run, imu: ImuData, gps_t: np.ndarray) -> tuple[np.ndarray | None, dict]:
+    """Where a car's non-holonomic constraint holds, from a GNSS-aided pass (smoothed,
+    :func:`_smoothed`): the point ``d`` (body axes, from the IMU) whose velocity
+    ``v_b + omega x d`` has no sideways component.
+
+    An IMU ahead of or behind the rear axle moves sideways in every turn:
+    ``v_y = -omega_z d_x`` (plus ``omega_x d_z`` of the roll rate, small in a car, not
+    estimated). With the GNSS-aided body velocity ``v_b = C_bn v_n`` while driving (speed
+    above :data:`NHC_POINT_MIN_SPEED_M_PER_S`, within :data:`NHC_POINT_FIX_GAP_S` of a fix,
+    so that no outage's constraint feeds its own estimate), ``v_y = a v_x - d_x omega_z`` is
+    fitted by least squares (``a``: what is left of the mounting yaw). The sigma of ``d_x``
+    counts one independent sample per second (the filter's velocity errors are correlated
+    over seconds). Side slip, which grows with the lateral acceleration, is folded into the
+    point: the constraint then holds where it holds best for this drive. Returns ``(d or
+    None, info)``; None when the drive turns for less than :data:`NHC_POINT_MIN_TURN_S`, or
+    ``d_x`` is below :data:`NHC_POINT_MIN_M` or :data:`NHC_POINT_SIGMAS` sigmas, or beyond
+    :data:`NHC_POINT_MAX_M`."""
+    from navcore.ins.rotations import dcm_from_quat_batch
+
+    info = {"applied": False, "turning_s": 0.0}
+    nav = run.nav
+    v = np.asarray(nav.vel_n)[1:]
+    t = np.asarray(imu.t_s)
+    dt = np.asarray(imu.dt_s)
+    gt = np.asarray(gps_t, dtype=np.float64)
+    if gt.size == 0:
+        return None, info
+    j = np.clip(np.searchsorted(gt, t), 1, gt.size - 1) if gt.size > 1 else np.zeros(t.size, int)
+    gap = np.minimum(np.abs(t - gt[j]), np.abs(t - gt[np.maximum(j - 1, 0)]))
+    C = dcm_from_quat_batch(np.asarray(nav.q_nb)[1:])
+    vb = np.einsum("nji,nj->ni", C, v)
+    wz = np.asarray(imu.dtheta_b)[:, 2] / dt
+    use = (np.hypot(v[:, 0], v[:, 1]) > NHC_POINT_MIN_SPEED_M_PER_S) & (gap <= NHC_POINT_FIX_GAP_S)
+    info["turning_s"] = float(dt[use & (np.abs(wz) > NHC_POINT_TURN_RATE_RAD_PER_S)].sum())
+    if info["turning_s"] < NHC_POINT_MIN_TURN_S:
+        return None, info
+    X = np.stack([vb[use, 0], wz[use]], axis=1)
+    y = vb[use, 1]
+    wts = dt[use]
+    A = X * wts[:, None]
+    N = X.T @ A
+    try:
+        coef = np.linalg.solve(N, A.T @ y)
+        Ninv = np.linalg.inv(N)
+    except np.linalg.LinAlgError:
+        return None, info
+    res = y - X @ coef
+    seconds = float(wts.sum())
+    var = float(np.sum(wts * res * res) / seconds)
+    # weights in seconds: N / seconds is the per-second normal matrix, one sample a second
+    sigma = float(np.sqrt(var * Ninv[1, 1]))
+    d_x = -float(coef[1])
+    info.update(forward_m=d_x, sigma_m=sigma, residual_m_per_s=float(np.sqrt(var)), seconds=seconds)
+    if not (abs(d_x) >= NHC_POINT_MIN_M and abs(d_x) >= NHC_POINT_SIGMAS * sigma and abs(d_x) <= NHC_POINT_MAX_M):
+        return None, info
+    info["applied"] = True
+    return np.array([d_x, 0.0, 0.0]), info
 
 
 #: The mounting is estimated from a first pass that kept at least this share of the fixes.

@@ -191,6 +191,11 @@ class FilterConfig:
         Roll, pitch, yaw of the IMU in the vehicle frame (ZYX, deg).
     lever_arm_m : (3,)
         IMU to GPS antenna, body axes (m).
+    nhc_point_m : (3,)
+        IMU to the point where the non-holonomic constraint holds (a car's rear axle
+        centre), vehicle axes (m). Zeros (the default): the IMU's own point, or, with
+        ``estimate_mounting`` on a car, the point the data show
+        (:func:`navcore.engine.prepare.nhc_point`).
     """
 
     # [noise]
@@ -251,6 +256,7 @@ class FilterConfig:
     # [mounting]
     imu_rotation_deg: np.ndarray = field(default_factory=lambda: np.zeros(3))
     lever_arm_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    nhc_point_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -696,7 +702,7 @@ SECTIONS: dict[str, tuple[str, ...]] = {
         "initial_heading_deg",
         "gps_sigma_scale",
     ),
-    "mounting": ("imu_rotation_deg", "lever_arm_m"),
+    "mounting": ("imu_rotation_deg", "lever_arm_m", "nhc_point_m"),
 }
 
 _SHAPES: dict[str, tuple[int, ...]] = {name: (3,) for name in _NOISE_KEYS}
@@ -712,4 +718,5 @@ _SHAPES.update(
     nhc_sigma_m_per_s=(2,),
     imu_rotation_deg=(3,),
     lever_arm_m=(3,),
+    nhc_point_m=(3,),
 )

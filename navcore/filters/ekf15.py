@@ -484,7 +484,7 @@ def run_ekf15_full(
         v0, q0, bg0, ba0, P0,
         process_noise_psd(config), tau, tau, float(config.kf_period_s),
         np.ascontiguousarray(mounting.lever_arm_b, dtype=float), np.ascontiguousarray(mounting.C_vb, dtype=float),
-        gates, np.asarray(config.gps_pos_sigma_m, dtype=float), np.asarray(config.gps_vel_sigma_m_per_s, dtype=float),
+        np.ascontiguousarray(mounting.nhc_point_b, dtype=float), gates, np.asarray(config.gps_pos_sigma_m, dtype=float), np.asarray(config.gps_vel_sigma_m_per_s, dtype=float),
         nhc_white_equivalent_sigma(config), float(config.height_constraint_sigma_m),
         float(config.zupt_sigma_m_per_s), rest, float(config.outage_threshold_s),
         float(config.heading_speed_threshold_m_per_s), not heading_known, bool(use_constraints),

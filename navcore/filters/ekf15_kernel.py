@@ -128,7 +128,7 @@ def _push_event(ev_code, ev_t, ne, code, t):
 def ekf15_kernel(t, dth, dvel, dts,
                  gps_t, gps_lat, gps_lon, gps_h, gps_vel, gps_sp, gps_sv,
                  lat0, lon0, h0, v0, q0, bg0, ba0, P0,
-                 qc, tau_g, tau_a, period, lever_b, C_vb, gates,
+                 qc, tau_g, tau_a, period, lever_b, C_vb, nhc_point_b, gates,
                  def_pos_sig, def_vel_sig, nhc_sig, height_sig, zupt_sig, at_rest,
                  outage_thr, heading_thr, heading_init_needed, use_constraints, gps_corr_s,
                  layout, sg0, sa0, height_grade, motion_gate, zaru_sig, use_zaru, rest_speed,
@@ -144,7 +144,8 @@ def ekf15_kernel(t, dth, dvel, dts,
     bg0, ba0 : (3,) initial bias estimates;  P0 : (n, n) initial covariance, ``n`` = 15
         or 21 (with scale-factor states, ``layout`` = ``LAYOUT_EKF21``).
     qc : (12,) PSDs of ``w``;  tau_g, tau_a : bias correlation times (s).
-    period : filter interval (s);  lever_b : (3,);  C_vb : (3, 3).
+    period : filter interval (s);  lever_b : (3,);  C_vb : (3, 3);  nhc_point_b : (3,) the
+    point where the non-holonomic constraint holds, from the IMU in body axes (m).
     gates : (16,) NIS gate per dimension.
     def_pos_sig, def_vel_sig : (3,);  nhc_sig : (2,);  height_sig, zupt_sig : float.
     at_rest : (N,) bool, rest detector per sample (ZUPT over an interval at rest).
@@ -572,7 +573,7 @@ def ekf15_kernel(t, dth, dvel, dts,
                 flags |= EPOCH_OUTAGE
             C_nb = dcm_from_quat(q)
             if in_outage and use_constraints:
-                z, H, R = nhc_meas(layout, v, C_nb, C_vb, nhc_sig)
+                z, H, R = nhc_meas(layout, v, C_nb, C_vb, nhc_sig, np.cross(omega_b, nhc_point_b))
                 x_c, P_c, y, S, nis, acc = correct_gated(x, P, z, H, R, gates[2])
                 assign_state(x, P, (x_c, P_c))
                 jn = record_innovation(inn_t, inn_kind, inn_z, inn_sig, inn_nis, inn_thr, inn_acc, jn,

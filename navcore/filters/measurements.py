@@ -219,14 +219,24 @@ def gps_velocity_meas(layout, v_n, C_nb, omega_ib_b, lever_arm_b, gps_vel_n, sig
 
 
 @njit(cache=True)
-def nhc_meas(layout, v_n, C_nb, C_vb, sigma_lat_vert_m_per_s):
-    """Non-holonomic constraint: zero lateral and vertical velocity in the vehicle frame.
+def nhc_meas(layout, v_n, C_nb, C_vb, sigma_lat_vert_m_per_s, v_point_b=None):
+    """Non-holonomic constraint: zero lateral and vertical velocity in the vehicle frame at
+    the point where the vehicle does not slip (a car's rear axle centre).
+
+    The IMU need not sit there: at ``d`` from it (body axes) the point moves at
+    ``v_n + C_nb (omega_nb^b x d)``, so the constraint is
+    ``[C_vb (C_bn v_n + omega x d)]_{y,z} = 0`` (the i2Nav group's NHC / odometer lever arm,
+    e.g. KF-GINS's successor OB_GINS; Groves 2nd ed. §16.3.5). ``omega x d`` is taken from the
+    gyros as known: its error through the gyro bias is ``|b_g| |d|``, micrometres per second.
 
     Parameters
     ----------
     layout : ndarray, int64
     v_n : (3,) INS velocity (m/s); C_nb : (3, 3); C_vb : (3, 3) mounting (body to vehicle);
-    sigma_lat_vert_m_per_s : (2,) 1-sigma lateral, vertical (m/s).
+    sigma_lat_vert_m_per_s : (2,) 1-sigma lateral, vertical (m/s);
+    v_point_b : (3,), optional
+        ``omega_nb^b x d``, the point's velocity relative to the IMU in body axes (m/s);
+        default zeros (the IMU at the point).
 
     Returns
     -------
@@ -234,6 +244,8 @@ def nhc_meas(layout, v_n, C_nb, C_vb, sigma_lat_vert_m_per_s):
     """
     C_vn = mat_mul_t(C_vb, C_nb)
     v_v = mat_vec(C_vn, v_n)
+    if v_point_b is not None:
+        v_v = v_v + mat_vec(C_vb, v_point_b)
     z = v_v[1:3].copy()
     H = np.zeros((2, layout[L_N]))
     iv = layout[L_VEL]

@@ -145,6 +145,7 @@ from navcore.filters.parallel_kf_model import (
     P_HEIGHT_GRADE,
     P_HEIGHT_SIGMA,
     P_KF_PERIOD,
+    P_NHC_POINT,
     P_OUTAGE,
     P_ZARU_SIGMA,
     P_ZUPT_GPS_SPEED,
@@ -615,10 +616,11 @@ def run_window(variant, method, t, dtheta, dv, dt, rest_flag,
 
             # ---- virtual measurements during outages
             if variant == V_COMBINED_CONSTRAINED and in_outage and not at_rest:
-                zn, Hn1, Rn = nhc_meas(LAYOUT_KF1, v, C_nb, C_vb, nhc_sigma)
+                v_pt = np.cross(omega_m, params[P_NHC_POINT:P_NHC_POINT + 3])
+                zn, Hn1, Rn = nhc_meas(LAYOUT_KF1, v, C_nb, C_vb, nhc_sigma, v_pt)
                 x1_c, P1_c, yn, Sn, nisn, accn = correct_gated(x1, P1, zn, Hn1, Rn, gate[2])
                 assign_state(x1, P1, (x1_c, P1_c))
-                zn2, Hn2, Rn2 = nhc_meas(LAYOUT_KF2, v, C_nb, C_vb, nhc_sigma)
+                zn2, Hn2, Rn2 = nhc_meas(LAYOUT_KF2, v, C_nb, C_vb, nhc_sigma, v_pt)
                 x2_c, P2_c, yn2, Sn2, nisn2, accn2 = correct_gated(x2, P2, zn2, Hn2, Rn2, gate[2])
                 assign_state(x2, P2, (x2_c, P2_c))
                 n_in = record_innovation(i_t, i_kind, i_z, i_sig, i_nis, i_thr, i_acc, n_in, te,

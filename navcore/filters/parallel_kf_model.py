@@ -55,7 +55,8 @@ P_ZUPT_INS_SPEED = 8
 P_COG_SIGMA = 9
 P_HEIGHT_GRADE = 10
 P_ZARU_SIGMA = 11  # (3) 1-sigma of the mean rate over one interval at rest
-P_SIZE = 14
+P_NHC_POINT = 14  # (3) IMU to the point where the NHC holds, body axes (m)
+P_SIZE = 17
 
 #: Order of the Taylor discretization of KF1 (:func:`navcore.filters.kalman.discretize_series`):
 #: ``F1^2 = 0``, so order 3 is exact (``Phi = I + F T``, ``Qd = Q T + (F Q + Q F^T) T^2 / 2
