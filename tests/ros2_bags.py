@@ -59,6 +59,40 @@ def twist_msg(ts, t_ns, v_enu, cov, frame_id="gnss"):
                twist=TwC(twist=Tw(linear=lin, angular=V(x=0.0, y=0.0, z=0.0)), covariance=np.asarray(cov, float)))
 
 
+NMEA_SENTENCE_MSG = "std_msgs/Header header\nstring sentence\n"
+
+
+def nmea_msg(ts, t_ns, sentence: str, frame_id="gnss"):
+    """An ``nmea_msgs/msg/Sentence`` (its definition registered in the typestore the first
+    time: the ROS 2 Humble store of ``rosbags`` does not carry nmea_msgs)."""
+    if "nmea_msgs/msg/Sentence" not in ts.types:
+        from rosbags.typesys import get_types_from_msg
+
+        ts.register(get_types_from_msg(NMEA_SENTENCE_MSG, "nmea_msgs/msg/Sentence"))
+    H = ts.types["std_msgs/msg/Header"]
+    return ts.types["nmea_msgs/msg/Sentence"](header=H(stamp=_time(ts, t_ns), frame_id=frame_id), sentence=sentence)
+
+
+def nmea_file_messages(ts, path: Path, date_utc_ns: int, topic="/nmea_sentence", latency_ns: int = 30_000_000):
+    """``(log time, topic, type, message)`` of every sentence of an NMEA log: stamped with its
+    epoch's UTC time (the hhmmss of the last GGA / RMC, on the day of ``date_utc_ns``) plus
+    ``latency_ns`` (a serial driver's reception time)."""
+    day = date_utc_ns - date_utc_ns % (86_400 * 1_000_000_000)
+    out, epoch = [], None
+    for line in Path(path).read_text().splitlines():
+        s = line.strip()
+        if not s:
+            continue
+        f = s.split(",")
+        if f[0][3:6] in ("GGA", "RMC") and len(f) > 1 and f[1]:
+            hh, mm, ss = int(f[1][0:2]), int(f[1][2:4]), float(f[1][4:])
+            epoch = day + round(((hh * 60 + mm) * 60 + ss) * 1e9)
+        if epoch is None:
+            continue
+        out.append((epoch + latency_ns, topic, "nmea_msgs/msg/Sentence", nmea_msg(ts, epoch + latency_ns, s)))
+    return out
+
+
 def recording_arrays(path) -> dict:
     """The decoded input channels of a recording of this project."""
     from pipeline.mcap.reader import read_recording
@@ -76,7 +110,8 @@ def recording_arrays(path) -> dict:
 
 def write_bag(bag: Path, recording, *, latency_ns: int = 3_000_000, imu_topics=("/imu/data",),
               gps_topic="/gnss/fix", vel_topic="/gnss/vel", imu_order=None, extra_topics=(),
-              with_twist=True, gyro_cov=(1e-6, 0, 0, 0, 1e-6, 0, 0, 0, 1e-6), imu_stamp_shift_ns: int = 0) -> Path:
+              with_twist=True, gyro_cov=(1e-6, 0, 0, 0, 1e-6, 0, 0, 0, 1e-6), imu_stamp_shift_ns: int = 0,
+              with_fix=True) -> Path:
     """A rosbag2 bag (folder, MCAP storage) holding a recording's IMU as Imu messages (rates =
     increments / dt_s), its fixes as NavSatFix and its velocities as
     TwistWithCovarianceStamped (ENU), log time = stamp + ``latency_ns``. ``imu_order`` writes
@@ -99,7 +134,7 @@ def write_bag(bag: Path, recording, *, latency_ns: int = 3_000_000, imu_topics=(
             msgs.append((int(t_imu[i]) + latency_ns, topic, "sensor_msgs/msg/Imu",
                          imu_msg(ts, int(t_imu[i]) + imu_stamp_shift_ns, omega[i], acc[i], gyro_cov=gyro_cov)))
     cov = np.asarray(f["position_covariance"]).reshape(-1, 9)
-    for i in range(t_fix.size):
+    for i in range(t_fix.size if with_fix else 0):
         msgs.append((int(t_fix[i]) + latency_ns, gps_topic, "sensor_msgs/msg/NavSatFix",
                      fix_msg(ts, int(t_fix[i]), f["latitude"][i], f["longitude"][i], f["altitude"][i], cov[i],
                              int(np.asarray(f["position_covariance_type"])[i]))))

@@ -294,6 +294,21 @@ def _rtk_gps(s, sigma_m=0.02, seed=0):
                    sigma_vel_ned_m_per_s=np.full((n, 3), np.nan))
 
 
+def test_time_offset_on_a_periodic_path_is_not_the_acceleration_consistencys_false_peak():
+    """A figure eight repeats its accelerations: the acceleration consistency puts the IMU
+    offset of a drive that has none at -0.35 s. The innovations' likelihood at the stamps as
+    given beats every point around that estimate, so the search is made around zero and the
+    offset applied is a few ms (before: -0.35 s applied, 62 of 900 RTK fixes rejected)."""
+    from navcore.engine.engine import run_variant
+
+    s = simulate("figure-eight", duration_s=300.0, seed=1, imu_profile="consumer", outages=[])
+    res = run_variant("ekf15", s.imu_data(), _rtk_gps(s, 0.02), FilterConfig.generic_mems(platform="car"))
+    info = res.alignment["imu_time_offset"]
+    if abs(info["acceleration_consistency"]["estimate_s"]) > 0.1:  # the false peak (-0.35 s here)
+        assert "acceleration_consistency_rejected" in info["likelihood"]
+    assert abs(res.alignment["imu_time_offset_s"]) < 0.01
+
+
 def test_time_offset_applied_is_the_estimate_shrunk_by_its_uncertainty():
     """A logger's offset is a few hundred ms at most: an estimate of 20 +- 22 ms is applied
     as its minimum-mean-square-error value (not dropped as "not significant"), one that the

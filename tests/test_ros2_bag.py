@@ -107,6 +107,37 @@ def test_ingest_ros2_gives_the_bp3010_channels(drive, tmp_path, capsys):
     assert json.loads(md["angular_velocity_covariance"])[0] == pytest.approx(1e-6)
 
 
+def test_nmea_sentences_in_a_bag_read_as_the_nmea_log(drive, tmp_path, capsys):
+    """A bag with the receiver's own sentences (``nmea_msgs/msg/Sentence``, as serial GNSS
+    drivers record them) and no NavSatFix: the fixes, their fix-quality sigmas and the RMC
+    velocity are those of the same NMEA log ingested as a file, timed by the sentences'
+    UTC time (the stamps are 30 ms later: the reception), and the report says so."""
+    from pipeline.cli.app import main
+    from ros2_bags import nmea_file_messages
+
+    rec, _bag, _ = drive
+    nmea_file = next((rec.parent / "cap").glob("*.nmea"))
+    ts = typestore()
+    t_imu = recording_arrays(rec)["/imu/raw"][0]
+    extra = nmea_file_messages(ts, nmea_file, int(t_imu[0]), latency_ns=30_000_000)
+    bag = write_bag(tmp_path / "nmea_bag", rec, with_fix=False, with_twist=False, extra_topics=extra)
+    out = tmp_path / "run.mcap"
+    assert main(["ingest", "--ros2", str(bag), "-o", str(out), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    a, b = recording_arrays(rec), recording_arrays(out)
+    for topic, keys in (("/gps/fix", ("latitude", "longitude", "altitude", "position_covariance",
+                                      "position_covariance_type")),
+                        ("/gps/velocity", ("vel_n_m_per_s", "vel_e_m_per_s", "sigma_speed_m_per_s"))):
+        np.testing.assert_array_equal(a[topic][0], b[topic][0])
+        for k in keys:
+            np.testing.assert_array_equal(np.asarray(b[topic][1][k]), np.asarray(a[topic][1][k]), err_msg=k)
+    r = report["ros2"]
+    assert r["gps_topic"] == "/nmea_sentence" and r["velocity_topic"] is None
+    assert r["time"]["gps"]["time_source"].startswith("the sentences' UTC time")
+    assert r["time"]["gps"]["stamp_minus_fix_time_s"]["median"] == pytest.approx(0.030, abs=1e-6)
+    assert r["gps_nmea"]["accepted"] > 0 and r["gps_nmea"]["rejected"] == 0
+
+
 def test_imu_stamped_on_a_device_clock_is_put_on_the_gnss_clock(tmp_path, capsys):
     """An IMU driver that stamps its messages with the device's time since boot (the
     NavSatFix on the ROS clock): the conversion puts the IMU back on the GNSS clock by the
@@ -389,7 +420,7 @@ def test_errors_are_insgps_errors_with_the_bag(tmp_path):
     with pytest.raises(MissingChannelError) as e:
         convert_bag(bag, tmp_path / "o.mcap")
     assert isinstance(e.value, InsgpsError) and str(bag) in e.value.one_line()
-    assert "no sensor_msgs/msg/NavSatFix topic" in e.value.one_line()
+    assert "no sensor_msgs/msg/NavSatFix or nmea_msgs/msg/Sentence topic" in e.value.one_line()
 
 
 def test_imu_covariance_reported_when_set(tmp_path):

@@ -349,7 +349,11 @@ def _likelihood_time_offset(head_c: ImuData, gps: GpsData, config, mounting: Mou
     the acceleration consistency gave -1 +- 14 ms.
 
     A grid of :data:`TIME_OFFSET_LIK_POINTS` over +-3 sigma (within
-    :data:`TIME_OFFSET_LIK_HALF_S`), moved on while its best point is at an end; then a
+    :data:`TIME_OFFSET_LIK_HALF_S`); where zero (the stamps as given) lies outside it and is
+    more likely than every point of it, the acceleration consistency found a false peak (a
+    periodic path repeats its accelerations: a simulated figure eight gave -447 ms for a
+    drive with no offset) and the grid is laid around zero instead. The grid is moved on
+    while its best point is at an end; then a
     parabola through the best point and its neighbours, and again three points around its
     peak at half the spacing, down to :data:`TIME_OFFSET_LIK_FINEST_S`. The 1-sigma is from
     the last parabola's curvature (times :data:`TIME_OFFSET_LIK_SIGMA_FACTOR`). ``usable``
@@ -401,6 +405,19 @@ def _likelihood_time_offset(head_c: ImuData, gps: GpsData, config, mounting: Mou
     step = 2.0 * h / (TIME_OFFSET_LIK_POINTS - 1)
     grid = list(c + step * (np.arange(TIME_OFFSET_LIK_POINTS) - (TIME_OFFSET_LIK_POINTS - 1) / 2))
     vals = [L(d) for d in grid]
+    if c - h > 0.0 or c + h < 0.0:
+        # the stamps as they are lie outside the grid: where they are more likely than every
+        # point around the acceleration consistency's estimate, that estimate is a false
+        # peak (a periodic path, e.g. a figure eight or circling flight, repeats its
+        # accelerations), and the search is made around zero instead
+        l0 = L(0.0)
+        if l0 > max(vals):
+            out["acceleration_consistency_rejected"] = (
+                f"the likelihood at 0 ({l0:.1f}) is above every point around {c * 1e3:+.0f} ms ({max(vals):.1f})")
+            h = hi
+            step = 2.0 * h / (TIME_OFFSET_LIK_POINTS - 1)
+            grid = list(step * (np.arange(TIME_OFFSET_LIK_POINTS) - (TIME_OFFSET_LIK_POINTS - 1) / 2))
+            vals = [L(d) for d in grid]
     for _ in range(TIME_OFFSET_LIK_MOVES):
         j = int(np.argmax(vals))
         if 0 < j < len(grid) - 1:

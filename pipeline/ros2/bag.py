@@ -30,6 +30,15 @@ read:
     ``nmea_navsat_driver`` and ``ublox`` publish), to NED; the horizontal sigma from the
     covariance's x and y variances. Each fix gets the velocity nearest in time within 50 ms
     (as the processing pairs them), NaN when none.
+``nmea_msgs/msg/Sentence`` -> ``/gps/fix``, ``/gps/velocity``, ``/gps/quality``
+    The receiver's own NMEA sentences as ``nmea_navsat_driver`` (``nmea_topic_driver``) and
+    other serial GNSS drivers record them: read by the NMEA reader
+    (:mod:`pipeline.formats.nmea`) exactly as a log file, so the fix quality (RTK fixed,
+    float, DGPS, ...), HDOP, GST and RMC/VTG velocity give the sigmas as for a file
+    (:func:`pipeline.formats.ingest.sigma_from_quality`). The fixes are timed by their own
+    UTC time (the date from RMC, else from the messages' stamps); the offset
+    ``header.stamp - fix time`` (the bag's clock against GNSS time plus the serial latency)
+    is reported. Used when the bag has no NavSatFix topic, or when chosen with ``gps_topic``.
 ``nav_msgs/msg/Odometry`` -> ``/gps/velocity`` (only when chosen with ``velocity_topic``)
     ``twist.linear`` is in ``child_frame_id``: rotated by the pose orientation into the
     parent frame ``header.frame_id``, taken as ENU. Not chosen by type alone: the usual
@@ -68,7 +77,8 @@ IMU_TYPE = "sensor_msgs/msg/Imu"
 FIX_TYPE = "sensor_msgs/msg/NavSatFix"
 TWIST_TYPE = "geometry_msgs/msg/TwistWithCovarianceStamped"
 ODOM_TYPE = "nav_msgs/msg/Odometry"
-READ_TYPES = (IMU_TYPE, FIX_TYPE, TWIST_TYPE, ODOM_TYPE)
+NMEA_TYPE = "nmea_msgs/msg/Sentence"
+READ_TYPES = (IMU_TYPE, FIX_TYPE, TWIST_TYPE, ODOM_TYPE, NMEA_TYPE)
 VEL_MATCH_NS = 50_000_000
 """A velocity belongs to the fix nearest in time within 50 ms (``pipeline.processing.process`` pairs
 ``/gps/velocity`` with ``/gps/fix`` the same way)."""
@@ -83,7 +93,9 @@ _KEEP = {
                "position_covariance", "position_covariance_type"),
     TWIST_TYPE: ("twist.twist.linear", "twist.covariance"),
     ODOM_TYPE: ("pose.pose.orientation", "twist.twist.linear", "twist.covariance"),
+    NMEA_TYPE: ("sentence",),
 }
+_STRINGS = ("sentence",)  # string fields kept as text (each message's own)
 
 
 _STAMP = ("header.stamp.sec", "header.stamp.nanosec")
@@ -185,6 +197,10 @@ class _Decoded:
         self.stamp_ns.append(stamp_ns(c))
         for k in _KEEP[msgtype]:
             v = np.asarray(c[k])
+            if k in _STRINGS:
+                strings = c[k]
+                self.cols.setdefault(k, []).append(np.array([strings.values[i] for i in strings.codes], dtype=object))
+                continue
             if k in _SUMMARIZED:
                 # a driver's covariance rarely changes: its distinct rows and their counts
                 rows, counts = np.unique(v, axis=0, return_counts=True)
@@ -307,7 +323,8 @@ def choose_topic(bag: BagContents, msgtype: str, given: str | None, option: str,
         info = bag.topics.get(given)
         if info is None:
             raise MissingChannelError(f"{option} {given}: no such topic; {bag.holds()}", path=bag.path)
-        if info.msgtype != msgtype and not (option == "--velocity-topic" and info.msgtype in (TWIST_TYPE, ODOM_TYPE)):
+        if info.msgtype != msgtype and not (option == "--velocity-topic" and info.msgtype in (TWIST_TYPE, ODOM_TYPE)) \
+                and not (option == "--gps-topic" and info.msgtype in (FIX_TYPE, NMEA_TYPE)):
             raise MissingChannelError(f"{option} {given} is {info.msgtype}, not {msgtype}; {bag.holds()}",
                                       path=bag.path, topic=given)
         if info.encoding != "cdr":
@@ -466,7 +483,12 @@ def load_bag(path, *, imu_topic: str | None = None, gps_topic: str | None = None
 
     bag = scan_bag(path)
     it = choose_topic(bag, IMU_TYPE, imu_topic, "--imu-topic")
-    gt = choose_topic(bag, FIX_TYPE, gps_topic, "--gps-topic")
+    gt = choose_topic(bag, FIX_TYPE, gps_topic, "--gps-topic", required=False)
+    if gt is None:  # no NavSatFix: the receiver's own sentences
+        gt = choose_topic(bag, NMEA_TYPE, None, "--gps-topic", required=False)
+    if gt is None:
+        raise MissingChannelError(f"no {FIX_TYPE} or {NMEA_TYPE} topic; {bag.holds()}", path=bag.path)
+    nmea = bag.topics[gt].msgtype == NMEA_TYPE
     if velocity_topic is not None:
         vt = choose_topic(bag, TWIST_TYPE, velocity_topic, "--velocity-topic")
     else:
@@ -505,6 +527,14 @@ def load_bag(path, *, imu_topic: str | None = None, gps_topic: str | None = None
     log_ns, stamp, f = bag.decoded[gt].arrays()
     g_t, order, gps_time, rep_gps = _time_axis(log_ns, stamp, gt)
     repairs += rep_gps
+    if nmea:
+        if velocity_topic is not None:
+            raise ConfigError(f"--velocity-topic: the GNSS topic {gt} is NMEA, whose RMC / VTG give the velocity")
+        g, nmea_rep, gps_time = _nmea_gnss(bag, gt, g_t, np.asarray(f["sentence"], dtype=object)[order], gps_time)
+        return _bag_input(bag, it, gt, None, imu, g, imu_md, frames, gyro_cov, acc_cov, orientation_given,
+                          imu_time, gps_time, repairs, t_imu,
+                          {"gps_nmea": nmea_rep}, [{"format": "ros2-nmea", "topic": gt, "fixes": int(g.t_ns.size),
+                                                    "no_fix": int(nmea_rep.get("no_fix_epochs", 0))}])
     lat = np.asarray(f["latitude"], np.float64)[order]
     lon = np.asarray(f["longitude"], np.float64)[order]
     alt = np.asarray(f["altitude"], np.float64)[order]
@@ -533,9 +563,54 @@ def load_bag(path, *, imu_topic: str | None = None, gps_topic: str | None = None
                      fix_type=fix_type, num_sv=np.zeros(m, np.uint32), hdop=nan, vdop=nan.copy(),
                      pdop=nan.copy(), sigma_llh_m=sig_enu[:, [1, 0, 2]],
                      covariance_enu=cov, covariance_type=ctype.astype(np.uint32))
+    extra = {
+        "gps_status": {str(k): int(v) for k, v in zip(*np.unique(status, return_counts=True))},
+        "gps_service": {str(k): int(v) for k, v in
+                        zip(*np.unique(np.asarray(f["status.service"], np.int64), return_counts=True))},
+        "gps_covariance_types": {str(k): int(v) for k, v in zip(*np.unique(ctype, return_counts=True))},
+    }
+    if vel_rep:
+        gps_time = dict(gps_time, velocity={k: vel_rep[k] for k in vel_rep if k not in ("type",)})
+    return _bag_input(bag, it, gt, vt, imu, g, imu_md, frames, gyro_cov, acc_cov, orientation_given, imu_time,
+                      gps_time, repairs, t_imu, extra,
+                      [{"format": "ros2", "topic": gt, "fixes": int(m), "no_fix": int(np.count_nonzero(status < 0))}])
+
+
+def _nmea_gnss(bag: BagContents, topic: str, stamps: np.ndarray, sentences: np.ndarray, gps_time: dict):
+    """The GNSS stream of an ``nmea_msgs/msg/Sentence`` topic (module docstring): the
+    sentences in stamp order through the NMEA reader, the date (when no RMC gives it) from
+    the stamps. Returns ``(GpsStream, NMEA report, time report)``."""
+    import datetime as _dt
+
+    from pipeline.formats.ingest import _gps_from_nmea
+    from pipeline.formats.nmea import parse_nmea
+
+    text = "".join(str(x).strip() + "\r\n" for x in sentences if str(x).strip())
+    date = None
+    if stamps.size:
+        date = _dt.datetime.fromtimestamp(int(stamps[0]) // 1_000_000_000, tz=_dt.timezone.utc).date()
+    d = parse_nmea(text.encode("ascii", errors="replace"), path=f"{bag.path} topic {topic}", date=date)
+    g = _gps_from_nmea(d)
+    rep = d.report.to_dict()
+    rep.pop("path", None)
+    tr = dict(gps_time, time_source="the sentences' UTC time (GGA / RMC)", messages=int(stamps.size))
+    if g.t_ns.size and stamps.size:
+        # each fix against the stamp of the first message at or after its time
+        j = np.clip(np.searchsorted(stamps, g.t_ns), 0, stamps.size - 1)
+        off = (stamps[j] - g.t_ns).astype(np.float64) * 1e-9
+        tr["stamp_minus_fix_time_s"] = {"median": float(np.median(off)), "min": float(off.min()),
+                                        "max": float(off.max())}
+    return g, rep, tr
+
+
+def _bag_input(bag, it, gt, vt, imu, g, imu_md, frames, gyro_cov, acc_cov, orientation_given, imu_time, gps_time,
+               repairs, t_imu, extra: dict, gps_entries: list) -> "BagInput":
+    """The :class:`BagInput` of the chosen topics, its report and sources."""
+    from pipeline.formats.ingest import _stream_report
+
     gframes = bag.decoded[gt].frame_ids
     gps_frame = max(gframes, key=gframes.get) if gframes else ""
-    gps_md = {"frame_id": gps_frame or "gps", "ros2_topic": gt, "ros2_type": FIX_TYPE}
+    gps_md = {"frame_id": gps_frame or "gps", "ros2_topic": gt, "ros2_type": bag.topics[gt].msgtype}
     if vt is not None:
         gps_md["ros2_velocity_topic"] = vt
     unused = [t.label() for t in bag.topics.values() if t.topic not in (it, gt, vt)]
@@ -548,23 +623,19 @@ def load_bag(path, *, imu_topic: str | None = None, gps_topic: str | None = None
         "imu_topic": it, "gps_topic": gt, "velocity_topic": vt,
         "unused_topics": unused,
         "odometry_not_used": velocity_candidates if vt is None else [],
-        "time": {"imu": imu_time, "gps": gps_time, **({"velocity": {k: vel_rep[k] for k in vel_rep
-                                                                      if k not in ("type",)}} if vel_rep else {})},
+        "time": {"imu": imu_time, "gps": {k: v for k, v in gps_time.items() if k != "velocity"},
+                 **({"velocity": gps_time["velocity"]} if "velocity" in gps_time else {})},
         "imu_frame_ids": frames,
         "imu_covariance": {"angular_velocity": gyro_cov, "linear_acceleration": acc_cov},
         "imu_orientation_given": orientation_given,
-        "gps_status": {str(k): int(v) for k, v in zip(*np.unique(status, return_counts=True))},
-        "gps_service": {str(k): int(v) for k, v in
-                        zip(*np.unique(np.asarray(f["status.service"], np.int64), return_counts=True))},
-        "gps_covariance_types": {str(k): int(v) for k, v in zip(*np.unique(ctype, return_counts=True))},
+        **extra,
         "integration": imu_md["integration"],
         "repairs": repairs,
     }
     report = {
         "imu": {"format": "ros2", "topic": it, "stream": _stream_report(t_imu)},
-        "gps": [{"format": "ros2", "topic": gt, "fixes": int(m),
-                 "no_fix": int(np.count_nonzero(status < 0))}],
-        "gps_stream": _stream_report(g_t),
+        "gps": gps_entries,
+        "gps_stream": _stream_report(g.t_ns),
         "ros2": ros,
     }
     files = [{"file": p.name, "path": str(p), "size_bytes": p.stat().st_size, "sha256": _file_sha256(p)}

@@ -78,6 +78,7 @@ LAYOUTS: dict[str, tuple[Field, ...]] = {
         *_header(), Field("child_frame_id", "string"), _vec("pose.pose.position"),
         _vec("pose.pose.orientation", 4), _vec("pose.covariance", 36), _vec("twist.twist.linear"),
         _vec("twist.twist.angular"), _vec("twist.covariance", 36)),
+    "nmea_msgs/msg/Sentence": (*_header(), Field("sentence", "string")),
     "insgps_msgs/msg/InsError": (
         *_header(), Field("variant", "string"), _vec("position_error_ned"), _vec("velocity_error_ned"),
         _vec("tilt_error_ned"), _vec("gyro_bias"), _vec("accel_bias"), _vec("position_error_sigma_ned"),
