@@ -55,14 +55,7 @@ def one(scenario: str, duration_s: float, seed: int, at, work: Path, estimate: b
         cfg.write_text("[filter]\nestimate_mounting = false\n")
     res = process_recording(rec, nav, config_path=cfg)
     name = res.variants[0].name
-    st = read_frame(str(nav), f"/nav/{name}/state")
-    tn = (st["t_ns"].to_numpy() - int(sim.t0_ns)) * 1e-9
-    tt = np.asarray(sim.truth_t_s)
-    lat_t = np.interp(tn, tt, sim.truth_lat)
-    lon_t = np.interp(tn, tt, sim.truth_lon)
-    e = np.hypot((np.radians(st["lat_deg"].to_numpy()) - lat_t) * 6.371e6,
-                 (np.radians(st["lon_deg"].to_numpy()) - lon_t) * 6.371e6 * np.cos(lat_t))
-    mx = [float(e[(tn > a) & (tn < b)].max()) for a, b in lt.OUTAGES]
+    _tn, _e, mx = lt.horizontal_errors(sim, nav, name)
     ev = read_frame(str(nav), f"/nav/{name}/events")
     msg = dict(zip(ev["name"].to_list(), ev["message"].to_list())).get(f"{name}/nhc_point", "")
     m = re.search(r"at ([-+][\d.]+) \+- ([\d.]+) m forward of the IMU .*: applied", msg)

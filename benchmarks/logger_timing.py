@@ -87,6 +87,21 @@ def write_files(sim, late_s: float, lag_s: float, work: Path, seed: int) -> tupl
     return csv, nmea
 
 
+def horizontal_errors(sim, nav: Path, name: str) -> tuple[np.ndarray, np.ndarray, list[float]]:
+    """``(t since the simulation's start (s), horizontal error (m), max error per outage of
+    OUTAGES (m))`` of a variant's ``/nav/<name>/state`` against the simulator's truth."""
+    from pipeline.tables.frames import read_frame
+
+    st = read_frame(str(nav), f"/nav/{name}/state")
+    tn = (st["t_ns"].to_numpy() - int(sim.t0_ns)) * 1e-9
+    tt = np.asarray(sim.truth_t_s)
+    lat_t = np.interp(tn, tt, sim.truth_lat)
+    lon_t = np.interp(tn, tt, sim.truth_lon)
+    e = np.hypot((np.radians(st["lat_deg"].to_numpy()) - lat_t) * 6.371e6,
+                 (np.radians(st["lon_deg"].to_numpy()) - lon_t) * 6.371e6 * np.cos(lat_t))
+    return tn, e, [float(e[(tn > a) & (tn < b)].max()) for a, b in OUTAGES]
+
+
 def one(seed: int, late_s: float, lag_s: float, work: Path) -> dict:
     from navcore.sim.simulate import simulate
     from pipeline.formats.ingest import ingest_captures
@@ -99,14 +114,7 @@ def one(seed: int, late_s: float, lag_s: float, work: Path) -> dict:
     ingest_captures(imu=csv, gps=nmea, output=rec)
     res = process_recording(rec, nav)
     name = res.variants[0].name
-    st = read_frame(str(nav), f"/nav/{name}/state")
-    tn = (st["t_ns"].to_numpy() - int(sim.t0_ns)) * 1e-9
-    tt = np.asarray(sim.truth_t_s)
-    lat_t = np.interp(tn, tt, sim.truth_lat)
-    lon_t = np.interp(tn, tt, sim.truth_lon)
-    e = np.hypot((np.radians(st["lat_deg"].to_numpy()) - lat_t) * 6.371e6,
-                 (np.radians(st["lon_deg"].to_numpy()) - lon_t) * 6.371e6 * np.cos(lat_t))
-    mx = [float(e[(tn > a) & (tn < b)].max()) for a, b in OUTAGES]
+    tn, e, mx = horizontal_errors(sim, nav, name)
     out = np.any([(tn > a) & (tn < b + SETTLE_S) for a, b in OUTAGES], axis=0) | (tn < 30.0)
     ev = read_frame(str(nav), f"/nav/{name}/events")
     msg = dict(zip(ev["name"].to_list(), ev["message"].to_list()))
