@@ -57,6 +57,7 @@ def _summary(report: dict) -> str:
     if imu["format"] == "csv":
         # what the generic CSV reader took from the header and the values (columns, units, time)
         lines += [f"     {k.replace('_', ' ')}: {v}" for k, v in (imu.get("options_detected") or {}).items()]
+    lines += _sample_clock_lines(imu)
     if imu["format"] == "bp3010":
         lines.append(
             "     bytes {bytes_read}, frames ok {frames_ok}, checksum failures {checksum_failures}, "
@@ -97,6 +98,22 @@ def _summary(report: dict) -> str:
     m = report["messages"]
     lines.append("channels: " + ", ".join(f"{k} {v}" for k, v in m.items()))
     return "\n".join(lines)
+
+
+def _sample_clock_lines(rep: dict) -> list[str]:
+    """A polling logger's repeats and the samples' instants taken back from jittery stamps
+    (``pipeline.formats.sampling``)."""
+    out = []
+    if rep.get("polled_repeats_dropped"):
+        out.append(f"     polled repeats dropped: {rep['polled_repeats_dropped']} (the same sample read again)")
+    c = rep.get("sample_clock") or {}
+    if c.get("applied"):
+        lat = c["latency_above_least_s"]
+        out.append(f"     sample clock: the stamps jitter (steps spread {c['step_spread']:.0%} of the period); "
+                   f"instants from their lower envelope, period {c['period_s'] * 1e3:.4f} ms, "
+                   f"{c['missing_samples']} samples missing, reads late by {lat['median'] * 1e3:.1f} ms "
+                   f"(p99 {lat['p99'] * 1e3:.1f} ms)")
+    return out
 
 
 def _dropped_rows(rep: dict) -> list[str]:

@@ -279,7 +279,8 @@ def load_imu(path, fmt: str | None = None, *, start_time=None, gps_week=None, cs
     """Parse an IMU capture. Returns ``(ImuStream, report dict, source dict)``."""
     p = Path(path)
     data = _read(p)
-    fmt = fmt or detect_format(data, "imu", p)
+    # CSV options say the file is a CSV (a headerless one sniffs as KF-GINS numbers)
+    fmt = fmt or ("csv" if csv_options else detect_format(data, "imu", p))
     if fmt not in IMU_FORMATS:
         raise ConfigError(f"--imu-format {fmt!r}: expected one of {', '.join(IMU_FORMATS)}")
     extra = {}

@@ -99,7 +99,7 @@ def sniff_text(head: bytes) -> str | None:
 
     all_lines = text.splitlines()[:50]
     found = find_csv_header(all_lines)
-    if found is not None and all_lines[found[0]].lstrip()[:1] in ("#", "%"):
+    if found is not None and not _no_header(found[2]) and all_lines[found[0]].lstrip()[:1] in ("#", "%"):
         return "csv"  # a delimited header in a comment line (EuRoC, rostopic echo -p)
     if all(numeric(x) for x in lines):
         return "numeric"
@@ -367,6 +367,14 @@ def _is_number(s: str) -> bool:
         return False
 
 
+#: The names given to the columns of a CSV without a header row (``column 0``, ...).
+NO_HEADER_NAME = "column"
+
+
+def _no_header(names: list[str]) -> bool:
+    return all(n == f"{NO_HEADER_NAME} {i}" for i, n in enumerate(names))
+
+
 def find_csv_header(lines: list[str]) -> tuple[int, str | None, list[str]] | None:
     """``(line index, delimiter, names)`` of a CSV's header row, or None for no rows.
 
@@ -376,7 +384,9 @@ def find_csv_header(lines: list[str]) -> tuple[int, str | None, list[str]] | Non
     ``#timestamp [ns],w_RS_S_x [rad s^-1],...``, ``rostopic echo -p``'s ``%time,field....``):
     as many fields as that row, no field a number, and the row mostly numbers.
     A whitespace comment line (``# sow gx gy gz ...`` of a KF-GINS file) stays a comment.
-    The leading ``#`` / ``%`` of such a header is not part of the first name."""
+    The leading ``#`` / ``%`` of such a header is not part of the first name. A first line
+    of numbers is data: there is no header (the index returned is the line before it, the
+    names ``column 0``, ``column 1``, ...; the options give the columns by number)."""
     k0 = next((k for k, x in enumerate(lines) if x.strip() and x.lstrip()[0] not in "#%"), None)
     if k0 is None:
         return None
@@ -394,7 +404,11 @@ def find_csv_header(lines: list[str]) -> tuple[int, str | None, list[str]] | Non
                     and not any(_is_number(n) for n in names)):
                 return prev, sep, names
     sep = _header_sep(first)
-    return k0, sep, _split_fields(first, sep)
+    fields = _split_fields(first, sep)
+    if len(fields) >= 2 and all(_is_number(v) for v in fields):
+        # no header row: the columns by number (the options name them), the data from here
+        return k0 - 1, sep, [f"{NO_HEADER_NAME} {i}" for i in range(len(fields))]
+    return k0, sep, fields
 
 
 def _comma_decimal(lines: list[str], k0: int) -> bool:
@@ -681,11 +695,26 @@ def parse_imu_csv(data: bytes, *, path=None, options: dict | None = None, gps_we
         t_ns = np.round(t_f * 1e9).astype(np.int64)
     else:
         t_ns = gps_to_utc_ns(_need_week(gps_week, path), np.array(t_raw, np.float64))
-    keep, dropped = _drop_repeated_rows(t_ns, a, path, data, header_rows=0 if lines[k0].lstrip()[:1] in ("#", "%") else 1)
+    header_rows = 0 if _no_header(header) or lines[k0].lstrip()[:1] in ("#", "%") else 1
+    keep, dropped = _drop_repeated_rows(t_ns, a, path, data, header_rows=header_rows)
     if not keep.all():
         a, t_ns = a[keep], t_ns[keep]
     rep = _check_time(t_ns, path)
     rep.update(dropped)
+    if opt["kind"] == "rates":
+        # a logger that polls the sensor and stamps its reads: the samples' own instants
+        # (pipeline.formats.sampling)
+        from pipeline.formats.sampling import polled_repeats, sample_clock
+
+        keep, n_polled = polled_repeats(t_ns, a)
+        if n_polled:
+            a, t_ns = a[keep], t_ns[keep]
+            rep["polled_repeats_dropped"] = n_polled
+        t_clock, clock = sample_clock(t_ns)
+        rep["sample_clock"] = clock
+        if t_clock is not None:
+            t_ns = t_clock
+        rep.update({k: v for k, v in _check_time(t_ns, path).items() if k != "rows"}, rows=int(t_ns.size))
     g = a[:, :3] * (DEG_TO_RAD if opt["gyro_unit"] == "deg/s" else 1.0)
     f = a[:, 3:] * (G_TO_M_PER_S2 if opt["accel_unit"] == "g" else 1.0)
     dt = _with_dt(t_ns)

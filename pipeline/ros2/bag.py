@@ -48,7 +48,9 @@ Topics are found by message type. With several topics of a type the caller choos
 (``imu_topic`` / ``gps_topic`` / ``velocity_topic``); a missing or ambiguous topic is one
 error line listing what the bag holds (topic, type, message count).
 
-Time: the samples' ``header.stamp`` (the sensor's time of the measurement) is used; the log
+Time: the samples' ``header.stamp`` (the sensor's time of the measurement) is used (an IMU
+driver that stamps on reception leaves the stamps jittering: the instants are then taken
+from their lower envelope, :func:`pipeline.formats.sampling.sample_clock`); the log
 time is when the recorder received the message and includes the transport's latency. The
 offset ``log_time - header.stamp`` (median, min, max per topic) is reported. A topic whose
 stamps are all zero (never set) uses its log times, and the report says so. Messages out of
@@ -502,6 +504,18 @@ def load_bag(path, *, imu_topic: str | None = None, gps_topic: str | None = None
     log_ns, stamp, c = bag.decoded[it].arrays()
     t_imu, order, imu_time, rep_imu = _time_axis(log_ns, stamp, it)
     repairs += rep_imu
+    if not imu_time.get("repeated_stamps"):
+        # a driver that stamps each sample on reception: the instants from the stamps'
+        # lower envelope (pipeline.formats.sampling)
+        from pipeline.formats.sampling import sample_clock
+
+        t_clock, clock = sample_clock(t_imu)
+        imu_time["sample_clock"] = clock
+        if t_clock is not None:
+            t_imu = t_clock
+            repairs.append(f"{it}: the stamps jitter ({clock['step_spread']:.0%} of the period): the samples' instants "
+                           f"from their lower envelope, reads late by {clock['latency_above_least_s']['median'] * 1e3:.1f} "
+                           "ms (median) above the least")
     omega = np.asarray(c["angular_velocity"], np.float64)[order]
     acc = np.asarray(c["linear_acceleration"], np.float64)[order]
     dt = _periods_s(t_imu)
