@@ -65,6 +65,10 @@ def test_sample_clock_leaves_clean_stamps_alone():
     t = np.arange(5000, dtype=np.int64) * T_NS + 10**18
     t_new, rep = sample_clock(t + np.random.default_rng(2).integers(0, 1000, t.size))  # 1 us jitter
     assert t_new is None and not rep["applied"]
+    # a rate that changes mid-log (100 Hz, then 200 Hz): no one sample clock, stamps kept
+    t2 = np.r_[np.arange(3000) * 10 * MS, 30_000 * MS + np.arange(6000) * 5 * MS].astype(np.int64)
+    t_new, rep = sample_clock(t2)
+    assert t_new is None and "not one sample clock" in rep["reason"]
 
 
 @shared_data.needs("real/walk-0827")

@@ -47,6 +47,9 @@ JITTER_MIN_FRACTION = 0.05
 BLOCK_S = 2.0
 #: A step of more than this many periods holds missing samples (counted as whole periods).
 GAP_PERIODS = 1.5
+#: Reads later than this above the least (99th percentile) say the stamps do not follow one
+#: sample clock (a rate that changes mid-log): the stamps are then kept.
+MAX_LATENCY_S = 0.25
 
 
 def _mean_period(t: np.ndarray) -> float:
@@ -125,6 +128,10 @@ def sample_clock(t_ns: np.ndarray) -> tuple[np.ndarray | None, dict]:
     if np.any(np.diff(t_new) <= 0):
         return None, dict(rep, reason="the envelope does not keep the samples in order")
     lat = (t - t_new).astype(np.float64) * 1e-9
+    if np.percentile(lat, 99.0) > MAX_LATENCY_S:
+        # not one sample clock (a rate that changes, a log pieced together): left as stamped
+        return None, dict(rep, reason=f"the reads would be {np.percentile(lat, 99.0):.2f} s late (p99): not one "
+                                      "sample clock")
     # the period on the sample clock: the slope of the envelope (the ends' stamps carry
     # their own latencies)
     T = T + float(np.polyfit(k[at], r[at], 1)[0]) if at.size > 1 else T
