@@ -118,6 +118,7 @@ def test_real_kits_are_left_as_stamped(kit, tmp_path):
     rep = ingest_captures(imu=k / "imu.csv", gps=k / "gnss.nmea", output=tmp_path / "r.mcap")
     clock = rep["imu_clock"]
     assert not clock["applied"], json.dumps(clock)
+    assert not clock.get("rate_applied"), json.dumps(clock.get("rate"))
 
 
 def _write_csv(c, path, *, gyro_scale=1.0, names=("gx", "gy", "gz")):
@@ -166,3 +167,48 @@ def test_a_stray_stamp_a_year_later_is_not_a_span_to_grid(car):
     c["t_ns"][-1] += 365 * 86400 * NS
     shift_ns, info = _align(c, 0.0)
     assert shift_ns == 0 and "days" in info["reason"]
+
+
+@pytest.fixture(scope="module")
+def long_drive_files(tmp_path_factory):
+    """A 30 min consumer-MEMS drive as a user's files (IMU CSV in GPS seconds of week, RTK
+    NMEA with five 30 s outages: ``benchmarks/logger_timing.py``'s writer)."""
+    import sys
+
+    sys.path.insert(0, str(shared_data.ROOT / "benchmarks"))
+    import logger_timing
+    from navcore.sim.simulate import simulate
+
+    work = tmp_path_factory.mktemp("rate")
+    sim = simulate("long-drive", duration_s=1800.0, seed=1, imu_profile="consumer", outages=[])
+    csv, nmea = logger_timing.write_files(sim, 0.0, 0.0, work, 1)
+    return csv, nmea, np.loadtxt(csv, delimiter=",", skiprows=1)
+
+
+def _stretched(rows, ppm, path):
+    d = rows.copy()
+    d[:, 0] = d[0, 0] + (d[:, 0] - d[0, 0]) * (1.0 + ppm * 1e-6)
+    np.savetxt(path, d, delimiter=",", fmt=["%.6f"] + ["%.9f"] * 3 + ["%.7f"] * 3,
+               header="t_gps_s,gx_radps,gy_radps,gz_radps,ax_mps2,ay_mps2,az_mps2", comments="")
+    return path
+
+
+def test_an_imu_clock_that_runs_fast_is_put_on_the_gnss_rate(long_drive_files, tmp_path):
+    """An IMU stamped by a clock 200 ppm fast (a microcontroller's counter): over 30 min its
+    stamps run 0.36 s ahead, and as stamped the processing rejected 104 RTK fixes (7.6 m in the
+    outages against 5.0 m).
+    The turns, block by block, give the rate (-200 ppm to add, to 50 ppm); applied, no fix is
+    rejected. The same drive on a true clock gets no rate."""
+    from pipeline.formats.ingest import ingest_captures
+    from pipeline.processing.process import process_recording
+
+    csv, nmea, rows = long_drive_files
+    rec = tmp_path / "fast.mcap"
+    rep = ingest_captures(_stretched(rows, 200.0, tmp_path / "fast.csv"), [nmea], rec)
+    clock = rep["imu_clock"]
+    assert clock.get("rate_applied"), json.dumps(clock.get("rate"))
+    assert clock["rate_ppm"] == pytest.approx(-200.0, abs=50.0)
+    res = process_recording(rec, tmp_path / "fast.nav.mcap", variants="ekf15")
+    assert res.variants[0].fixes_rejected == 0
+    rep0 = ingest_captures(csv, [nmea], tmp_path / "true.mcap")
+    assert not rep0["imu_clock"].get("rate_applied"), json.dumps(rep0["imu_clock"].get("rate"))

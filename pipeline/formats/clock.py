@@ -199,18 +199,22 @@ def align_imu_clock(imu_t_ns, dtheta, dv, dt_s, gps_t_ns, lat_deg, lon_deg, vel_
     # IMU's time axis by the candidate lag
     yaw = np.concatenate([[0.0], np.cumsum(w * np.asarray(dt_s, float))])
     ty = np.concatenate([[ti[0] - float(dt_s[0])], ti])
-    best = (np.inf, float(lags[j]), 0)
-    for lag in np.arange(lags[j] - FINE_HALF_WIDTH_S, lags[j] + FINE_HALF_WIDTH_S + 1e-9, FINE_STEP_S):
-        a, b = g0 - lag, g1 - lag
-        inside = (a >= ty[0]) & (b <= ty[-1])
-        if np.count_nonzero(inside) < MIN_OVERLAP_S:
-            continue
-        pred = np.interp(b[inside], ty, yaw) - np.interp(a[inside], ty, yaw)
-        r = np.angle(np.exp(1j * (pred - dpsi[inside])))
-        cost = float(np.mean(r * r))
-        if cost < best[0]:
-            best = (cost, float(lag), int(np.count_nonzero(inside)))
-    cost, lag, used = best
+
+    def fine(centre: float) -> tuple[float, float, int]:
+        best = (np.inf, float(centre), 0)
+        for lag in np.arange(centre - FINE_HALF_WIDTH_S, centre + FINE_HALF_WIDTH_S + 1e-9, FINE_STEP_S):
+            a, b = g0 - lag, g1 - lag
+            inside = (a >= ty[0]) & (b <= ty[-1])
+            if np.count_nonzero(inside) < MIN_OVERLAP_S:
+                continue
+            pred = np.interp(b[inside], ty, yaw) - np.interp(a[inside], ty, yaw)
+            r = np.angle(np.exp(1j * (pred - dpsi[inside])))
+            cost = float(np.mean(r * r))
+            if cost < best[0]:
+                best = (cost, float(lag), int(np.count_nonzero(inside)))
+        return best
+
+    cost, lag, used = fine(float(lags[j]))
     shift_ns = (g_ref - t_ref) + int(round(lag * _NS))
     shift = off + lag
     inside = (g0 - lag >= ty[0]) & (g1 - lag <= ty[-1])
@@ -242,6 +246,23 @@ def align_imu_clock(imu_t_ns, dtheta, dv, dt_s, gps_t_ns, lat_deg, lon_deg, vel_
         reasons.append(f"the turns already match as stamped (correlation {rho0:.2f})")
     if not np.isfinite(cost):
         reasons.append("no fine placement overlaps")
+    as_stamped = np.isfinite(rho0) and rho0 >= MAX_RHO_AT_ZERO
+    trusted = as_stamped or not any(r.startswith(("turn-rate correlation", "a second placement", "no fine"))
+                                    or "turning <" in r for r in reasons)
+    if trusted:
+        # the turns say where the clocks meet (as stamped, where they already match: a
+        # drive that repeats its turns correlates as well elsewhere); block by block they
+        # also say whether the IMU's clock runs at another rate than the GNSS's
+        base = fine(float(-off))[1] if as_stamped else lag
+        rate, rinfo = _clock_rate(ty, yaw, g0, g1, dpsi, base)
+        info["rate"] = rinfo
+        if rate != 0.0:
+            mid_ns = g_ref + int(round(rinfo["mid_s"] * _NS))
+            info["rate_ppm"] = rate * 1e6
+            info["rate_mid_ns"] = int(mid_ns)
+            if reasons:  # the shift is the processing's to refine, the rate is not
+                info["reason"] = "; ".join(reasons) + f"; the IMU clock's rate {rate * 1e6:+.1f} ppm applied"
+                return 0, info
     if reasons:
         info["reason"] = "; ".join(reasons)
         return 0, info
@@ -249,6 +270,137 @@ def align_imu_clock(imu_t_ns, dtheta, dv, dt_s, gps_t_ns, lat_deg, lon_deg, vel_
     info["reason"] = (f"turn rates correlate {rho[j]:.2f} at {shift:+.3f} s (next best placement {second:.2f}), "
                       f"{turn:.0f} deg of turning over {used} GNSS intervals")
     return shift_ns, info
+
+
+#: The IMU clock's rate against the GNSS's (:func:`_clock_rate`): blocks of this much GNSS
+#: time (s), each with at least RATE_MIN_INTERVALS usable intervals and RATE_MIN_TURN_DEG of
+#: turning, searched RATE_HALF_WIDTH_S about the whole log's placement at RATE_STEP_S; the
+#: rate is applied when at least RATE_MIN_BLOCKS blocks give it, it is RATE_SIGMAS sigmas,
+#: it moves the clocks by RATE_MIN_DRIFT_S over the log, and it is below RATE_MAX.
+RATE_BLOCK_S = 120.0
+RATE_MIN_INTERVALS = 30
+RATE_MIN_TURN_DEG = 90.0
+RATE_HALF_WIDTH_S = 0.3
+RATE_STEP_S = 0.002
+RATE_MIN_BLOCKS = 3
+RATE_SIGMAS = 3.0
+RATE_MIN_DRIFT_S = 0.005
+RATE_MAX = 0.01
+#: The joint refinement's least half width of the rate about the blocks' line (3 sigma of
+#: the blocks' rate, at most 10 times this), in 20 steps.
+RATE_JOINT_HALF = 40e-6
+
+
+def _clock_rate(ty, yaw, g0, g1, dpsi, lag: float) -> tuple[float, dict]:
+    """The IMU clock's rate against the GNSS clock (dimensionless, ``rate * (t - mid)`` to
+    add to the stamps), from where the turns meet block by block.
+
+    A logger that stamps an IMU with a microcontroller's counter runs its clock tens to
+    hundreds of ppm off GPS time (the UAV kit's frame clock: 233 ppm slow, its README 4.3):
+    over an hour 100 ppm are 0.36 s, metres along the track at road speed, which a constant
+    offset does not take out. Each block of :data:`RATE_BLOCK_S` of GNSS time gives its own
+    placement (the integrated vertical rate against each course change, as the fine
+    placement of :func:`align_imu_clock`, refined by a parabola); a straight line through
+    them is the rate, refined by a joint fit of every interval to ``lag0 + rate (g - mid)``
+    about that line. It is applied when the two agree within a sigma (the larger of the
+    blocks' scatter and the joint fit's curvature), it is :data:`RATE_SIGMAS` sigmas and it
+    moves the clocks by :data:`RATE_MIN_DRIFT_S` over the log: on a simulated 30 min drive
+    with 200 ppm, -181 +- 29 ppm; with none, +20 +- 30 (not applied); a 13 min drive's turns
+    give sigmas of 170-180 ppm (never applied). Returns ``(rate or 0.0, report)``."""
+    info: dict = {"applied": False}
+    if g0.size == 0:
+        return 0.0, info
+    edges = np.arange(g0[0], g1[-1] + RATE_BLOCK_S, RATE_BLOCK_S)
+    mids, lags = [], []
+    grid = np.arange(lag - RATE_HALF_WIDTH_S, lag + RATE_HALF_WIDTH_S + 1e-9, RATE_STEP_S)
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        sel = (g0 >= lo) & (g1 < hi)
+        if np.count_nonzero(sel) < RATE_MIN_INTERVALS or np.degrees(np.sum(np.abs(dpsi[sel]))) < RATE_MIN_TURN_DEG:
+            continue
+        a0, b0, d0 = g0[sel], g1[sel], dpsi[sel]
+        cost = np.full(grid.size, np.inf)
+        for i, L in enumerate(grid):
+            a, b = a0 - L, b0 - L
+            inside = (a >= ty[0]) & (b <= ty[-1])
+            if np.count_nonzero(inside) < RATE_MIN_INTERVALS:
+                continue
+            r = np.angle(np.exp(1j * (np.interp(b[inside], ty, yaw) - np.interp(a[inside], ty, yaw) - d0[inside])))
+            cost[i] = float(np.mean(r * r))
+        j = int(np.argmin(cost))
+        if not (0 < j < grid.size - 1 and np.all(np.isfinite(cost[j - 1:j + 2]))):
+            continue
+        den = cost[j - 1] - 2.0 * cost[j] + cost[j + 1]
+        off = 0.5 * (cost[j - 1] - cost[j + 1]) / den if den > 0 else 0.0
+        mids.append(0.5 * (lo + hi))
+        lags.append(float(grid[j] + off * RATE_STEP_S))
+    info["blocks"] = len(mids)
+    if len(mids) < RATE_MIN_BLOCKS:
+        info["reason"] = f"{len(mids)} blocks of {RATE_BLOCK_S:g} s with turns, {RATE_MIN_BLOCKS} needed"
+        return 0.0, info
+    x = np.asarray(mids) - float(np.mean(mids))
+    y = np.asarray(lags)
+    A = np.stack([np.ones_like(x), x], 1)
+    coef, *_ = np.linalg.lstsq(A, y, rcond=None)
+    res = y - A @ coef
+    dof = max(len(mids) - 2, 1)
+    s2 = float(res @ res) / dof
+    sigma = float(np.sqrt(s2 / float(x @ x))) if float(x @ x) > 0 else float("inf")
+    # refined jointly over every interval: lag(g) = lag0 + slope (g - mid) on a local grid
+    # about the blocks' line (the blocks' placements are each a few tens of ms; their line
+    # seeds the fit of all the turns at once)
+    mid = float(np.mean(mids))
+    sel = np.ones(g0.size, bool)
+    half = float(np.clip(3.0 * sigma, RATE_JOINT_HALF, 10.0 * RATE_JOINT_HALF))
+    step = half / 10.0
+    ds_grid = np.arange(-half, half + 0.5 * step, step)
+    dl_grid = np.arange(-0.016, 0.016 + 1e-9, 0.002)
+    C = np.full((ds_grid.size, dl_grid.size), np.inf)
+    nint = 0
+    for i, ds in enumerate(ds_grid):
+        sl = float(coef[1]) + ds
+        for jj, dl in enumerate(dl_grid):
+            L = float(coef[0]) + dl + sl * (0.5 * (g0 + g1) - mid)
+            a, b = g0 - L, g1 - L
+            inside = (a >= ty[0]) & (b <= ty[-1]) & sel
+            if np.count_nonzero(inside) < RATE_MIN_INTERVALS:
+                continue
+            r = np.angle(np.exp(1j * (np.interp(b[inside], ty, yaw) - np.interp(a[inside], ty, yaw) - dpsi[inside])))
+            C[i, jj] = float(np.mean(r * r))
+            nint = max(nint, int(np.count_nonzero(inside)))
+    i, jj = np.unravel_index(int(np.argmin(C)), C.shape)
+    best = (float(C[i, jj]), float(coef[0]) + float(dl_grid[jj]), float(coef[1]) + float(ds_grid[i]))
+    joint_sigma = float("inf")  # the best rate at the grid's edge: not determined
+    if 0 < i < ds_grid.size - 1 and np.all(np.isfinite(C[i - 1:i + 2, jj])):
+        # the joint fit's sigma: least squares over the intervals, var(s) = 2 c / (N c'')
+        c2 = (C[i - 1, jj] - 2.0 * C[i, jj] + C[i + 1, jj]) / step**2
+        if c2 > 0:
+            joint_sigma = float(np.sqrt(2.0 * C[i, jj] / (nint * c2)))
+            # the parabola's vertex
+            off = 0.5 * (C[i - 1, jj] - C[i + 1, jj]) / (C[i - 1, jj] - 2.0 * C[i, jj] + C[i + 1, jj])
+            best = (best[0], best[1], best[2] + off * step)
+    info.update(blocks_rate_ppm=float(coef[1]) * 1e6, blocks_sigma_ppm=sigma * 1e6)
+    # the blocks' scatter holds what the turns' own lags vary by (a few tens of ppm on the
+    # simulated drives), the joint fit's curvature what the intervals' noise allows: the
+    # larger is the rate's sigma
+    sigma = max(sigma, joint_sigma)
+    # the placement lag(g) says the GNSS time g meets the IMU's g - lag(g): the stamps fall
+    # behind by the slope per second
+    slope = best[2]
+    span = float(g1[-1] - g0[0])
+    info.update(rate_ppm=slope * 1e6, sigma_ppm=sigma * 1e6, mid_s=float(np.mean(mids)),
+                block_lags_s=[round(v, 4) for v in lags], drift_over_log_s=abs(slope) * span)
+    if abs(slope - float(coef[1])) > sigma:
+        # the blocks' line and the joint fit disagree: the turns' lags vary along the log by
+        # more than a clock rate explains (an aircraft's course against its heading in wind)
+        info["reason"] = (f"the blocks give {coef[1] * 1e6:+.1f} ppm, all the turns {slope * 1e6:+.1f} ppm "
+                          f"(sigma {sigma * 1e6:.1f}): not applied")
+        return 0.0, info
+    if abs(slope) < RATE_SIGMAS * sigma or abs(slope) * span < RATE_MIN_DRIFT_S or abs(slope) > RATE_MAX:
+        info["reason"] = (f"rate {slope * 1e6:+.1f} +- {sigma * 1e6:.1f} ppm, {abs(slope) * span * 1e3:.1f} ms over "
+                          "the log: not applied")
+        return 0.0, info
+    info["applied"] = True
+    return slope, info
 
 
 #: A gyro read as rad/s whose turns are this factor (within DEG_RATIO_TOLERANCE) of the GNSS's

@@ -511,9 +511,18 @@ def match_imu_clock(imu_s: ImuStream, g: GpsStream, imu_clock: str = "auto", *, 
     clock["stamps_as_read"] = {"time_start_ns": int(imu_s.t_ns[0]), "time_end_ns": int(imu_s.t_ns[-1])}
     if imu_clock == "keep":
         clock.update(applied=False, reason="--imu-clock keep: the stamps as read")
-    elif shift_ns:
-        imu_s = dataclasses.replace(imu_s, t_ns=imu_s.t_ns + np.int64(shift_ns))
-        clock["shift_ns"] = int(shift_ns)
+        clock.pop("rate_ppm", None)
+    else:
+        t = imu_s.t_ns + np.int64(shift_ns)
+        if shift_ns:
+            clock["shift_ns"] = int(shift_ns)
+        if clock.get("rate_ppm"):
+            # the IMU clock's rate: t + rate (t - mid), mid the GNSS time the blocks centre on
+            rel = (t - np.int64(clock["rate_mid_ns"])).astype(np.float64)
+            t = t + np.round(rel * (clock["rate_ppm"] * 1e-6)).astype(np.int64)
+            clock["rate_applied"] = True
+        if shift_ns or clock.get("rate_ppm"):
+            imu_s = dataclasses.replace(imu_s, t_ns=t)
     return imu_s, clock
 
 
