@@ -312,12 +312,8 @@ def _clock_rate(ty, yaw, g0, g1, dpsi, lag: float) -> tuple[float, dict]:
         return 0.0, info
     edges = np.arange(g0[0], g1[-1] + RATE_BLOCK_S, RATE_BLOCK_S)
     mids, lags = [], []
-    grid = np.arange(lag - RATE_HALF_WIDTH_S, lag + RATE_HALF_WIDTH_S + 1e-9, RATE_STEP_S)
-    for lo, hi in zip(edges[:-1], edges[1:]):
-        sel = (g0 >= lo) & (g1 < hi)
-        if np.count_nonzero(sel) < RATE_MIN_INTERVALS or np.degrees(np.sum(np.abs(dpsi[sel]))) < RATE_MIN_TURN_DEG:
-            continue
-        a0, b0, d0 = g0[sel], g1[sel], dpsi[sel]
+
+    def costs(grid, a0, b0, d0):
         cost = np.full(grid.size, np.inf)
         for i, L in enumerate(grid):
             a, b = a0 - L, b0 - L
@@ -326,6 +322,18 @@ def _clock_rate(ty, yaw, g0, g1, dpsi, lag: float) -> tuple[float, dict]:
                 continue
             r = np.angle(np.exp(1j * (np.interp(b[inside], ty, yaw) - np.interp(a[inside], ty, yaw) - d0[inside])))
             cost[i] = float(np.mean(r * r))
+        return cost
+
+    coarse = np.arange(lag - RATE_HALF_WIDTH_S, lag + RATE_HALF_WIDTH_S + 1e-9, 5.0 * RATE_STEP_S)
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        sel = (g0 >= lo) & (g1 < hi)
+        if np.count_nonzero(sel) < RATE_MIN_INTERVALS or np.degrees(np.sum(np.abs(dpsi[sel]))) < RATE_MIN_TURN_DEG:
+            continue
+        a0, b0, d0 = g0[sel], g1[sel], dpsi[sel]
+        c0 = costs(coarse, a0, b0, d0)  # every 10 ms, then every 2 ms about the least
+        centre = float(coarse[int(np.argmin(c0))])
+        grid = np.arange(centre - 5.0 * RATE_STEP_S, centre + 5.0 * RATE_STEP_S + 1e-9, RATE_STEP_S)
+        cost = costs(grid, a0, b0, d0)
         j = int(np.argmin(cost))
         if not (0 < j < grid.size - 1 and np.all(np.isfinite(cost[j - 1:j + 2]))):
             continue
@@ -353,7 +361,7 @@ def _clock_rate(ty, yaw, g0, g1, dpsi, lag: float) -> tuple[float, dict]:
     half = float(np.clip(3.0 * sigma, RATE_JOINT_HALF, 10.0 * RATE_JOINT_HALF))
     step = half / 10.0
     ds_grid = np.arange(-half, half + 0.5 * step, step)
-    dl_grid = np.arange(-0.016, 0.016 + 1e-9, 0.002)
+    dl_grid = np.arange(-0.008, 0.008 + 1e-9, 0.002)
     C = np.full((ds_grid.size, dl_grid.size), np.inf)
     nint = 0
     for i, ds in enumerate(ds_grid):
