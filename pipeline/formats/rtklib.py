@@ -46,11 +46,7 @@ _TIME_SYSTEMS = ("GPST", "UTC", "JST")
 def sniff_rtklib(head: bytes) -> bool:
     """Whether the first bytes of a file are an RTKLIB solution file: a ``%`` header naming
     a time system and a position, or rows starting ``yyyy/mm/dd hh:mm:ss``."""
-    try:
-        text = head.decode("utf-8", errors="ignore")
-    except Exception:  # pragma: no cover - decode with errors="ignore" does not raise
-        return False
-    lines = text.splitlines()[:200]
+    lines = head.decode("utf-8", errors="ignore").splitlines()[:200]
     for x in lines:
         s = x.strip()
         if s.startswith("%"):
@@ -176,7 +172,8 @@ def parse_rtklib_pos(data: bytes, *, path=None) -> tuple[dict, dict]:
         except (ValueError, IndexError, OverflowError) as e:
             raise InputFormatError(f"bad solution row ({e})", path=path, line=k) from None
     if not np.all(np.isfinite(pos)):
-        raise InputFormatError("non-finite position", path=path, line=line_no[int(np.flatnonzero(~np.all(np.isfinite(pos), 1))[0])])
+        bad = int(np.flatnonzero(~np.all(np.isfinite(pos), 1))[0])
+        raise InputFormatError("non-finite position", path=path, line=line_no[bad])
     q = other[:, col["q"]].astype(np.int64)
     ns = other[:, col["ns"]]
 
@@ -231,7 +228,8 @@ def parse_rtklib_pos(data: bytes, *, path=None) -> tuple[dict, dict]:
     rep = _check_time(cols["t_ns"], path)
     rep.update(dropped)
     counts = {int(v): int(np.count_nonzero(q == v)) for v in np.unique(q)}
-    rep.update(format="rtklib-pos", path=str(path) if path is not None else "", time_system=system, position=pos_kind, solutions=int(q.size),
+    rep.update(format="rtklib-pos", path=str(path) if path is not None else "", time_system=system,
+               position=pos_kind, solutions=int(q.size),
                quality_counts={{1: "fix", 2: "float", 3: "sbas", 4: "dgps", 5: "single", 6: "ppp",
                                 7: "dead_reckoning"}.get(k, str(k)): v for k, v in counts.items()},
                velocity=bool(np.any(has_vel)), sigmas_from_quality=int(np.count_nonzero(cols["sigma_approximated"])),
