@@ -136,6 +136,10 @@ def test_nmea_sentences_in_a_bag_read_as_the_nmea_log(drive, tmp_path, capsys):
     assert r["time"]["gps"]["time_source"].startswith("the sentences' UTC time")
     assert r["time"]["gps"]["stamp_minus_fix_time_s"]["median"] == pytest.approx(0.030, abs=1e-6)
     assert r["gps_nmea"]["accepted"] > 0 and r["gps_nmea"]["rejected"] == 0
+    assert main(["ingest", "--ros2", str(bag), "-o", str(tmp_path / "run2.mcap")]) == 0
+    text = capsys.readouterr().out
+    assert "NMEA sentences: accepted" in text and "velocity from RMC/VTG" in text
+    assert "stamp - fix time median 30.0 ms" in text
 
 
 def test_imu_stamped_on_a_device_clock_is_put_on_the_gnss_clock(tmp_path, capsys):

@@ -143,13 +143,18 @@ def _ros2_summary(report: dict) -> str:
                  f"{_fmt_time(st.get('time_start_ns'))} .. {_fmt_time(st.get('time_end_ns'))}, "
                  f"{st.get('span_s', 0.0):.1f} s, gaps {st.get('n_gaps', 0)}")
     gs = report["gps_stream"]
+    nmea = r.get("gps_nmea")
     lines.append(f"GPS  ros2 {r['gps_topic']}: {gs.get('count', 0)} fixes ({report['gps'][0]['no_fix']} without a fix)"
-                 + (f", velocity from {r['velocity_topic']}" if r["velocity_topic"] else ", no velocity topic"))
+                 + (f", NMEA sentences: accepted {nmea['accepted']}, rejected {nmea['rejected']}, velocity from RMC/VTG"
+                    if nmea else f", velocity from {r['velocity_topic']}" if r["velocity_topic"] else
+                    ", no velocity topic"))
     for role, t in r["time"].items():
         off = t.get("log_minus_stamp_s")
+        fix = t.get("stamp_minus_fix_time_s")
         lines.append(f"time {role} {t['topic']}: {t['time_source']}"
                      + (f", log time - stamp median {off['median'] * 1e3:.3f} ms "
-                        f"(min {off['min'] * 1e3:.3f}, max {off['max'] * 1e3:.3f})" if off else ""))
+                        f"(min {off['min'] * 1e3:.3f}, max {off['max'] * 1e3:.3f})" if off else "")
+                     + (f", stamp - fix time median {fix['median'] * 1e3:.1f} ms" if fix else ""))
     if r["unused_topics"]:
         lines.append("not used: " + ", ".join(r["unused_topics"]))
     for rep in r["repairs"]:
