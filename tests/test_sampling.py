@@ -116,3 +116,16 @@ def test_the_walk_kits_raw_logger_file(tmp_path):
     e = scorer.evaluate(scorer.load_truth(str(kit / "reference.txt")), real_data.trajectory(nav, "ekf15", 2381),
                         json.loads((kit / "outages.json").read_text())["windows"], real_data.kit_mounting(meta)[1])
     assert e["outside_settled"]["h_rms"] < 0.04
+    # with the kit's outage log alone: its 50 moving GNSS seconds hold 1,500 deg of turns,
+    # enough to put the counter on GNSS time; the two windows drift as with the kit's
+    # converted file (2.15 m; read as stamped 225 m)
+    rec_o = tmp_path / "walk_outage.mcap"
+    rep_o = ingest_captures(src, [kit / "gnss_outage.nmea"], rec_o, csv_options=opts, imu_rotation_deg="180,0,-90",
+                            lever_arm_m="0,0.05,0")
+    assert rep_o["imu_clock"]["applied"]
+    assert rep_o["imu_clock"]["shift_ns"] == pytest.approx(rep["imu_clock"]["shift_ns"], abs=10_000_000)
+    nav_o = tmp_path / "walk_outage.nav.mcap"
+    process_recording(rec_o, nav_o, variants="ekf15")
+    e_o = scorer.evaluate(scorer.load_truth(str(kit / "reference.txt")), real_data.trajectory(nav_o, "ekf15", 2381),
+                          json.loads((kit / "outages.json").read_text())["windows"], real_data.kit_mounting(meta)[1])
+    assert e_o["outage_summary"]["rms_of_max_h"] < 3.5

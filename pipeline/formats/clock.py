@@ -42,6 +42,11 @@ VERTICAL_WINDOW_S = 1.0
 MIN_SPEED_M_PER_S = 1.0
 #: Least overlap of usable GNSS seconds for a placement to count (s).
 MIN_OVERLAP_S = 60.0
+#: A shorter overlap, down to this many usable GNSS seconds, counts where it holds at least
+#: TURN_RICH_DEG of turning (a walk's or a slalom's tight turns say more in 30 s than a
+#: car's in 60 s); the correlation, margin and turning rules still apply.
+MIN_OVERLAP_TURN_RICH_S = 30.0
+TURN_RICH_DEG = 720.0
 #: Least correlation of the turn rates at the chosen shift.
 MIN_RHO = 0.7
 #: Least margin of the peak over the best other peak.
@@ -163,8 +168,10 @@ def align_imu_clock(imu_t_ns, dtheta, dv, dt_s, gps_t_ns, lat_deg, lon_deg, vel_
         return 0, info
     w = _imu_vertical_rate(np.asarray(dtheta, float), np.asarray(dv, float), np.asarray(dt_s, float))
     g0, g1, dpsi = _gnss_course_changes(tg, lat_deg, lon_deg, np.asarray(vel_ned, float))
-    if dpsi.size < MIN_OVERLAP_S:
-        info["reason"] = f"{dpsi.size} GNSS intervals in motion (above {MIN_SPEED_M_PER_S:g} m/s), {MIN_OVERLAP_S:g} needed"
+    turn_rich = float(np.degrees(np.sum(np.abs(dpsi)))) >= TURN_RICH_DEG
+    need = MIN_OVERLAP_TURN_RICH_S if turn_rich else MIN_OVERLAP_S
+    if dpsi.size < need:
+        info["reason"] = f"{dpsi.size} GNSS intervals in motion (above {MIN_SPEED_M_PER_S:g} m/s), {need:g} needed"
         return 0, info
     # 1 s grids on each clock
     ni = int(math.floor(ti[-1])) + 1
@@ -185,9 +192,12 @@ def align_imu_clock(imu_t_ns, dtheta, dv, dt_s, gps_t_ns, lat_deg, lon_deg, vel_
     cnt = _xcorr_valid(np.ones(ni), mg)
     with np.errstate(invalid="ignore", divide="ignore"):
         rho = num / np.sqrt(d1 * d2)
-    rho = np.where((cnt >= MIN_OVERLAP_S) & np.isfinite(rho), rho, -np.inf)
+    # the turning each placement overlaps (deg): a short overlap counts where it turns a lot
+    turn_at = np.degrees(_xcorr_valid(np.ones(ni), np.abs(rg)))
+    enough = (cnt >= MIN_OVERLAP_S) | ((cnt >= MIN_OVERLAP_TURN_RICH_S - 0.5) & (turn_at >= TURN_RICH_DEG))
+    rho = np.where(enough & np.isfinite(rho), rho, -np.inf)
     if not np.isfinite(rho).any() or np.max(rho) == -np.inf:
-        info["reason"] = f"no placement of the clocks overlaps by {MIN_OVERLAP_S:g} s of motion"
+        info["reason"] = f"no placement of the clocks overlaps by {need:g} s of motion"
         return 0, info
     # lag j: IMU second n meets GNSS second n + j - (ni - 1): shift (GNSS - IMU clock) in s
     lags = np.arange(rho.size) - (ni - 1)
@@ -205,7 +215,7 @@ def align_imu_clock(imu_t_ns, dtheta, dv, dt_s, gps_t_ns, lat_deg, lon_deg, vel_
         for lag in np.arange(centre - FINE_HALF_WIDTH_S, centre + FINE_HALF_WIDTH_S + 1e-9, FINE_STEP_S):
             a, b = g0 - lag, g1 - lag
             inside = (a >= ty[0]) & (b <= ty[-1])
-            if np.count_nonzero(inside) < MIN_OVERLAP_S:
+            if np.count_nonzero(inside) < need:
                 continue
             pred = np.interp(b[inside], ty, yaw) - np.interp(a[inside], ty, yaw)
             r = np.angle(np.exp(1j * (pred - dpsi[inside])))
