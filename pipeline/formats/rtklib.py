@@ -102,7 +102,7 @@ def _signed_sq(v: np.ndarray) -> np.ndarray:
 def parse_rtklib_pos(data: bytes, *, path=None) -> tuple[dict, dict]:
     """An RTKLIB ``.pos`` file -> (columns of :class:`pipeline.formats.ingest.GpsStream`,
     report). Errors name the line."""
-    from navcore.ins.earth import ecef_to_lla
+    from navcore.ins.earth import dcm_en, ecef_to_lla
 
     from pipeline.formats.ingest import GGA_QUALITY_SIGMA_M, sigma_from_quality
     from pipeline.formats.textlogs import _drop_repeated_rows, _lines
@@ -183,10 +183,8 @@ def parse_rtklib_pos(data: bytes, *, path=None) -> tuple[dict, dict]:
     if pos_kind == "xyz":
         lat, lon, h = ecef_to_lla(pos)
         lat_deg, lon_deg = np.degrees(lat), np.degrees(lon)
-        # ECEF covariance (sdx.., sdxy..) into the local north / east / down frame
-        sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
-        R = np.stack([np.stack([-sl * co, -sl * so, cl], -1), np.stack([-so, co, np.zeros(n)], -1),
-                      np.stack([-cl * co, -cl * so, -sl], -1)], 1)
+        # ECEF covariance (sdx.., sdxy..) into the local north / east / down frame: C_ne
+        R = np.stack([dcm_en(float(a), float(b)).T for a, b in zip(lat, lon)])
         sx, sy, sz = c("sdx(m)"), c("sdy(m)"), c("sdz(m)")
         cxy, cyz, czx = (_signed_sq(np.nan_to_num(c(k))) for k in ("sdxy(m)", "sdyz(m)", "sdzx(m)"))
         S = np.stack([np.stack([sx**2, cxy, czx], -1), np.stack([cxy, sy**2, cyz], -1),
